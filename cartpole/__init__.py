@@ -1,0 +1,13 @@
+"""Masters and command line of the cart-pole sliding-mode project.
+
+- :func:`cosimulate`: the fmpy co-simulation of the controller and plant FMUs;
+- :func:`simulate_inprocess`: the same loop on the library objects, no FMI;
+- :func:`indices`: IAE/ITAE and the other indices of ``indices.csv``.
+"""
+from .case import Case
+from .inprocess import simulate_inprocess
+from .master import CoSimulationError, cosimulate
+from .results import FIELDS, INDEX_COLUMNS, RESULT_DTYPE, indices, read_csv, write_csv
+
+__all__ = ["Case", "simulate_inprocess", "CoSimulationError", "cosimulate", "FIELDS",
+           "INDEX_COLUMNS", "RESULT_DTYPE", "indices", "read_csv", "write_csv"]

@@ -1,0 +1,107 @@
+"""One closed-loop case: which law, which plant, how long, how finely."""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import controller
+import plant
+
+PHYSICAL_PARAMETERS = ("m_p", "m_c", "L", "g")
+
+
+@dataclass
+class Case:
+    """A closed-loop run, described by the flat parameters of the two FMUs.
+
+    The same values configure the FMUs and the in-process objects, so both
+    paths apply one rule: a gain in ``controller.PRESET_GAINS`` left at 0
+    takes the method's preset, and a scenario parameter (``theta0`` ...
+    ``df2_amp``) left at 0 takes the scenario's value.
+
+    Parameters
+    ----------
+    method : {'dsmc', 'dtsmc', 'adtsmc', 'astdtsmc'}
+    scenario : {'nominal', 'robust', 'none'}
+    stop_time : float
+        Horizon [s].
+    step : float
+        Communication step [s]; also the controller's sample period ``Ts``.
+    substeps : int
+        RK4 steps of the plant per communication step.
+    gains : dict
+        Controller FMU parameters (fields of ``controller.ControllerParams``
+        except ``method`` and ``Ts``).
+    plant : dict
+        Plant FMU parameters: ``m_p``, ``m_c``, ``L``, ``g`` and the scenario
+        parameters of ``plant.INITIAL_STATE_PARAMETERS`` and
+        ``plant.PERTURBATION_PARAMETERS``.
+    """
+
+    method: str = "astdtsmc"
+    scenario: str = "nominal"
+    stop_time: float = 10.0
+    step: float = 1e-3
+    substeps: int = 4
+    gains: dict = field(default_factory=dict)
+    plant: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        if self.method not in controller.METHODS:
+            raise ValueError(f"method={self.method!r} is not allowed: choose one of "
+                             f"{', '.join(controller.METHODS)}")
+        if self.scenario not in plant.SCENARIOS:
+            raise ValueError(f"scenario={self.scenario!r} is not allowed: choose one of "
+                             f"{', '.join(plant.SCENARIOS)}")
+        if not (self.step > 0 and math.isfinite(self.step)):
+            raise ValueError(f"step={self.step!r} is not allowed: it must be a finite number > 0")
+        if not (self.stop_time > 0 and math.isfinite(self.stop_time)):
+            raise ValueError(f"stop_time={self.stop_time!r} is not allowed: "
+                             "it must be a finite number > 0")
+        n = self.stop_time / self.step
+        if abs(n - round(n)) > 1e-9 * n:
+            raise ValueError(f"stop_time={self.stop_time!r} is not allowed: it must be a whole "
+                             f"number of steps of {self.step!r} s")
+        if "Ts" in self.gains or "method" in self.gains:
+            raise ValueError("gains may not hold 'Ts' or 'method': the sample period is `step` "
+                             "and the method is `method`")
+        allowed_plant = set(PHYSICAL_PARAMETERS + plant.INITIAL_STATE_PARAMETERS
+                            + plant.PERTURBATION_PARAMETERS)
+        for key in self.plant:
+            if key not in allowed_plant:
+                raise ValueError(f"plant parameter {key!r} is not allowed: choose from "
+                                 f"{', '.join(sorted(allowed_plant))}")
+        # Validate everything now rather than at the first step.
+        self.controller_params()
+        self.plant_model()
+
+    @property
+    def n_steps(self) -> int:
+        return int(round(self.stop_time / self.step))
+
+    def controller_values(self) -> dict:
+        """Start values of the controller FMU."""
+        code = {name: c for c, name in controller.METHOD_CODES.items()}[self.method]
+        return {"method": code, "Ts": self.step, **self.gains}
+
+    def plant_values(self) -> dict:
+        """Start values of the plant FMU."""
+        code = {name: c for c, name in plant.SCENARIO_CODES.items()}[self.scenario]
+        return {"scenario": code, "substeps": self.substeps, **self.plant}
+
+    def controller_params(self) -> controller.ControllerParams:
+        return controller.params_from_parameters(self.method, Ts=self.step, **self.gains)
+
+    def plant_model(self):
+        """``(plant.CartPoleParams, plant.Scenario)`` of this case."""
+        physical = {k: v for k, v in self.plant.items() if k in PHYSICAL_PARAMETERS}
+        refine = {k: v for k, v in self.plant.items() if k not in PHYSICAL_PARAMETERS}
+        return (plant.CartPoleParams(**physical),
+                plant.scenario_from_parameters(self.scenario, **refine))
+
+    def make_controller(self) -> controller.SlidingModeController:
+        return controller.make_controller(self.controller_params())
+
+    def make_plant(self) -> plant.CartPole:
+        params, sc = self.plant_model()
+        return plant.CartPole(params, sc, substeps=self.substeps)

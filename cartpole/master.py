@@ -1,0 +1,202 @@
+"""The fmpy co-simulation master: the controller FMU and the plant FMU.
+
+Coupling (Gauss-Seidel, controller first), for ``k = 0 .. N-1`` at
+``t_k = k h``:
+
+1. the controller's inputs are set to the plant's outputs at ``t_k``;
+2. ``doStep(t_k, h)`` on the controller samples them and computes the force;
+3. the plant's input is set to that force, held over ``[t_k, t_k+1)``;
+4. ``doStep(t_k, h)`` on the plant integrates to ``t_k+1``.
+
+So the force applied over a step comes from the state at its start, with no
+extra delay: the sampled-data loop of READING.md, the same as
+:func:`cartpole.inprocess.simulate_inprocess`. Values move through prebuilt
+value-reference arrays, one ``fmi2SetReal`` and one ``fmi2GetReal`` per FMU
+per step.
+"""
+from __future__ import annotations
+
+import collections
+import ctypes
+import shutil
+from pathlib import Path
+
+import numpy as np
+from fmpy import extract, read_model_description
+from fmpy.fmi1 import FMICallException
+from fmpy.fmi2 import (FMU2Slave, defaultCallbacks, fmi2CallbackFunctions,
+                       fmi2CallbackLoggerTYPE, fmi2Integer, fmi2Real, fmi2ValueReference)
+
+from .case import Case
+from .results import FIELDS, as_result
+
+CONTROLLER_INPUTS = ("theta", "omega", "x", "v")
+CONTROLLER_OUTPUTS = ("u", "S1", "S2", "z", "beta_hat", "w")
+PLANT_INPUTS = ("u",)
+PLANT_OUTPUTS = ("theta", "omega", "x", "v")
+STATUS = ("ok", "warning", "discard", "error", "fatal", "pending")
+
+
+class CoSimulationError(RuntimeError):
+    """An FMU failed: names the FMU, the FMI call, the time and the FMU's last log."""
+
+
+class FmuInstance:
+    """One instantiated FMU with prebuilt value-reference and value arrays.
+
+    Parameters
+    ----------
+    path : str or Path
+        The ``.fmu`` file.
+    label : str
+        Name used in messages (e.g. ``'controller'``).
+    inputs, outputs : sequence of str
+        Real variables exchanged every step, in this order.
+    """
+
+    def __init__(self, path, label: str, inputs, outputs):
+        self.path = Path(path)
+        self.label = label
+        if not self.path.is_file():
+            raise FileNotFoundError(f"{label} FMU {str(self.path)!r} not found: "
+                                    "build it with `python build.py`")
+        self.md = read_model_description(str(self.path))
+        self.vars = {v.name: v for v in self.md.modelVariables}
+        self.log = collections.deque(maxlen=20)
+        self.in_vr = self._vr_array(inputs)
+        self.out_vr = self._vr_array(outputs)
+        self.in_values = (fmi2Real * len(inputs))()
+        self.out_values = (fmi2Real * len(outputs))()
+        self.out_view = np.ctypeslib.as_array(self.out_values)
+        self._unzipdir = extract(str(self.path))
+        self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=self._unzipdir,
+                             modelIdentifier=self.md.coSimulation.modelIdentifier,
+                             instanceName=label)
+        self._callbacks = fmi2CallbackFunctions()
+        self._callbacks.logger = fmi2CallbackLoggerTYPE(self._on_log)
+        self._callbacks.allocateMemory = defaultCallbacks.allocateMemory
+        self._callbacks.freeMemory = defaultCallbacks.freeMemory
+        self.fmu.instantiate(callbacks=self._callbacks, loggingOn=True)
+        self.component = self.fmu.component
+
+    def _vr_array(self, names):
+        missing = [n for n in names if n not in self.vars]
+        if missing:
+            raise ValueError(f"{self.label} FMU {self.path.name} has no variable {missing[0]!r}")
+        return (fmi2ValueReference * len(names))(*(self.vars[n].valueReference for n in names))
+
+    def _on_log(self, env, instance, status, category, message):
+        self.log.append(f"[{STATUS[status] if 0 <= status < 6 else status}] "
+                        f"{(message or b'').decode('utf-8', 'replace')}")
+
+    def error(self, call: str, t: float, exc: Exception) -> CoSimulationError:
+        status = getattr(exc, "status", None)
+        what = f"status {STATUS[status]}" if isinstance(status, int) and 0 <= status < 6 else exc
+        log = "; ".join(self.log) or "no message"
+        return CoSimulationError(f"{self.label} FMU ({self.path.name}): {call} failed with "
+                                 f"{what} at t={t:.6g} s; FMU log: {log}")
+
+    def set_start_values(self, values: dict) -> None:
+        for name, value in values.items():
+            var = self.vars.get(name)
+            if var is None or var.causality != "parameter":
+                raise ValueError(f"{self.label} FMU has no parameter {name!r}")
+            vr = (fmi2ValueReference * 1)(var.valueReference)
+            if var.type == "Integer":
+                if isinstance(value, bool) or int(value) != value:
+                    raise ValueError(f"{self.label} parameter {name}={value!r} is not allowed: "
+                                     "it must be an integer")
+                self.fmu.fmi2SetInteger(self.component, vr, 1, (fmi2Integer * 1)(int(value)))
+            else:
+                self.fmu.fmi2SetReal(self.component, vr, 1, (fmi2Real * 1)(float(value)))
+
+    def initialize(self, values: dict, start: float, stop: float) -> None:
+        call = "fmi2SetupExperiment"
+        try:
+            self.fmu.setupExperiment(startTime=start, stopTime=stop)
+            call = "fmi2EnterInitializationMode"
+            self.fmu.enterInitializationMode()
+            call = "fmi2SetInteger/fmi2SetReal (parameters)"
+            self.set_start_values(values)
+            call = "fmi2ExitInitializationMode"
+            self.fmu.exitInitializationMode()
+            call = "fmi2GetReal"
+            self.get_outputs()
+        except FMICallException as exc:
+            raise self.error(call, start, exc) from None
+
+    def get_outputs(self):
+        self.fmu.fmi2GetReal(self.component, self.out_vr, len(self.out_vr), self.out_values)
+        return self.out_values
+
+    def close(self) -> None:
+        try:
+            try:
+                self.fmu.terminate()
+            except FMICallException:
+                pass
+            self.fmu.freeInstance()
+        finally:
+            shutil.rmtree(self._unzipdir, ignore_errors=True)
+
+
+def cosimulate(case: Case, controller_fmu="dist/CartPoleController.fmu",
+               plant_fmu="dist/CartPolePlant.fmu") -> np.ndarray:
+    """Co-simulate ``case`` through the two FMUs; returns a ``RESULT_DTYPE`` array.
+
+    Raises
+    ------
+    CoSimulationError
+        When an FMU call fails: names the FMU, the call and the time.
+    """
+    h = case.step
+    n = case.n_steps
+    ctrl = FmuInstance(controller_fmu, "controller", CONTROLLER_INPUTS, CONTROLLER_OUTPUTS)
+    try:
+        plnt = FmuInstance(plant_fmu, "plant", PLANT_INPUTS, PLANT_OUTPUTS)
+    except BaseException:
+        ctrl.close()
+        raise
+    try:
+        ctrl.initialize(case.controller_values(), 0.0, case.stop_time)
+        plnt.initialize(case.plant_values(), 0.0, case.stop_time)
+        rows = np.empty((n + 1, len(FIELDS)))
+        # The plant's outputs are the controller's inputs, in the same order.
+        x = plnt.out_values
+        u = ctrl.out_values
+        c_set, c_step, c_get = ctrl.fmu.fmi2SetReal, ctrl.fmu.fmi2DoStep, ctrl.fmu.fmi2GetReal
+        p_set, p_step, p_get = plnt.fmu.fmi2SetReal, plnt.fmu.fmi2DoStep, plnt.fmu.fmi2GetReal
+        c_comp, p_comp = ctrl.component, plnt.component
+        c_in, c_out, p_in, p_out = ctrl.in_vr, ctrl.out_vr, plnt.in_vr, plnt.out_vr
+        nc_in, nc_out, np_out = len(c_in), len(c_out), len(p_out)
+        x_view, u_view = plnt.out_view, ctrl.out_view
+        fmu, call, t = ctrl, "fmi2SetReal", 0.0
+        try:
+            for k in range(n):
+                t = k * h
+                fmu, call = ctrl, "fmi2SetReal"
+                c_set(c_comp, c_in, nc_in, x)
+                call = "fmi2DoStep"
+                c_step(c_comp, t, h, 1)
+                call = "fmi2GetReal"
+                c_get(c_comp, c_out, nc_out, u)
+                row = rows[k]
+                row[0] = t
+                row[1:5] = x_view
+                row[5:] = u_view
+                fmu, call = plnt, "fmi2SetReal"
+                p_set(p_comp, p_in, 1, u)
+                call = "fmi2DoStep"
+                p_step(p_comp, t, h, 1)
+                call = "fmi2GetReal"
+                p_get(p_comp, p_out, np_out, x)
+        except FMICallException as exc:
+            raise fmu.error(call, t, exc) from None
+        row = rows[n]
+        row[0] = n * h
+        row[1:5] = x_view
+        row[5:] = u_view
+        return as_result(rows)
+    finally:
+        plnt.close()
+        ctrl.close()

@@ -1,0 +1,163 @@
+"""Controller constants: the paper presets (Table 1 plus READING.md) and their validation."""
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, fields, replace
+
+METHODS = ("dsmc", "dtsmc", "adtsmc", "astdtsmc")
+# Integer codes of the controller FMU's `method` parameter.
+METHOD_CODES = {1: "dsmc", 2: "dtsmc", 3: "adtsmc", 4: "astdtsmc"}
+
+
+@dataclass(frozen=True)
+class ControllerParams:
+    """All constants of the four control laws.
+
+    Gains a method does not use are kept (and validated) but have no effect.
+
+    Parameters
+    ----------
+    method : {'dsmc', 'dtsmc', 'adtsmc', 'astdtsmc'}
+    lambda1, lambda2 : float
+        Slopes of the sliding surfaces ``S1`` and ``S2`` (> 0).
+    gamma1, gamma2 : float
+        Terminal exponents ``q/p`` of ``S1`` and ``S2``, in (0, 1]; 1 is linear.
+    phi_z : float
+        Boundary layer of ``z = sat(S2/phi_z) z_U`` [same unit as ``S2``] (> 0).
+    z_U : float
+        Bound of the intermediate variable ``z`` [rad], in (0, 1).
+    K : float
+        Switching gain [rad/s^2] (DSMC, DTSMC, ADTSMC) (> 0).
+    phi1, phi2 : float
+        Boundary layers of ``sat(S1/phi)`` [rad/s] (> 0).
+    kappa1 : float
+        Adaptation rate of ADTSMC, ``betadot = kappa1 |S1|`` (> 0,
+        ``gamma1 kappa1 <= 1``, erratum E4).
+    L1, L2 : float
+        Super-twisting gains of ASTDTSMC (> 0).
+    Gamma : float
+        Adaptation constant of ASTDTSMC, ``betadot = sign(S1) / Gamma`` (> 0).
+    eps : float
+        Floor of ``|x1 - z|`` in the singular term ``|x1 - z|^(gamma1 - 1)`` [rad] (> 0).
+    Ts : float
+        Sample period [s] (> 0).
+    m_p, m_c, L, g : float
+        The nominal plant the law cancels: pole and cart mass [kg], pole half
+        length [m], gravity [m/s^2] (> 0).
+    """
+
+    method: str = "astdtsmc"
+    lambda1: float = 6.0
+    lambda2: float = 0.7
+    gamma1: float = 19.0 / 21.0
+    gamma2: float = 17.0 / 21.0
+    phi_z: float = 15.0
+    z_U: float = 0.9425
+    K: float = 10.0
+    phi1: float = 5.0
+    phi2: float = 5.0
+    kappa1: float = 0.41
+    L1: float = 50.0
+    L2: float = 1.0
+    Gamma: float = 10.0
+    eps: float = 1e-4
+    Ts: float = 1e-3
+    m_p: float = 0.05
+    m_c: float = 1.0
+    L: float = 0.5
+    g: float = 9.8
+
+    def __post_init__(self):
+        validate(self)
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+
+# Table 1 plus READING.md's choices for what Table 1 leaves out.
+PRESETS = {
+    "dsmc": dict(lambda1=5.0, lambda2=0.5, gamma1=1.0, gamma2=1.0, K=10.0, phi1=5.0),
+    "dtsmc": dict(lambda1=6.0, lambda2=0.7, K=64.0, phi1=5.0),        # lambda: E5
+    "adtsmc": dict(lambda1=6.0, lambda2=0.6, K=10.0, phi1=5.0, phi2=5.0, kappa1=0.41),
+    "astdtsmc": dict(lambda1=6.0, lambda2=0.7, L1=50.0, L2=1.0, Gamma=10.0),  # Gamma: E3
+}
+
+_OPEN_UNIT = ("z_U",)
+_EXPONENTS = ("gamma1", "gamma2")
+
+
+def _fail(name, value, allowed):
+    raise ValueError(f"{name}={value!r} is not allowed: {allowed}")
+
+
+def validate(p: ControllerParams) -> None:
+    """Raise ``ValueError`` naming the first parameter out of its allowed range."""
+    if p.method not in METHODS:
+        _fail("method", p.method, f"choose one of {', '.join(METHODS)}")
+    for f in fields(p):
+        if f.name == "method":
+            continue
+        v = getattr(p, f.name)
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            _fail(f.name, v, "it must be a finite number")
+        if f.name in _EXPONENTS:
+            if not 0.0 < v <= 1.0:
+                _fail(f.name, v, "it must lie in (0, 1]")
+        elif f.name in _OPEN_UNIT:
+            if not 0.0 < v < 1.0:
+                _fail(f.name, v, "it must lie in (0, 1)")
+        elif not v > 0.0:
+            _fail(f.name, v, "it must be > 0")
+    if p.method == "adtsmc" and p.gamma1 * p.kappa1 > 1.0:
+        _fail("kappa1", p.kappa1,
+              f"ADTSMC needs gamma1*kappa1 <= 1, i.e. kappa1 <= {1.0 / p.gamma1:.6g}")
+
+
+def preset(method: str, **overrides) -> ControllerParams:
+    """The paper preset of ``method`` with any constant overridden.
+
+    Parameters
+    ----------
+    method : {'dsmc', 'dtsmc', 'adtsmc', 'astdtsmc'}
+    **overrides
+        Fields of :class:`ControllerParams`.
+
+    Raises
+    ------
+    ValueError
+        Unknown method or field, or a value out of its allowed range.
+    """
+    if not isinstance(method, str) or method.lower() not in METHODS:
+        _fail("method", method, f"choose one of {', '.join(METHODS)}")
+    method = method.lower()
+    allowed = {f.name for f in fields(ControllerParams)} - {"method"}
+    for key in overrides:
+        if key not in allowed:
+            _fail("parameter name", key, f"choose from {', '.join(sorted(allowed))}")
+    return replace(ControllerParams(), method=method, **{**PRESETS[method], **overrides})
+
+
+# Gains whose value differs by method; as FMU parameters, 0 means "the preset's".
+PRESET_GAINS = ("lambda1", "lambda2", "gamma1", "gamma2", "K", "phi1", "phi2", "kappa1",
+                "L1", "L2", "Gamma")
+
+
+def params_from_parameters(method, **values) -> ControllerParams:
+    """Constants from flat parameters, where a gain of ``PRESET_GAINS`` at 0 keeps the preset.
+
+    This is the rule of the controller FMU's parameters.
+
+    Parameters
+    ----------
+    method : str or int
+        Method name, or its FMU code (1 DSMC, 2 DTSMC, 3 ADTSMC, 4 ASTDTSMC).
+    **values
+        Fields of :class:`ControllerParams`.
+    """
+    if isinstance(method, int) and not isinstance(method, bool):
+        if method not in METHOD_CODES:
+            _fail("method", method, "use " + ", ".join(f"{c} ({n.upper()})"
+                                                       for c, n in METHOD_CODES.items()))
+        method = METHOD_CODES[method]
+    return preset(method, **{k: v for k, v in values.items()
+                             if not (k in PRESET_GAINS and v == 0.0)})

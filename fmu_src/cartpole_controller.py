@@ -1,0 +1,102 @@
+"""Controller FMU: the four sliding-mode laws behind FMI 2 co-simulation.
+
+Kept thin: the laws live in the bundled ``controller`` package. build.py
+bundles that package (and ``plant``, the nominal model) as ``<module>_lib`` so
+that this FMU never imports a copy of the project loaded by its host.
+"""
+import importlib
+
+from pythonfmu.default_experiment import DefaultExperiment
+
+_lib = __name__ + "_lib"
+support = importlib.import_module(_lib + ".fmu_support")
+controller = importlib.import_module(_lib + ".controller")
+plant_model = importlib.import_module(_lib + ".plant.model")
+
+# Gains whose start value 0 means "the preset of `method`" (controller.PRESET_GAINS).
+PRESET_GAINS = {
+    "lambda1": ("1/s", "slope of the pole surface S1"),
+    "lambda2": ("1/s", "slope of the cart surface S2"),
+    "gamma1": ("1", "terminal exponent of S1, (0, 1]"),
+    "gamma2": ("1", "terminal exponent of S2, (0, 1]"),
+    "K": ("rad/s2", "switching gain (DSMC, DTSMC, ADTSMC)"),
+    "phi1": ("rad/s", "boundary layer of sat(S1/phi1)"),
+    "phi2": ("rad/s", "boundary layer of sat(S1/phi2) (ADTSMC)"),
+    "kappa1": ("1", "adaptation rate of ADTSMC, betadot = kappa1 |S1|"),
+    "L1": ("1", "super-twisting proportional gain (ASTDTSMC)"),
+    "L2": ("rad/s2", "super-twisting integral gain (ASTDTSMC)"),
+    "Gamma": ("1", "adaptation constant of ASTDTSMC, betadot = sign(S1)/Gamma"),
+}
+COMMON = {
+    "Ts": ("s", "sample period"),
+    "phi_z": ("m/s", "boundary layer of z = sat(S2/phi_z) z_U"),
+    "z_U": ("rad", "bound of the intermediate variable z, (0, 1)"),
+    "eps": ("rad", "floor of |x1 - z| in the singular term"),
+    "m_p": ("kg", "nominal pole mass of the law's model"),
+    "m_c": ("kg", "nominal cart mass of the law's model"),
+    "L": ("m", "nominal pole half length of the law's model"),
+    "g": ("m/s2", "nominal gravity of the law's model"),
+}
+
+
+class CartPoleController(support.Slave):
+    author = "cartpole-smc"
+    description = ("Sampled sliding-mode controllers of the cart pole (DSMC, DTSMC, ADTSMC, "
+                   "ASTDTSMC; Mobayen et al., ISA Trans. 2018). Gains left at 0 take the "
+                   "preset of `method`.")
+    default_experiment = DefaultExperiment(start_time=0.0, stop_time=10.0, step_size=1e-3)
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        defaults = controller.ControllerParams()
+        for name, unit, desc in (("theta", "rad", "pole angle from upright"),
+                                 ("omega", "rad/s", "pole angular rate"),
+                                 ("x", "m", "cart position"),
+                                 ("v", "m/s", "cart velocity")):
+            self.add_input(name, 0.0, unit, "measured " + desc)
+        for name, unit, desc in (("u", "N", "force on the cart, held until the next sample"),
+                                 ("S1", "rad/s", "pole sliding surface"),
+                                 ("S2", "m/s", "cart sliding surface"),
+                                 ("z", "rad", "intermediate variable coupling the surfaces"),
+                                 ("beta_hat", "rad/s2", "adaptive gain (ADTSMC, ASTDTSMC)"),
+                                 ("w", "rad/s2", "super-twisting integral term (ASTDTSMC)")):
+            self.add_output(name, unit, desc, discrete=True)
+        self.add_parameter("method", 4, None,
+                           "control law: 1 DSMC, 2 DTSMC, 3 ADTSMC, 4 ASTDTSMC", lo=1, hi=4)
+        for name, (unit, desc) in COMMON.items():
+            self.add_parameter(name, getattr(defaults, name), unit, desc, lo=0.0)
+        for name, (unit, desc) in PRESET_GAINS.items():
+            self.add_parameter(name, 0.0, unit, desc + "; 0: the preset of `method`", lo=0.0)
+        self._law = None
+        self._start = 0.0
+        self._samples = 0
+
+    def setup_experiment(self, start_time, stop_time, tolerance):
+        self._start = start_time
+
+    def params(self):
+        """The validated constants: explicit gains over the preset of `method`."""
+        try:
+            return controller.params_from_parameters(
+                self.method, **{n: getattr(self, n) for n in (*COMMON, *PRESET_GAINS)})
+        except ValueError as exc:
+            self.fail(f"parameter {exc}")
+
+    def exit_initialization_mode(self):
+        self._law = controller.make_controller(self.params(), model=plant_model.drift_and_gain)
+        self._samples = 0
+        self.log(f"effective parameters: {self._law.p.as_dict()}")
+
+    def do_step(self, current_time, step_size):
+        law = self._law
+        Ts = law.p.Ts
+        # Sample at start + k Ts for every instant in [t, t + h): one per step when h == Ts.
+        end = current_time + step_size - 1e-9 * Ts
+        while self._start + self._samples * Ts < end:
+            try:
+                self.u = law.step(self.theta, self.omega, self.x, self.v)
+            except controller.ControllerFault as exc:
+                self.fail(f"t={current_time:.9g} s: {exc}")
+            self._samples += 1
+        self.S1, self.S2, self.z, self.beta_hat, self.w = law.S1, law.S2, law.z, law.beta, law.w
+        return True

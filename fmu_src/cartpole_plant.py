@@ -1,0 +1,86 @@
+"""Plant FMU: the perturbed cart pole of eq. (29), RK4 between communication points.
+
+Kept thin: the model lives in the bundled ``plant`` package (as ``<module>_lib``).
+"""
+import importlib
+import math
+
+from pythonfmu.default_experiment import DefaultExperiment
+
+_lib = __name__ + "_lib"
+support = importlib.import_module(_lib + ".fmu_support")
+plant = importlib.import_module(_lib + ".plant")
+
+# Parameters whose start value 0 means "the value of `scenario`"
+# (plant.INITIAL_STATE_PARAMETERS and plant.PERTURBATION_PARAMETERS).
+SCENARIO_PARAMETERS = {
+    "theta0": ("rad", "initial pole angle"),
+    "omega0": ("rad/s", "initial pole rate"),
+    "x0": ("m", "initial cart position"),
+    "v0": ("m/s", "initial cart velocity"),
+    "d1_amp": ("rad/s2", "amplitude of d1 = d1_amp sin(d_freq t + d_phase)"),
+    "d2_amp": ("m/s2", "amplitude of d2 = d2_amp sin(d_freq t + d_phase)"),
+    "d_freq": ("rad/s", "angular frequency of d1, d2"),
+    "d_phase": ("rad", "phase of d1, d2 (pi/2: cosine)"),
+    "df1_amp": ("rad/s2", "amplitude of df1 = df1_amp sin(theta)"),
+    "df2_amp": ("m/s2", "amplitude of df2 = df2_amp sin(x)"),
+}
+PHYSICAL = {"m_p": ("kg", "pole mass"), "m_c": ("kg", "cart mass"),
+            "L": ("m", "pole half length"), "g": ("m/s2", "gravitational acceleration")}
+
+
+class CartPolePlant(support.Slave):
+    author = "cartpole-smc"
+    description = ("Cart pole of eq. (29) (Mobayen et al., ISA Trans. 2018) with the paper's "
+                   "perturbations, fixed-step RK4. Scenario parameters left at 0 take the "
+                   "value of `scenario`.")
+    default_experiment = DefaultExperiment(start_time=0.0, stop_time=10.0, step_size=1e-3)
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.add_input("u", 0.0, "N", "force on the cart, held over the communication step")
+        for name, unit, desc in (("theta", "rad", "pole angle from upright"),
+                                 ("omega", "rad/s", "pole angular rate"),
+                                 ("x", "m", "cart position"),
+                                 ("v", "m/s", "cart velocity")):
+            self.add_output(name, unit, desc)
+        defaults = plant.CartPoleParams()
+        for name, (unit, desc) in PHYSICAL.items():
+            self.add_parameter(name, getattr(defaults, name), unit, desc, lo=0.0)
+        self.add_parameter("scenario", 1, None,
+                           "0 none (unperturbed, -60 deg), 1 nominal (Table 2), 2 robust (Figs 6-9)",
+                           lo=0, hi=2)
+        for name, (unit, desc) in SCENARIO_PARAMETERS.items():
+            self.add_parameter(name, 0.0, unit, desc + "; 0: the value of `scenario`")
+        self.add_parameter("substeps", 4, None, "RK4 steps per communication step", lo=1)
+        self._sim = None
+
+    def model(self):
+        """Validated physical constants and scenario: explicit values over the scenario's."""
+        try:
+            params = plant.CartPoleParams(**{n: getattr(self, n) for n in PHYSICAL})
+            sc = plant.scenario_from_parameters(
+                self.scenario, **{n: getattr(self, n) for n in SCENARIO_PARAMETERS})
+            if self.substeps < 1:
+                raise ValueError(f"substeps={self.substeps!r} is not allowed: "
+                                 "it must be an integer >= 1")
+            return params, sc
+        except ValueError as exc:
+            self.fail(f"parameter {exc}")
+
+    def exit_initialization_mode(self):
+        params, sc = self.model()
+        self._sim = plant.CartPole(params, sc, substeps=int(self.substeps))
+        self._publish()
+        self.log(f"plant {params}, scenario {sc}")
+
+    def _publish(self):
+        self.theta, self.omega, self.x, self.v = self._sim.x
+
+    def do_step(self, current_time, step_size):
+        if not math.isfinite(self.u):
+            self.fail(f"t={current_time:.9g} s: input u={self.u!r} is not allowed: "
+                      "the force must be a finite number")
+        self._sim.advance(self.u, step_size, current_time)
+        self._publish()
+        return True

@@ -1,0 +1,125 @@
+"""What both slaves share: typed variables with units and limits, a complete
+modelDescription, and FMI error reporting.
+
+Bundled into each FMU under that FMU's own package name, so it must import
+nothing from the project.
+"""
+from __future__ import annotations
+
+import math
+import sys
+from xml.etree.ElementTree import SubElement
+
+from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real
+from pythonfmu.enums import Fmi2Status
+
+# Display names of the units used by the FMUs (FMI 2 UnitDefinitions with SI exponents).
+UNITS = {
+    "rad": dict(rad=1), "rad/s": dict(rad=1, s=-1), "rad/s2": dict(rad=1, s=-2),
+    "m": dict(m=1), "m/s": dict(m=1, s=-1), "m/s2": dict(m=1, s=-2),
+    "N": dict(kg=1, m=1, s=-2), "s": dict(s=1), "kg": dict(kg=1), "1": {},
+    "rad/s/rad": dict(s=-1), "1/s": dict(s=-1), "rad/s/m": dict(rad=1, s=-1, m=-1),
+}
+
+
+def _limits(attrib, unit, lo, hi):
+    if unit is not None:
+        attrib["unit"] = unit
+    if lo is not None:
+        attrib["min"] = repr(float(lo)) if not isinstance(lo, int) else str(lo)
+    if hi is not None:
+        attrib["max"] = repr(float(hi)) if not isinstance(hi, int) else str(hi)
+
+
+class RealVar(Real):
+    """A Real with a unit and optional min/max in the modelDescription."""
+
+    def __init__(self, name, unit=None, lo=None, hi=None, **kwargs):
+        super().__init__(name, **kwargs)
+        self.unit, self.lo, self.hi = unit, lo, hi
+
+    def to_xml(self):
+        node = super().to_xml()
+        _limits(node.find("Real").attrib, self.unit, self.lo, self.hi)
+        return node
+
+
+class IntegerVar(Integer):
+    """An Integer with optional min/max in the modelDescription."""
+
+    def __init__(self, name, lo=None, hi=None, **kwargs):
+        super().__init__(name, **kwargs)
+        self.lo, self.hi = lo, hi
+
+    def to_xml(self):
+        node = super().to_xml()
+        _limits(node.find("Integer").attrib, None, self.lo, self.hi)
+        return node
+
+
+class Slave(Fmi2Slave):
+    """Base of the project's slaves.
+
+    Subclasses call :meth:`add_input`, :meth:`add_output` and
+    :meth:`add_parameter`; the modelDescription then carries units,
+    descriptions, limits, UnitDefinitions and a ModelStructure whose outputs
+    have no direct feedthrough (they change only in ``doStep``).
+    """
+
+    def _add(self, var, value):
+        setattr(self, var.local_name, value)
+        self.register_variable(var)
+
+    def add_input(self, name, start, unit, description, lo=None, hi=None):
+        self._add(RealVar(name, unit=unit, lo=lo, hi=hi, start=start,
+                          causality=Fmi2Causality.input, variability=Fmi2Variability.continuous,
+                          description=description), float(start))
+
+    def add_output(self, name, unit, description, lo=None, hi=None, discrete=False):
+        variability = Fmi2Variability.discrete if discrete else Fmi2Variability.continuous
+        self._add(RealVar(name, unit=unit, lo=lo, hi=hi, causality=Fmi2Causality.output,
+                          variability=variability, description=description), 0.0)
+
+    def add_parameter(self, name, start, unit, description, lo=None, hi=None):
+        if isinstance(start, int):
+            var = IntegerVar(name, lo=lo, hi=hi, start=start, causality=Fmi2Causality.parameter,
+                             variability=Fmi2Variability.fixed, description=description)
+        else:
+            start = float(start)
+            var = RealVar(name, unit=unit, lo=lo, hi=hi, start=start,
+                          causality=Fmi2Causality.parameter, variability=Fmi2Variability.fixed,
+                          description=description)
+        self._add(var, start)
+
+    def fail(self, message: str) -> None:
+        """Log ``message`` with fmi2Error status through the FMI logger and raise."""
+        self.log(message, Fmi2Status.error)
+        raise ValueError(message)
+
+    def to_xml(self, model_options=dict()):
+        root = super().to_xml(model_options)
+        # build.py writes a GUID hashed from everything bundled into the package.
+        guid = getattr(sys.modules.get(__package__ or ""), "GUID", None)
+        if guid:
+            root.set("guid", guid)
+        root.attrib.pop("generationDateAndTime", None)
+        units = sorted({v.unit for v in self.vars.values() if getattr(v, "unit", None)})
+        defs = SubElement(root, "UnitDefinitions")
+        for u in units:
+            unit = SubElement(defs, "Unit", name=u)
+            SubElement(unit, "BaseUnit", {k: str(e) for k, e in UNITS[u].items()})
+        # FMI 2 orders UnitDefinitions right after CoSimulation.
+        root.remove(defs)
+        root.insert(list(root).index(root.find("CoSimulation")) + 1, defs)
+        structure = root.find("ModelStructure")
+        outputs = structure.find("Outputs")
+        if outputs is not None:
+            init = SubElement(structure, "InitialUnknowns")
+            for unknown in outputs:
+                unknown.set("dependencies", "")
+                SubElement(init, "Unknown", index=unknown.get("index"))
+        return root
+
+
+def finite(value) -> bool:
+    return isinstance(value, (int, float)) and math.isfinite(value)

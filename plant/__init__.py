@@ -1,0 +1,14 @@
+"""The cart-pole plant of eq. (29): model, scenarios and fixed-step simulator.
+
+Plain Python floats and :mod:`math` on the per-step path; no FMI.
+"""
+from .model import (CartPoleParams, Perturbation, accelerations, drift_and_gain, energy,
+                    linearization, rhs)
+from .scenarios import (INITIAL_STATE_PARAMETERS, PERTURBATION_PARAMETERS, SCENARIO_CODES,
+                        SCENARIOS, Scenario, scenario, scenario_from_parameters)
+from .simulator import CartPole
+
+__all__ = ["CartPoleParams", "Perturbation", "accelerations", "drift_and_gain", "energy",
+           "linearization", "rhs", "INITIAL_STATE_PARAMETERS", "PERTURBATION_PARAMETERS",
+           "SCENARIO_CODES", "SCENARIOS", "Scenario", "scenario", "scenario_from_parameters",
+           "CartPole"]

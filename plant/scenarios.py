@@ -1,0 +1,119 @@
+"""The paper's simulation scenarios (READING.md, "Plant")."""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+from .model import Perturbation
+
+DEG = math.pi / 180.0
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """Initial state and perturbations of one simulation study.
+
+    Parameters
+    ----------
+    name : str
+    x0 : tuple of 4 floats
+        Initial state ``(x1, x2, x3, x4)`` [rad, rad/s, m, m/s].
+    perturbation : Perturbation
+    """
+
+    name: str
+    x0: tuple
+    perturbation: Perturbation
+
+
+SCENARIOS = {
+    # Table 2, Figs 2-5.
+    "nominal": Scenario("nominal", (-60.0 * DEG, 0.0, 0.0, 0.0),
+                        Perturbation(d1_amp=0.0873, d2_amp=0.0873, d_freq=1.0, d_phase=0.0,
+                                     df1_amp=0.5, df2_amp=0.5)),
+    # Figs 6-9: d = 0.1 cos t.
+    "robust": Scenario("robust", (-40.0 * DEG, 0.0, 0.0, 0.0),
+                       Perturbation(d1_amp=0.1, d2_amp=0.1, d_freq=1.0, d_phase=math.pi / 2,
+                                    df1_amp=0.7, df2_amp=0.8)),
+    # The nominal start without any perturbation.
+    "none": Scenario("none", (-60.0 * DEG, 0.0, 0.0, 0.0), Perturbation()),
+}
+
+# Integer codes of the plant FMU's `scenario` parameter.
+SCENARIO_CODES = {0: "none", 1: "nominal", 2: "robust"}
+
+
+def scenario(name: str, x0=None, **perturbation) -> Scenario:
+    """A scenario by name, with optional overrides.
+
+    Parameters
+    ----------
+    name : {'none', 'nominal', 'robust'}
+    x0 : tuple of 4 floats, optional
+        Replaces the scenario's initial state.
+    **perturbation
+        Fields of :class:`Perturbation` to replace.
+
+    Raises
+    ------
+    ValueError
+        For an unknown name or field, or a non-finite value.
+    """
+    try:
+        sc = SCENARIOS[name]
+    except (KeyError, TypeError):
+        raise ValueError(f"scenario={name!r} is not allowed: choose one of "
+                         f"{', '.join(SCENARIOS)}") from None
+    if x0 is not None:
+        x0 = tuple(float(v) for v in x0)
+        if len(x0) != 4 or not all(math.isfinite(v) for v in x0):
+            raise ValueError(f"x0={x0!r} is not allowed: it must be 4 finite numbers")
+        sc = replace(sc, x0=x0)
+    if perturbation:
+        allowed = Perturbation.__dataclass_fields__
+        for key in perturbation:
+            if key not in allowed:
+                raise ValueError(f"perturbation field {key!r} is not allowed: choose from "
+                                 f"{', '.join(allowed)}")
+        sc = replace(sc, perturbation=replace(sc.perturbation, **perturbation))
+    return sc
+
+
+# Flat parameters of the plant FMU (and of cartpole.Case) that refine a scenario.
+INITIAL_STATE_PARAMETERS = ("theta0", "omega0", "x0", "v0")
+PERTURBATION_PARAMETERS = ("d1_amp", "d2_amp", "d_freq", "d_phase", "df1_amp", "df2_amp")
+
+
+def scenario_from_parameters(name, **values) -> Scenario:
+    """A scenario refined by flat parameters, where 0 keeps the scenario's value.
+
+    This is the rule of the plant FMU's parameters: ``theta0``, ``omega0``,
+    ``x0``, ``v0`` and the perturbation fields left at 0 take the value of the
+    scenario; any other value replaces it.
+
+    Parameters
+    ----------
+    name : str or int
+        Scenario name, or its FMU code (0 none, 1 nominal, 2 robust).
+    **values
+        Any of ``INITIAL_STATE_PARAMETERS`` and ``PERTURBATION_PARAMETERS``.
+    """
+    if isinstance(name, int) and not isinstance(name, bool):
+        if name not in SCENARIO_CODES:
+            raise ValueError(f"scenario={name!r} is not allowed: use "
+                             + ", ".join(f"{c} ({n})" for c, n in SCENARIO_CODES.items()))
+        name = SCENARIO_CODES[name]
+    base = scenario(name)
+    x0 = list(base.x0)
+    pert = {}
+    for key, value in values.items():
+        if key in INITIAL_STATE_PARAMETERS:
+            if value != 0.0:
+                x0[INITIAL_STATE_PARAMETERS.index(key)] = value
+        elif key in PERTURBATION_PARAMETERS:
+            if value != 0.0:
+                pert[key] = value
+        else:
+            raise ValueError(f"scenario parameter {key!r} is not allowed: choose from "
+                             f"{', '.join(INITIAL_STATE_PARAMETERS + PERTURBATION_PARAMETERS)}")
+    return scenario(name, x0=x0, **pert)

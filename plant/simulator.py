@@ -1,0 +1,99 @@
+"""Fixed-step RK4 integration of the cart pole between communication points."""
+from __future__ import annotations
+
+import math
+
+from .model import CartPoleParams, accelerations
+from .scenarios import Scenario
+
+
+class CartPole:
+    """The perturbed cart pole of eq. (29), advanced by classical RK4.
+
+    The force is held constant over each call to :meth:`advance` (zero-order
+    hold); the interval is split into ``substeps`` equal RK4 steps.
+
+    Parameters
+    ----------
+    params : CartPoleParams
+    scenario : Scenario
+        Initial state and perturbations.
+    substeps : int
+        RK4 steps per call to :meth:`advance` (4 keeps the step at 0.25 ms
+        for a 1 ms communication step).
+    """
+
+    def __init__(self, params: CartPoleParams, scenario: Scenario, substeps: int = 4):
+        if isinstance(substeps, bool) or not isinstance(substeps, int) or substeps < 1:
+            raise ValueError(f"substeps={substeps!r} is not allowed: it must be an integer >= 1")
+        self.params = params
+        self.scenario = scenario
+        self.substeps = substeps
+        self.reset()
+
+    def reset(self) -> None:
+        """Return to the scenario's initial state at ``t = 0``."""
+        self.t = 0.0
+        self.x = list(self.scenario.x0)
+
+    def get_state(self):
+        """The whole internal state, as a tuple of floats ``(t, x1, x2, x3, x4)``."""
+        return (self.t, *self.x)
+
+    def set_state(self, state) -> None:
+        """Restore a state from :meth:`get_state`."""
+        self.t = float(state[0])
+        self.x = [float(v) for v in state[1:5]]
+
+    def advance(self, u: float, dt: float, t: float | None = None):
+        """Advance by ``dt`` seconds with the force ``u`` held.
+
+        Parameters
+        ----------
+        u : float
+            Force [N], held over the interval.
+        dt : float
+            Length of the interval [s].
+        t : float, optional
+            Time at the start of the interval (a master's communication
+            point); by default the end of the previous interval.
+
+        Returns
+        -------
+        list of 4 floats
+            The state at the end of the interval.
+
+        Raises
+        ------
+        ValueError
+            If ``u`` or ``dt`` is not finite, or ``dt <= 0``.
+        """
+        if not math.isfinite(u):
+            raise ValueError(f"u={u!r} is not allowed: the force must be a finite number")
+        if not (dt > 0 and math.isfinite(dt)):
+            raise ValueError(f"dt={dt!r} is not allowed: it must be a finite number > 0")
+        p = self.params
+        pt = self.scenario.perturbation
+        n = self.substeps
+        h = dt / n
+        hh = 0.5 * h
+        h6 = h / 6.0
+        t0 = self.t if t is None else t
+        x1, x2, x3, x4 = self.x
+        for i in range(n):
+            ti = t0 + i * h
+            a1, c1 = accelerations(ti, x1, x2, x3, u, p, pt)
+            v1, w1 = x2, x4
+            a2, c2 = accelerations(ti + hh, x1 + hh * v1, x2 + hh * a1, x3 + hh * w1, u, p, pt)
+            v2, w2 = x2 + hh * a1, x4 + hh * c1
+            a3, c3 = accelerations(ti + hh, x1 + hh * v2, x2 + hh * a2, x3 + hh * w2, u, p, pt)
+            v3, w3 = x2 + hh * a2, x4 + hh * c2
+            a4, c4 = accelerations(ti + h, x1 + h * v3, x2 + h * a3, x3 + h * w3, u, p, pt)
+            v4, w4 = x2 + h * a3, x4 + h * c3
+            x1 += h6 * (v1 + 2.0 * v2 + 2.0 * v3 + v4)
+            x2 += h6 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
+            x3 += h6 * (w1 + 2.0 * w2 + 2.0 * w3 + w4)
+            x4 += h6 * (c1 + 2.0 * c2 + 2.0 * c3 + c4)
+        self.t = t0 + dt
+        self.x = [x1, x2, x3, x4]
+        return self.x
