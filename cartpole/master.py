@@ -63,6 +63,7 @@ class FmuInstance:
         self.md = read_model_description(str(self.path))
         self.vars = {v.name: v for v in self.md.modelVariables}
         self.log = collections.deque(maxlen=20)
+        self.errors_logged = 0
         self.in_vr = self._vr_array(inputs)
         self.out_vr = self._vr_array(outputs)
         self.in_values = (fmi2Real * len(inputs))()
@@ -86,13 +87,21 @@ class FmuInstance:
         return (fmi2ValueReference * len(names))(*(self.vars[n].valueReference for n in names))
 
     def _on_log(self, env, instance, status, category, message):
+        if status >= 3:
+            self.errors_logged += 1
         self.log.append(f"[{STATUS[status] if 0 <= status < 6 else status}] "
                         f"{(message or b'').decode('utf-8', 'replace')}")
 
-    def error(self, call: str, t: float, exc: Exception) -> CoSimulationError:
+    def error(self, call: str, t: float, exc: Exception | None = None) -> CoSimulationError:
         status = getattr(exc, "status", None)
-        what = f"status {STATUS[status]}" if isinstance(status, int) and 0 <= status < 6 else exc
-        log = "; ".join(self.log) or "no message"
+        if exc is None:
+            what = "an error logged by the FMU"
+        elif isinstance(status, int) and 0 <= status < 6:
+            what = f"status {STATUS[status]}"
+        else:
+            what = str(exc)
+        errors = [m for m in self.log if m.startswith(("[error]", "[fatal]"))]
+        log = "; ".join(errors or self.log) or "no message"
         return CoSimulationError(f"{self.label} FMU ({self.path.name}): {call} failed with "
                                  f"{what} at t={t:.6g} s; FMU log: {log}")
 
@@ -120,6 +129,10 @@ class FmuInstance:
             self.set_start_values(values)
             call = "fmi2ExitInitializationMode"
             self.fmu.exitInitializationMode()
+            # Our slaves report a bad parameter by logging an error here (they
+            # cannot return fmi2Error through pythonfmu) and refuse every step.
+            if self.errors_logged:
+                raise self.error(call, start)
             call = "fmi2GetReal"
             self.get_outputs()
         except FMICallException as exc:

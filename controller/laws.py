@@ -41,6 +41,8 @@ class SlidingModeController:
     """
 
     method: str = ""
+    # The law divides by b1 ~ cos(x1): refuse angles within ~0.06 deg of horizontal.
+    COS_MIN = 1e-3
 
     def __init__(self, params: ControllerParams | None = None, model=None, **overrides):
         if params is None:
@@ -90,8 +92,13 @@ class SlidingModeController:
         ------
         ControllerFault
             If a measurement is not finite or the law is singular
-            (``cos x1 = 0``); the internal state is then left unchanged.
+            (``|cos x1| < COS_MIN``); the internal state is then left unchanged.
         """
+        isfinite = math.isfinite
+        if not (isfinite(x1) and isfinite(x2) and isfinite(x3) and isfinite(x4)):
+            self._fault(x1, x2, x3, x4)
+        if abs(math.cos(x1)) < self.COS_MIN:
+            self._fault(x1, x2, x3, x4)
         p = self.p
         S1, S2, z = sliding_surfaces(x1, x2, x3, x4, p)
         zdot = 0.0 if self._z_prev is None else (z - self._z_prev) / p.Ts
@@ -100,9 +107,10 @@ class SlidingModeController:
         if ae < p.eps:
             ae = p.eps
         v = p.lambda1 * p.gamma1 * ae ** (p.gamma1 - 1.0) * (x2 - zdot) + f01 + self.reaching(S1)
-        u = -v / b1 if b1 != 0.0 else math.inf
-        if not math.isfinite(u):
-            self._fault(x1, x2, x3, x4)
+        u = -v / b1
+        if not isfinite(u):
+            raise ControllerFault(f"no finite force at theta={x1!r}, omega={x2!r}, x={x3!r}, "
+                                  f"v={x4!r}: u={u!r}")
         self.adapt(S1)
         self._z_prev = z
         self.u, self.S1, self.S2, self.z, self.zdot = u, S1, S2, z, zdot
@@ -114,8 +122,8 @@ class SlidingModeController:
         if bad:
             raise ControllerFault(f"measurement {', '.join(bad)} is not allowed: "
                                   "every measurement must be a finite number")
-        raise ControllerFault(f"no finite force at theta={x[0]!r} rad: the law divides by "
-                              "b1 ~ cos(theta), which vanishes at +-pi/2")
+        raise ControllerFault(f"theta={x[0]!r} rad is not allowed: the law divides by "
+                              f"b1 ~ cos(theta), so |cos(theta)| must be >= {self.COS_MIN}")
 
 
 class _NominalPlant:

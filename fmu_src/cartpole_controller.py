@@ -74,21 +74,23 @@ class CartPoleController(support.Slave):
     def setup_experiment(self, start_time, stop_time, tolerance):
         self._start = start_time
 
-    def params(self):
-        """The validated constants: explicit gains over the preset of `method`."""
+    def exit_initialization_mode(self):
+        self.error = None
+        self._law = None
+        self._samples = 0
         try:
-            return controller.params_from_parameters(
+            params = controller.params_from_parameters(
                 self.method, **{n: getattr(self, n) for n in (*COMMON, *PRESET_GAINS)})
         except ValueError as exc:
             self.fail(f"parameter {exc}")
-
-    def exit_initialization_mode(self):
-        self._law = controller.make_controller(self.params(), model=plant_model.drift_and_gain)
-        self._samples = 0
-        self.log(f"effective parameters: {self._law.p.as_dict()}")
+            return
+        self._law = controller.make_controller(params, model=plant_model.drift_and_gain)
+        self.log(f"effective parameters: {params.as_dict()}")
 
     def do_step(self, current_time, step_size):
         law = self._law
+        if law is None:
+            return self.refuse_step(current_time)
         Ts = law.p.Ts
         # Sample at start + k Ts for every instant in [t, t + h): one per step when h == Ts.
         end = current_time + step_size - 1e-9 * Ts
@@ -96,7 +98,11 @@ class CartPoleController(support.Slave):
             try:
                 self.u = law.step(self.theta, self.omega, self.x, self.v)
             except controller.ControllerFault as exc:
-                self.fail(f"t={current_time:.9g} s: {exc}")
+                # Never pass a non-finite or singular force on: hold zero and stop.
+                self.u = 0.0
+                self.fail(f"t={current_time:.9g} s: {exc}; u set to 0")
+                self._law = None
+                return False
             self._samples += 1
         self.S1, self.S2, self.z, self.beta_hat, self.w = law.S1, law.S2, law.z, law.beta, law.w
         return True

@@ -55,22 +55,17 @@ class CartPolePlant(support.Slave):
         self.add_parameter("substeps", 4, None, "RK4 steps per communication step", lo=1)
         self._sim = None
 
-    def model(self):
-        """Validated physical constants and scenario: explicit values over the scenario's."""
+    def exit_initialization_mode(self):
+        self.error = None
+        self._sim = None
         try:
             params = plant.CartPoleParams(**{n: getattr(self, n) for n in PHYSICAL})
             sc = plant.scenario_from_parameters(
                 self.scenario, **{n: getattr(self, n) for n in SCENARIO_PARAMETERS})
-            if self.substeps < 1:
-                raise ValueError(f"substeps={self.substeps!r} is not allowed: "
-                                 "it must be an integer >= 1")
-            return params, sc
+            self._sim = plant.CartPole(params, sc, substeps=int(self.substeps))
         except ValueError as exc:
             self.fail(f"parameter {exc}")
-
-    def exit_initialization_mode(self):
-        params, sc = self.model()
-        self._sim = plant.CartPole(params, sc, substeps=int(self.substeps))
+            return
         self._publish()
         self.log(f"plant {params}, scenario {sc}")
 
@@ -78,9 +73,12 @@ class CartPolePlant(support.Slave):
         self.theta, self.omega, self.x, self.v = self._sim.x
 
     def do_step(self, current_time, step_size):
+        if self._sim is None:
+            return self.refuse_step(current_time)
         if not math.isfinite(self.u):
-            self.fail(f"t={current_time:.9g} s: input u={self.u!r} is not allowed: "
-                      "the force must be a finite number")
+            self.log(f"t={current_time:.9g} s: input u={self.u!r} is not allowed: the force "
+                     "must be a finite number; the state is left as it was", support.Fmi2Status.error)
+            return False
         self._sim.advance(self.u, step_size, current_time)
         self._publish()
         return True

@@ -91,10 +91,20 @@ class Slave(Fmi2Slave):
                           description=description)
         self._add(var, start)
 
+    # pythonfmu 0.7.0 turns a Python exception into fmi2Fatal and leaves the
+    # GIL state it took unreleased, which later crashes the host process. So
+    # the slaves never raise: they log the error and refuse to step.
+    error = None
+
     def fail(self, message: str) -> None:
-        """Log ``message`` with fmi2Error status through the FMI logger and raise."""
+        """Log ``message`` with fmi2Error status through the FMI logger; later steps are refused."""
+        self.error = message
         self.log(message, Fmi2Status.error)
-        raise ValueError(message)
+
+    def refuse_step(self, current_time: float) -> bool:
+        """Log why this instance cannot step; ``do_step`` returns it (False: fmi2Discard)."""
+        self.log(f"t={current_time:.9g} s: cannot step: {self.error}", Fmi2Status.error)
+        return False
 
     def to_xml(self, model_options=dict()):
         root = super().to_xml(model_options)

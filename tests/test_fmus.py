@@ -1,0 +1,153 @@
+import gc
+import sys
+import zipfile
+import xml.etree.ElementTree as ET
+
+import numpy as np
+import pytest
+from fmpy.validation import validate_fmu
+
+import build
+import controller
+from cartpole import Case, CoSimulationError, cosimulate, simulate_inprocess
+from cartpole.master import CONTROLLER_INPUTS, CONTROLLER_OUTPUTS, FmuInstance
+
+
+def flat(result):
+    return result.view("f8").reshape(len(result), -1)
+
+
+def test_both_fmus_validate_without_problems(fmus):
+    for path in fmus:
+        assert validate_fmu(str(path)) == []
+
+
+def test_every_variable_has_unit_or_is_integer_and_a_description(fmus):
+    for path in fmus:
+        with zipfile.ZipFile(path) as z:
+            root = ET.fromstring(z.read("modelDescription.xml"))
+        units = {u.get("name") for u in root.find("UnitDefinitions")}
+        for sv in root.find("ModelVariables"):
+            assert sv.get("description"), sv.get("name")
+            real = sv.find("Real")
+            if real is not None:
+                assert real.get("unit") in units, sv.get("name")
+        assert root.find("DefaultExperiment").get("stepSize") == "0.001"
+        assert root.find("ModelStructure/InitialUnknowns") is not None
+
+
+def test_build_is_reproducible(fmus, tmp_path, capsys):
+    again = build.build(tmp_path)
+    for a, b in zip(fmus, (again["CartPoleController"], again["CartPolePlant"])):
+        assert a.read_bytes() == b.read_bytes()
+    again2 = build.build(tmp_path)
+    assert "unchanged" in capsys.readouterr().out
+    assert again2["CartPolePlant"].exists()
+
+
+def test_fmus_bundle_their_code_under_a_private_name(fmus):
+    for path in fmus:
+        with zipfile.ZipFile(path) as z:
+            names = z.namelist()
+            module = z.read("resources/slavemodule.txt").decode()
+        assert module != "cartpole_controller" and module != "cartpole_plant"
+        assert any(n.startswith(f"resources/{module}_lib/plant/") for n in names)
+        assert not any(n.startswith("resources/controller/") or n.startswith("resources/plant/")
+                       for n in names)
+
+
+@pytest.mark.parametrize("method", controller.METHODS)
+def test_cosimulation_equals_the_inprocess_loop(fmus, method):
+    case = Case(method, "nominal", stop_time=2.0)
+    a = simulate_inprocess(case)
+    b = cosimulate(case, *fmus)
+    assert a.dtype == b.dtype and len(a) == 2001
+    np.testing.assert_allclose(flat(b), flat(a), rtol=0, atol=1e-9)
+
+
+def test_cosimulation_equals_inprocess_with_overrides(fmus):
+    case = Case("adtsmc", "robust", stop_time=1.0, substeps=2, gains={"K": 12.0, "phi_z": 10.0},
+                plant={"m_p": 0.06, "theta0": -0.5, "d1_amp": 0.2})
+    np.testing.assert_allclose(flat(cosimulate(case, *fmus)), flat(simulate_inprocess(case)),
+                               rtol=0, atol=1e-9)
+
+
+def test_fmu_runs_its_own_code_not_the_hosts(fmus, monkeypatch):
+    case = Case("astdtsmc", "nominal", stop_time=0.5)
+    expected = simulate_inprocess(case)
+    # Break the host's copy of the law: the FMU must not notice.
+    monkeypatch.setattr(controller.ASTDTSMC, "reaching", lambda self, S1: 1e3)
+    got = cosimulate(case, *fmus)
+    np.testing.assert_array_equal(flat(got), flat(expected))
+    assert not np.array_equal(flat(simulate_inprocess(case)), flat(expected))
+    assert any(m.endswith("_lib.controller") for m in sys.modules)
+
+
+def run_controller_with(path, values):
+    fmu = FmuInstance(path, "controller", CONTROLLER_INPUTS, CONTROLLER_OUTPUTS)
+    try:
+        fmu.initialize(values, 0.0, 1.0)
+    finally:
+        fmu.close()
+
+
+@pytest.mark.parametrize("name, value, allowed", [
+    ("gamma1", 1.5, "(0, 1]"), ("z_U", 1.2, "(0, 1)"), ("K", -3.0, "> 0"),
+    ("phi1", -1.0, "> 0"), ("Ts", -1e-3, "> 0"), ("L2", -1.0, "> 0"), ("method", 7, "use 1"),
+])
+def test_bad_controller_parameter_gives_fmi_error_naming_it(fmus, name, value, allowed):
+    with pytest.raises(CoSimulationError) as err:
+        run_controller_with(fmus[0], {"method": 4, name: value})
+    msg = str(err.value)
+    assert "controller FMU" in msg and "fmi2ExitInitializationMode" in msg
+    assert f"{name}={value!r}" in msg and allowed in msg
+
+
+@pytest.mark.parametrize("name, value, match", [
+    ("m_p", -1.0, "m_p=-1.0 is not allowed"), ("scenario", 3, "scenario=3 is not allowed"),
+    ("substeps", 0, "substeps=0 is not allowed"), ("L", 0.0, "L=0.0 is not allowed"),
+])
+def test_bad_plant_parameter_gives_fmi_error_naming_it(fmus, name, value, match):
+    fmu = FmuInstance(fmus[1], "plant", ("u",), ("theta",))
+    try:
+        with pytest.raises(CoSimulationError, match=f"plant FMU.*fmi2ExitInitializationMode.*{match}"):
+            fmu.initialize({name: value}, 0.0, 1.0)
+    finally:
+        fmu.close()
+
+
+def test_a_fault_during_the_run_names_fmu_call_and_time(fmus):
+    # The pole lies flat: the law's b1 ~ cos(theta) vanishes at the first sample.
+    case = Case("dsmc", "none", stop_time=1.0, plant={"theta0": 1.5707})
+    with pytest.raises(CoSimulationError, match=r"controller FMU .*fmi2DoStep failed with status "
+                                                r"discard at t=0 s.*theta=1.5707 rad is not allowed"):
+        cosimulate(case, *fmus)
+
+
+def test_a_bad_parameter_refuses_every_step_for_any_host(fmus):
+    # A host that ignores the logged error still cannot run the FMU.
+    fmu = FmuInstance(fmus[0], "controller", CONTROLLER_INPUTS, CONTROLLER_OUTPUTS)
+    try:
+        fmu.fmu.setupExperiment(startTime=0.0)
+        fmu.fmu.enterInitializationMode()
+        fmu.set_start_values({"K": -1.0})
+        fmu.fmu.exitInitializationMode()        # returns fmi2OK; the error is in the log
+        with pytest.raises(Exception, match="status 2"):
+            fmu.fmu.doStep(0.0, 1e-3)
+        assert any("cannot step: parameter K=-1.0 is not allowed" in m for m in fmu.log)
+    finally:
+        fmu.close()
+
+
+def test_many_failing_instances_do_not_corrupt_the_process(fmus):
+    # pythonfmu leaks the GIL state on a Python exception; our slaves never raise.
+    for _ in range(30):
+        with pytest.raises(CoSimulationError):
+            run_controller_with(fmus[0], {"gamma1": 2.0})
+        gc.collect()
+    assert len(cosimulate(Case(stop_time=0.01), *fmus)) == 11
+
+
+def test_missing_fmu_file_is_a_clear_error(tmp_path, fmus):
+    with pytest.raises(FileNotFoundError, match="build it with `python build.py`"):
+        cosimulate(Case(stop_time=0.01), tmp_path / "nope.fmu", fmus[1])
