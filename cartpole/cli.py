@@ -64,6 +64,13 @@ def cmd_bench(args) -> int:
     return bench_main(args)
 
 
+def cmd_describe(args) -> int:
+    from .describe import variable_table
+
+    print(variable_table(args.fmu))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="cartpole", description="Sliding-mode control of the "
                                      "cart pole through FMUs (Mobayen et al., ISA Trans. 2018).")
@@ -89,6 +96,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--stop-time", type=float, default=10.0, help="horizon [s]")
     _add_fmu_options(p)
     p.set_defaults(func=cmd_reproduce)
+
+    p = sub.add_parser("describe", help="print an FMU's variables as a Markdown table")
+    p.add_argument("fmu", help="path of the .fmu file")
+    p.set_defaults(func=cmd_describe)
 
     p = sub.add_parser("bench", help="cost per step: FMU co-simulation against in-process")
     p.add_argument("--stop-time", type=float, default=2.0, help="horizon of one run [s]")

@@ -40,7 +40,10 @@ class RealVar(Real):
 
     def to_xml(self):
         node = super().to_xml()
-        _limits(node.find("Real").attrib, self.unit, self.lo, self.hi)
+        attrib = node.find("Real").attrib
+        if self.start is not None:
+            attrib["start"] = repr(float(self.start))   # shortest exact form: 9.8, not 9.800000000000001
+        _limits(attrib, self.unit, self.lo, self.hi)
         return node
 
 
