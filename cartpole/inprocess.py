@@ -12,10 +12,14 @@ from .case import Case
 from .results import FIELDS, as_result
 
 
-def simulate_inprocess(case: Case) -> np.ndarray:
-    """Run ``case`` in one Python loop; returns a ``RESULT_DTYPE`` array."""
+def simulate_inprocess(case: Case, cart_driven: bool = True) -> np.ndarray:
+    """Run ``case`` in one Python loop; returns a ``RESULT_DTYPE`` array.
+
+    ``cart_driven=False`` removes ``b2 u`` from the cart equation: an
+    unphysical diagnostic (READING.md), not a model of the cart pole.
+    """
     law = case.make_controller()
-    cart_pole = case.make_plant()
+    cart_pole = case.make_plant(cart_driven)
     h = case.step
     n = case.n_steps
     rows = np.empty((n + 1, len(FIELDS)))

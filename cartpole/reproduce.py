@@ -129,7 +129,27 @@ def _settled(res, field, last=2.0):
     return float(np.mean(res[field][tail]))
 
 
-def write_report(results: dict, rows: list[dict], out: Path, stop_time: float) -> Path:
+DIAGNOSTIC_SHORT_HORIZON = 3.0
+
+
+def run_diagnostic(stop_time: float) -> dict:
+    """READING.md's unphysical diagnostic: the nominal study with ``b2 u`` removed, in-process.
+
+    Returns ``{method: {"short": indices over the first 3 s, "full": over the run,
+    "x3_end": final cart position}}``.
+    """
+    from .inprocess import simulate_inprocess
+
+    out = {}
+    for m in METHODS:
+        r = simulate_inprocess(Case(m, "nominal", stop_time=stop_time), cart_driven=False)
+        short = r[r["t"] <= min(DIAGNOSTIC_SHORT_HORIZON, stop_time) + 1e-9]
+        out[m] = {"short": indices(short), "full": indices(r), "x3_end": float(r["x"][-1])}
+    return out
+
+
+def write_report(results: dict, rows: list[dict], out: Path, stop_time: float,
+                 diagnostic: dict | None = None) -> Path:
     by = {(r["scenario"], r["method"]): r for r in rows}
     L = []
     L.append("# The paper's simulation study, re-run through the two FMUs\n")
@@ -211,6 +231,31 @@ def write_report(results: dict, rows: list[dict], out: Path, stop_time: float) -
                  f"Over the last 2 s of the runs, x3 averages up to {worst[3]:.2f} m "
                  f"({worst[0]}, {worst[1].upper()}) with x1 near {worst[2]:.2f} degrees "
                  f"(table above, columns 'settled').")
+    if diagnostic:
+        short = min(DIAGNOSTIC_SHORT_HORIZON, stop_time)
+        L.append("")
+        L.append("### Diagnostic, unphysical: the cart equation without `b2 u`\n")
+        L.append("READING.md notes that removing the force from the cart equation reaches the "
+                 "printed order of magnitude, but that plant is not a cart pole: the force no "
+                 "longer moves the cart, which then drifts away under the unmatched "
+                 "perturbation. Measured here in-process (same laws, presets and nominal "
+                 "scenario), only to locate the gap; it is never a default. Table 2 does not "
+                 f"state its horizon (E5), so the indices are given over the first {short:g} s "
+                 f"and over {stop_time:g} s:\n")
+        L.append(f"| method | IAE x1 {short:g} s | IAE x3 {short:g} s | ITAE x1 {short:g} s | "
+                 f"ITAE x3 {short:g} s | IAE x1 {stop_time:g} s | IAE x3 {stop_time:g} s | "
+                 f"x3 at {stop_time:g} s [m] | paper IAE x1 / x3 |")
+        L.append("|---|" + "---:|" * 8)
+        for m, d in diagnostic.items():
+            p, a, b = paper.TABLE2[m], d["short"], d["full"]
+            L.append(f"| {m.upper()} | {a['iae_x1']:.3f} | {a['iae_x3']:.4f} | "
+                     f"{a['itae_x1']:.3f} | {a['itae_x3']:.4f} | {b['iae_x1']:.2f} | "
+                     f"{b['iae_x3']:.2f} | {d['x3_end']:.2f} | "
+                     f"{p['iae_x1']:.4f} / {p['iae_x3']:.4f} |")
+        L.append("")
+        L.append(f"Over the first {short:g} s this unphysical plant gives indices of the printed "
+                 "order; over the whole run its undriven cart drifts metres away. Neither "
+                 "reading matches the printed table entry for entry.")
     L.append("")
     L.append("## Figures\n")
     for sc in SCENARIOS:
@@ -230,4 +275,4 @@ def reproduce(out="results", stop_time: float = 10.0, controller_fmu="dist/CartP
     results = run_study(out, stop_time, controller_fmu, plant_fmu, progress)
     rows = write_indices(results, out / "indices.csv")
     plot_figures(results, out)
-    return write_report(results, rows, out, stop_time)
+    return write_report(results, rows, out, stop_time, run_diagnostic(stop_time))

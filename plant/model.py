@@ -107,13 +107,17 @@ class Perturbation:
 
 
 def accelerations(t: float, x1: float, x2: float, x3: float, u: float,
-                  params: CartPoleParams, perturbation: Perturbation):
-    """Pole and cart accelerations ``(x2dot, x4dot)`` of eq. (29) with perturbations."""
+                  params: CartPoleParams, perturbation: Perturbation, cart_force: float = 1.0):
+    """Pole and cart accelerations ``(x2dot, x4dot)`` of eq. (29) with perturbations.
+
+    ``cart_force = 0`` removes ``b2 u`` from the cart equation: READING.md's
+    unphysical diagnostic (the cart then drifts away), never a default.
+    """
     f01, b1, f02, b2 = drift_and_gain(x1, x2, params)
     pt = perturbation
     w = math.sin(pt.d_freq * t + pt.d_phase)
     return (f01 + b1 * u + pt.df1_amp * math.sin(x1) + pt.d1_amp * w,
-            f02 + b2 * u + pt.df2_amp * math.sin(x3) + pt.d2_amp * w)
+            f02 + cart_force * b2 * u + pt.df2_amp * math.sin(x3) + pt.d2_amp * w)
 
 
 def rhs(t: float, x, u: float, params: CartPoleParams, perturbation: Perturbation = Perturbation()):

@@ -21,11 +21,16 @@ class CartPole:
     substeps : int
         RK4 steps per call to :meth:`advance` (4 keeps the step at 0.25 ms
         for a 1 ms communication step).
+    cart_driven : bool
+        False removes ``b2 u`` from the cart equation: READING.md's
+        unphysical diagnostic, labelled as such wherever it is used.
     """
 
-    def __init__(self, params: CartPoleParams, scenario: Scenario, substeps: int = 4):
+    def __init__(self, params: CartPoleParams, scenario: Scenario, substeps: int = 4,
+                 cart_driven: bool = True):
         if isinstance(substeps, bool) or not isinstance(substeps, int) or substeps < 1:
             raise ValueError(f"substeps={substeps!r} is not allowed: it must be an integer >= 1")
+        self.cart_force = 1.0 if cart_driven else 0.0
         self.params = params
         self.scenario = scenario
         self.substeps = substeps
@@ -74,6 +79,7 @@ class CartPole:
             raise ValueError(f"dt={dt!r} is not allowed: it must be a finite number > 0")
         p = self.params
         pt = self.scenario.perturbation
+        cf = self.cart_force
         n = self.substeps
         h = dt / n
         hh = 0.5 * h
@@ -82,13 +88,13 @@ class CartPole:
         x1, x2, x3, x4 = self.x
         for i in range(n):
             ti = t0 + i * h
-            a1, c1 = accelerations(ti, x1, x2, x3, u, p, pt)
+            a1, c1 = accelerations(ti, x1, x2, x3, u, p, pt, cf)
             v1, w1 = x2, x4
-            a2, c2 = accelerations(ti + hh, x1 + hh * v1, x2 + hh * a1, x3 + hh * w1, u, p, pt)
+            a2, c2 = accelerations(ti + hh, x1 + hh * v1, x2 + hh * a1, x3 + hh * w1, u, p, pt, cf)
             v2, w2 = x2 + hh * a1, x4 + hh * c1
-            a3, c3 = accelerations(ti + hh, x1 + hh * v2, x2 + hh * a2, x3 + hh * w2, u, p, pt)
+            a3, c3 = accelerations(ti + hh, x1 + hh * v2, x2 + hh * a2, x3 + hh * w2, u, p, pt, cf)
             v3, w3 = x2 + hh * a2, x4 + hh * c2
-            a4, c4 = accelerations(ti + h, x1 + h * v3, x2 + h * a3, x3 + h * w3, u, p, pt)
+            a4, c4 = accelerations(ti + h, x1 + h * v3, x2 + h * a3, x3 + h * w3, u, p, pt, cf)
             v4, w4 = x2 + h * a3, x4 + h * c3
             x1 += h6 * (v1 + 2.0 * v2 + 2.0 * v3 + v4)
             x2 += h6 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)

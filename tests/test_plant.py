@@ -109,3 +109,17 @@ def test_state_roundtrip_and_reset():
     assert a == b
     sim.reset()
     assert sim.get_state() == (0.0, *scenario("nominal").x0)
+
+
+def test_diagnostic_without_cart_force_removes_only_b2_u():
+    x = (0.3, 0.2, 0.1, 0.0)
+    a = plant.accelerations(0.5, *x[:3], 2.0, P, Perturbation())
+    b = plant.accelerations(0.5, *x[:3], 2.0, P, Perturbation(), cart_force=0.0)
+    f01, b1, f02, b2 = plant.drift_and_gain(0.3, 0.2, P)
+    assert b[0] == a[0]
+    assert a[1] - b[1] == pytest.approx(b2 * 2.0)
+    driven = CartPole(P, scenario("none", x0=(0, 0, 0, 0)))
+    undriven = CartPole(P, scenario("none", x0=(0, 0, 0, 0)), cart_driven=False)
+    driven.advance(1.0, 0.1)
+    undriven.advance(1.0, 0.1)
+    assert driven.x[2] > 1e-3 and abs(undriven.x[2]) < 1e-4

@@ -30,6 +30,7 @@ def test_reproduce_on_a_short_horizon_writes_every_file(fmus, tmp_path, capsys):
             assert len(read_csv(out / "runs" / f"{sc}_{m}.csv")) == 501
     text = report.read_text()
     assert "not reproduced" in text and "Table 2" in text and "35.9506" in text
+    assert "Diagnostic, unphysical" in text
 
 
 def test_simulate_command_writes_one_case(fmus, tmp_path, capsys):
