@@ -49,10 +49,7 @@ class CartPoleController(support.Slave):
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
         defaults = controller.ControllerParams()
-        for name, unit, desc in (("theta", "rad", "pole angle from upright"),
-                                 ("omega", "rad/s", "pole angular rate"),
-                                 ("x", "m", "cart position"),
-                                 ("v", "m/s", "cart velocity")):
+        for name, unit, desc in support.CART_POLE_STATE:
             self.add_input(name, 0.0, unit, "measured " + desc)
         for name, unit, desc in (("u", "N", "force on the cart, held until the next sample"),
                                  ("S1", "rad/s", "pole sliding surface"),

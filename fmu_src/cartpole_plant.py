@@ -39,10 +39,7 @@ class CartPolePlant(support.Slave):
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
         self.add_input("u", 0.0, "N", "force on the cart, held over the communication step")
-        for name, unit, desc in (("theta", "rad", "pole angle from upright"),
-                                 ("omega", "rad/s", "pole angular rate"),
-                                 ("x", "m", "cart position"),
-                                 ("v", "m/s", "cart velocity")):
+        for name, unit, desc in support.CART_POLE_STATE:
             self.add_output(name, unit, desc)
         defaults = plant.CartPoleParams()
         for name, (unit, desc) in PHYSICAL.items():

@@ -22,6 +22,13 @@ UNITS = {
 }
 
 
+# The four signals the plant outputs and the controller measures.
+CART_POLE_STATE = (("theta", "rad", "pole angle from upright"),
+                   ("omega", "rad/s", "pole angular rate"),
+                   ("x", "m", "cart position"),
+                   ("v", "m/s", "cart velocity"))
+
+
 def _limits(attrib, unit, lo, hi):
     if unit is not None:
         attrib["unit"] = unit
