@@ -79,7 +79,8 @@ def build_fmu(name: str, dest: Path) -> Path:
         out = dest / f"{name}.fmu"
         staged = stage / "out" / f"{name}.fmu"
         try:
-            FmuBuilder.build_FMU(script, dest=staged, project_files=[lib])
+            FmuBuilder.build_FMU(script, dest=staged, project_files=[lib],
+                                 canGetAndSetFMUstate=True, canSerializeFMUstate=True)
         finally:
             for mod in [m for m in sys.modules if m == module or m.startswith(module + "_lib")]:
                 del sys.modules[mod]

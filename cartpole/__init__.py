@@ -6,8 +6,8 @@
 """
 from .case import Case
 from .inprocess import simulate_inprocess
-from .master import CoSimulationError, cosimulate
+from .master import CoSimulation, CoSimulationError, cosimulate
 from .results import FIELDS, INDEX_COLUMNS, RESULT_DTYPE, indices, read_csv, write_csv
 
-__all__ = ["Case", "simulate_inprocess", "CoSimulationError", "cosimulate", "FIELDS",
+__all__ = ["Case", "simulate_inprocess", "CoSimulation", "CoSimulationError", "cosimulate", "FIELDS",
            "INDEX_COLUMNS", "RESULT_DTYPE", "indices", "read_csv", "write_csv"]

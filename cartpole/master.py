@@ -1,6 +1,6 @@
 """The fmpy co-simulation master: the controller FMU and the plant FMU.
 
-Coupling (Gauss-Seidel, controller first), for ``k = 0 .. N-1`` at
+Default coupling (Gauss-Seidel, controller first), for ``k = 0 .. N-1`` at
 ``t_k = k h``:
 
 1. the controller's inputs are set to the plant's outputs at ``t_k``;
@@ -153,39 +153,80 @@ class FmuInstance:
             shutil.rmtree(self._unzipdir, ignore_errors=True)
 
 
-def cosimulate(case: Case, controller_fmu="dist/CartPoleController.fmu",
-               plant_fmu="dist/CartPolePlant.fmu") -> np.ndarray:
-    """Co-simulate ``case`` through the two FMUs; returns a ``RESULT_DTYPE`` array.
+COUPLINGS = ("gauss-seidel", "jacobi")
 
-    Raises
-    ------
-    CoSimulationError
-        When an FMU call fails: names the FMU, the call and the time.
+
+class CoSimulation:
+    """The two FMUs instantiated, initialized and coupled, stepped on demand.
+
+    Parameters
+    ----------
+    case : Case
+    controller_fmu, plant_fmu : str or Path
+    coupling : {'gauss-seidel', 'jacobi'}
+        ``'gauss-seidel'`` (default): the plant integrates each step with the
+        force sampled at its start. ``'jacobi'``: both FMUs step on the values
+        exchanged at the end of the previous step, so the plant applies each
+        force one step late (``u = 0`` over the first step), as libcosim's
+        fixed-step algorithm and FMPy's ``simulate_ssp`` do.
+
+    Row ``k`` of :meth:`result` holds the plant outputs at ``t_k`` and the
+    controller outputs of the sample taken at ``t_k``; the last row repeats
+    the last controller outputs.
     """
-    h = case.step
-    n = case.n_steps
-    ctrl = FmuInstance(controller_fmu, "controller", CONTROLLER_INPUTS, CONTROLLER_OUTPUTS)
-    try:
-        plnt = FmuInstance(plant_fmu, "plant", PLANT_INPUTS, PLANT_OUTPUTS)
-    except BaseException:
-        ctrl.close()
-        raise
-    try:
-        ctrl.initialize(case.controller_values(), 0.0, case.stop_time)
-        plnt.initialize(case.plant_values(), 0.0, case.stop_time)
-        rows = np.empty((n + 1, len(FIELDS)))
-        # The plant's outputs are the controller's inputs, in the same order.
-        x = plnt.out_values
-        u = ctrl.out_values
+
+    def __init__(self, case: Case, controller_fmu="dist/CartPoleController.fmu",
+                 plant_fmu="dist/CartPolePlant.fmu", coupling: str = "gauss-seidel"):
+        if coupling not in COUPLINGS:
+            raise ValueError(f"coupling={coupling!r} is not allowed: choose one of "
+                             f"{', '.join(COUPLINGS)}")
+        self.case = case
+        self.jacobi = coupling == "jacobi"
+        self.k = 0
+        self.ctrl = FmuInstance(controller_fmu, "controller", CONTROLLER_INPUTS, CONTROLLER_OUTPUTS)
+        try:
+            self.plant = FmuInstance(plant_fmu, "plant", PLANT_INPUTS, PLANT_OUTPUTS)
+        except BaseException:
+            self.ctrl.close()
+            raise
+        try:
+            self.ctrl.initialize(case.controller_values(), 0.0, case.stop_time)
+            self.plant.initialize(case.plant_values(), 0.0, case.stop_time)
+        except BaseException:
+            self.close()
+            raise
+        # The force the plant holds under Jacobi coupling: the last exchanged one.
+        self.u_held = (fmi2Real * 1)(self.ctrl.out_values[0])
+        self.rows = np.empty((case.n_steps + 1, len(FIELDS)))
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    @property
+    def time(self) -> float:
+        return self.k * self.case.step
+
+    def run(self, steps: int | None = None) -> None:
+        """Advance ``steps`` communication steps (default: to the case's stop time)."""
+        n = self.case.n_steps
+        end = n if steps is None else min(n, self.k + steps)
+        h = self.case.step
+        ctrl, plnt = self.ctrl, self.plant
+        x, u, u_held = plnt.out_values, ctrl.out_values, self.u_held
         c_set, c_step, c_get = ctrl.fmu.fmi2SetReal, ctrl.fmu.fmi2DoStep, ctrl.fmu.fmi2GetReal
         p_set, p_step, p_get = plnt.fmu.fmi2SetReal, plnt.fmu.fmi2DoStep, plnt.fmu.fmi2GetReal
         c_comp, p_comp = ctrl.component, plnt.component
         c_in, c_out, p_in, p_out = ctrl.in_vr, ctrl.out_vr, plnt.in_vr, plnt.out_vr
         nc_in, nc_out, np_out = len(c_in), len(c_out), len(p_out)
-        x_view, u_view = plnt.out_view, ctrl.out_view
-        fmu, call, t = ctrl, "fmi2SetReal", 0.0
+        x_view, u_view, rows = plnt.out_view, ctrl.out_view, self.rows
+        # The plant's outputs are the controller's inputs, in the same order.
+        plant_input = u_held if self.jacobi else u
+        fmu, call, k = ctrl, "fmi2SetReal", self.k
         try:
-            for k in range(n):
+            for k in range(self.k, end):
                 t = k * h
                 fmu, call = ctrl, "fmi2SetReal"
                 c_set(c_comp, c_in, nc_in, x)
@@ -198,18 +239,87 @@ def cosimulate(case: Case, controller_fmu="dist/CartPoleController.fmu",
                 row[1:5] = x_view
                 row[5:] = u_view
                 fmu, call = plnt, "fmi2SetReal"
-                p_set(p_comp, p_in, 1, u)
+                p_set(p_comp, p_in, 1, plant_input)
                 call = "fmi2DoStep"
                 p_step(p_comp, t, h, 1)
                 call = "fmi2GetReal"
                 p_get(p_comp, p_out, np_out, x)
+                u_held[0] = u[0]
         except FMICallException as exc:
-            raise fmu.error(call, t, exc) from None
-        row = rows[n]
-        row[0] = n * h
-        row[1:5] = x_view
-        row[5:] = u_view
-        return as_result(rows)
-    finally:
-        plnt.close()
-        ctrl.close()
+            self.k = k
+            raise fmu.error(call, k * h, exc) from None
+        self.k = end
+        if end == n:
+            row = rows[n]
+            row[0] = n * h
+            row[1:5] = x_view
+            row[5:] = u_view
+
+    def result(self) -> np.ndarray:
+        """The rows recorded so far, as a ``RESULT_DTYPE`` array."""
+        done = self.k + 1 if self.k == self.case.n_steps else self.k
+        return as_result(self.rows[:done].copy())
+
+    def save(self) -> dict:
+        """Both FMUs' serialized states and the master's own, restorable by :meth:`restore`."""
+        saved = {"k": self.k, "x": list(self.plant.out_values), "u": list(self.ctrl.out_values),
+                 "u_held": self.u_held[0]}
+        for name, inst in (("controller", self.ctrl), ("plant", self.plant)):
+            state = inst.fmu.getFMUstate()
+            saved[name] = bytes(inst.fmu.serializeFMUstate(state))
+            inst.fmu.freeFMUstate(state)
+        return saved
+
+    def restore(self, saved: dict) -> None:
+        for name, inst in (("controller", self.ctrl), ("plant", self.plant)):
+            state = inst.fmu.deSerializeFMUstate(saved[name])
+            inst.fmu.setFMUstate(state)
+            inst.fmu.freeFMUstate(state)
+        self.k = saved["k"]
+        self.plant.out_values[:] = saved["x"]
+        self.ctrl.out_values[:] = saved["u"]
+        self.u_held[0] = saved["u_held"]
+
+    def reset(self, case: Case | None = None) -> None:
+        """``fmi2Reset`` both FMUs and initialize them again (for ``case``, default the same).
+
+        Reuses the loaded instances: no extraction, no instantiation.
+        """
+        case = self.case if case is None else case
+        for inst, values in ((self.ctrl, case.controller_values()),
+                             (self.plant, case.plant_values())):
+            try:
+                inst.fmu.reset()
+            except FMICallException as exc:
+                raise inst.error("fmi2Reset", self.time, exc) from None
+            inst.errors_logged = 0
+            inst.log.clear()
+            inst.initialize(values, 0.0, case.stop_time)
+        self.case = case
+        self.k = 0
+        self.u_held[0] = self.ctrl.out_values[0]
+        if len(self.rows) != case.n_steps + 1:
+            self.rows = np.empty((case.n_steps + 1, len(FIELDS)))
+
+    def close(self) -> None:
+        for inst in ("plant", "ctrl"):
+            fmu = getattr(self, inst, None)
+            if fmu is not None:
+                fmu.close()
+                setattr(self, inst, None)
+
+
+def cosimulate(case: Case, controller_fmu="dist/CartPoleController.fmu",
+               plant_fmu="dist/CartPolePlant.fmu", coupling: str = "gauss-seidel") -> np.ndarray:
+    """Co-simulate ``case`` through the two FMUs; returns a ``RESULT_DTYPE`` array.
+
+    See :class:`CoSimulation` for the coupling schemes.
+
+    Raises
+    ------
+    CoSimulationError
+        When an FMU call fails: names the FMU, the call and the time.
+    """
+    with CoSimulation(case, controller_fmu, plant_fmu, coupling) as sim:
+        sim.run()
+        return sim.result()

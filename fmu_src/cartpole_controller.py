@@ -71,18 +71,32 @@ class CartPoleController(support.Slave):
     def setup_experiment(self, start_time, stop_time, tolerance):
         self._start = start_time
 
+    def _make_law(self):
+        params = controller.params_from_parameters(
+            self.method, **{n: getattr(self, n) for n in (*COMMON, *PRESET_GAINS)})
+        return controller.make_controller(params, model=plant_model.drift_and_gain)
+
     def exit_initialization_mode(self):
         self.error = None
         self._law = None
         self._samples = 0
         try:
-            params = controller.params_from_parameters(
-                self.method, **{n: getattr(self, n) for n in (*COMMON, *PRESET_GAINS)})
+            self._law = self._make_law()
         except ValueError as exc:
             self.fail(f"parameter {exc}")
             return
-        self._law = controller.make_controller(params, model=plant_model.drift_and_gain)
-        self.log(f"effective parameters: {params.as_dict()}")
+        self.log(f"effective parameters: {self._law.p.as_dict()}")
+
+    def internal_state(self):
+        return {"law": None if self._law is None else list(self._law.get_state()),
+                "samples": self._samples, "start": self._start}
+
+    def restore_internal_state(self, state):
+        self._samples, self._start = state["samples"], state["start"]
+        self._law = None
+        if state["law"] is not None:
+            self._law = self._make_law()
+            self._law.set_state(state["law"])
 
     def do_step(self, current_time, step_size):
         law = self._law

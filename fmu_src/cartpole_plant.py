@@ -52,19 +52,31 @@ class CartPolePlant(support.Slave):
         self.add_parameter("substeps", 4, None, "RK4 steps per communication step", lo=1)
         self._sim = None
 
+    def _make_sim(self):
+        params = plant.CartPoleParams(**{n: getattr(self, n) for n in PHYSICAL})
+        sc = plant.scenario_from_parameters(
+            self.scenario, **{n: getattr(self, n) for n in SCENARIO_PARAMETERS})
+        return plant.CartPole(params, sc, substeps=int(self.substeps))
+
     def exit_initialization_mode(self):
         self.error = None
         self._sim = None
         try:
-            params = plant.CartPoleParams(**{n: getattr(self, n) for n in PHYSICAL})
-            sc = plant.scenario_from_parameters(
-                self.scenario, **{n: getattr(self, n) for n in SCENARIO_PARAMETERS})
-            self._sim = plant.CartPole(params, sc, substeps=int(self.substeps))
+            self._sim = self._make_sim()
         except ValueError as exc:
             self.fail(f"parameter {exc}")
             return
         self._publish()
-        self.log(f"plant {params}, scenario {sc}")
+        self.log(f"plant {self._sim.params}, scenario {self._sim.scenario}")
+
+    def internal_state(self):
+        return None if self._sim is None else list(self._sim.get_state())
+
+    def restore_internal_state(self, state):
+        self._sim = None
+        if state is not None:
+            self._sim = self._make_sim()
+            self._sim.set_state(state)
 
     def _publish(self):
         self.theta, self.omega, self.x, self.v = self._sim.x

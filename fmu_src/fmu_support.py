@@ -116,6 +116,25 @@ class Slave(Fmi2Slave):
         self.log(f"t={current_time:.9g} s: cannot step: {self.error}", Fmi2Status.error)
         return False
 
+    # FMU state: every registered variable plus what the subclass keeps inside.
+
+    def internal_state(self):
+        """JSON-able internal state beyond the registered variables (override)."""
+        return None
+
+    def restore_internal_state(self, state) -> None:
+        """Rebuild the internal state from :meth:`internal_state`'s value (override)."""
+
+    def _get_fmu_state(self):
+        return {"vars": {v.local_name: getattr(self, v.local_name) for v in self.vars.values()},
+                "error": self.error, "internal": self.internal_state()}
+
+    def _set_fmu_state(self, state):
+        for name, value in state["vars"].items():
+            setattr(self, name, value)
+        self.error = state["error"]
+        self.restore_internal_state(state["internal"])
+
     def to_xml(self, model_options=dict()):
         root = super().to_xml(model_options)
         # build.py writes a GUID hashed from everything bundled into the package.
