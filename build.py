@@ -1,4 +1,4 @@
-"""Build the controller FMU and the plant FMU into dist/.
+"""Build the controller FMU, the plant FMU and the SSP of the closed loop into dist/.
 
     python build.py [--dest DIR]
 
@@ -90,14 +90,139 @@ def build_fmu(name: str, dest: Path) -> Path:
         unchanged = out.exists() and out.read_bytes() == staged.read_bytes()
         if not unchanged:
             shutil.copyfile(staged, out)
-    print(f"{'unchanged' if unchanged else 'built'}: {out.relative_to(ROOT) if out.is_relative_to(ROOT) else out}"
-          f" (guid {guid}, {out.stat().st_size} bytes)")
+    print(f"{'unchanged' if unchanged else 'built'}: {_shown(out)} (guid {guid}, "
+          f"{out.stat().st_size} bytes)")
     return out
 
 
+# SSP: the closed loop of both FMUs (SSP 1.0).
+SSD_NS = "http://ssp-standard.org/SSP1/SystemStructureDescription"
+SSC_NS = "http://ssp-standard.org/SSP1/SystemStructureCommon"
+SSV_NS = "http://ssp-standard.org/SSP1/SystemStructureParameterValues"
+SSP_DEFAULTS = {"controller": "astdtsmc", "plant": "nominal"}
+
+
+def _ssv(name: str, values: dict, units: dict) -> bytes:
+    """A parameter set: Integer values stay Integer, the rest are Real with their unit."""
+    import xml.etree.ElementTree as ET
+
+    ET.register_namespace("ssv", SSV_NS)
+    ET.register_namespace("ssc", SSC_NS)
+    root = ET.Element(f"{{{SSV_NS}}}ParameterSet", version="1.0", name=name)
+    params = ET.SubElement(root, f"{{{SSV_NS}}}Parameters")
+    for key, value in values.items():
+        p = ET.SubElement(params, f"{{{SSV_NS}}}Parameter", name=key)
+        if isinstance(value, int):
+            ET.SubElement(p, f"{{{SSV_NS}}}Integer", value=str(value))
+        else:
+            attrib = {"value": repr(float(value))}
+            if units.get(key):
+                attrib["unit"] = units[key]
+            ET.SubElement(p, f"{{{SSV_NS}}}Real", attrib)
+    return ET.tostring(root, xml_declaration=True, encoding="UTF-8")
+
+
+def parameter_sets() -> dict[str, dict[str, dict]]:
+    """Per component, per name: the start values of that parameter set.
+
+    Only ``method`` (with ``Ts``) and ``scenario`` (with ``substeps``): every
+    gain and scenario value then follows the FMUs' rule (0 = the preset), so
+    switching the method over a bound set never mixes two methods' gains.
+    """
+    sys.path.insert(0, str(ROOT))
+    import controller
+    import plant
+    from cartpole.case import Case
+
+    return {"controller": {m: Case(m).controller_values() for m in controller.METHODS},
+            "plant": {sc: Case(scenario=sc).plant_values() for sc in plant.SCENARIOS}}
+
+
+def build_ssp(fmus: dict[str, Path], dest: Path) -> Path:
+    """Write ``CartPole.ssp``: both FMUs, their connections, a parameter set per method/scenario.
+
+    ``SystemStructure.ssd`` binds ``resources/astdtsmc.ssv`` to the controller and
+    ``resources/nominal.ssv`` to the plant; the other sets lie beside them.
+    """
+    import xml.etree.ElementTree as ET
+
+    from fmpy import read_model_description
+
+    ET.register_namespace("ssd", SSD_NS)
+    ET.register_namespace("ssc", SSC_NS)
+    components = {"controller": fmus["CartPoleController"], "plant": fmus["CartPolePlant"]}
+    root = ET.Element(f"{{{SSD_NS}}}SystemStructureDescription", version="1.0", name="CartPole")
+    system = ET.SubElement(root, f"{{{SSD_NS}}}System", name="CartPole",
+                           description="Sliding-mode controller FMU and cart-pole plant FMU "
+                                       "in closed loop")
+    elements = ET.SubElement(system, f"{{{SSD_NS}}}Elements")
+    units_used, var_units = set(), {}
+    for comp, fmu in components.items():
+        md = read_model_description(str(fmu))
+        var_units[comp] = {v.name: v.unit for v in md.modelVariables}
+        el = ET.SubElement(elements, f"{{{SSD_NS}}}Component", name=comp,
+                           source=f"resources/{fmu.name}", type="application/x-fmu-sharedlibrary")
+        conns = ET.SubElement(el, f"{{{SSD_NS}}}Connectors")
+        for v in md.modelVariables:
+            if v.causality not in ("input", "output"):
+                continue
+            c = ET.SubElement(conns, f"{{{SSD_NS}}}Connector", name=v.name, kind=v.causality)
+            ET.SubElement(c, f"{{{SSC_NS}}}Real", {"unit": v.unit} if v.unit else {})
+            if v.unit:
+                units_used.add(v.unit)
+        bindings = ET.SubElement(el, f"{{{SSD_NS}}}ParameterBindings")
+        ET.SubElement(bindings, f"{{{SSD_NS}}}ParameterBinding",
+                      source=f"resources/{SSP_DEFAULTS[comp]}.ssv")
+    connections = ET.SubElement(system, f"{{{SSD_NS}}}Connections")
+    links = [("plant", n, "controller", n) for n in ("theta", "omega", "x", "v")]
+    links.append(("controller", "u", "plant", "u"))
+    for a, ac, b, bc in links:
+        ET.SubElement(connections, f"{{{SSD_NS}}}Connection", startElement=a, startConnector=ac,
+                      endElement=b, endConnector=bc)
+    units = ET.SubElement(root, f"{{{SSD_NS}}}Units")
+    for name in sorted(units_used):
+        u = ET.SubElement(units, f"{{{SSC_NS}}}Unit", name=name)
+        ET.SubElement(u, f"{{{SSC_NS}}}BaseUnit", {k: str(e) for k, e in _units()[name].items()})
+    ET.SubElement(root, f"{{{SSD_NS}}}DefaultExperiment", startTime="0.0", stopTime="10.0")
+
+    out = Path(dest) / "CartPole.ssp"
+    entries = {"SystemStructure.ssd": ET.tostring(root, xml_declaration=True, encoding="UTF-8")}
+    for comp, fmu in components.items():
+        entries[f"resources/{fmu.name}"] = fmu.read_bytes()
+    for comp, sets in parameter_sets().items():
+        for name, values in sets.items():
+            entries[f"resources/{name}.ssv"] = _ssv(name, values, var_units[comp])
+    staged = out.with_suffix(".ssp.tmp")
+    with zipfile.ZipFile(staged, "w") as z:
+        for name, data in entries.items():
+            z.writestr(name, data)
+    _reproducible_zip(staged)
+    unchanged = out.exists() and out.read_bytes() == staged.read_bytes()
+    staged.replace(out)
+    print(f"{'unchanged' if unchanged else 'built'}: {_shown(out)} ({out.stat().st_size} bytes)")
+    return out
+
+
+def _units() -> dict:
+    """The unit table of fmu_support.py (SI exponents by unit name)."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("_cartpole_fmu_support", ROOT / SUPPORT)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module.UNITS
+
+
+def _shown(path: Path) -> str:
+    return str(path.relative_to(ROOT)) if path.is_relative_to(ROOT) else str(path)
+
+
 def build(dest: Path = ROOT / "dist") -> dict[str, Path]:
-    """Build every FMU into ``dest``; returns name -> path."""
-    return {name: build_fmu(name, Path(dest)) for name in FMUS}
+    """Build every FMU and the SSP into ``dest``; returns name -> path."""
+    out = {name: build_fmu(name, Path(dest)) for name in FMUS}
+    out["CartPole.ssp"] = build_ssp(out, Path(dest))
+    return out
+
 
 
 def main(argv=None) -> int:

@@ -169,6 +169,10 @@ class CoSimulation:
         exchanged at the end of the previous step, so the plant applies each
         force one step late (``u = 0`` over the first step), as libcosim's
         fixed-step algorithm and FMPy's ``simulate_ssp`` do.
+    zero_initial_connectors : bool
+        Jacobi only: the controller's first sample sees zeros instead of the
+        plant's initial outputs, as in FMPy's ``simulate_ssp``, which starts
+        every connector at 0. For comparing with that engine.
 
     Row ``k`` of :meth:`result` holds the plant outputs at ``t_k`` and the
     controller outputs of the sample taken at ``t_k``; the last row repeats
@@ -176,10 +180,14 @@ class CoSimulation:
     """
 
     def __init__(self, case: Case, controller_fmu="dist/CartPoleController.fmu",
-                 plant_fmu="dist/CartPolePlant.fmu", coupling: str = "gauss-seidel"):
+                 plant_fmu="dist/CartPolePlant.fmu", coupling: str = "gauss-seidel",
+                 zero_initial_connectors: bool = False):
         if coupling not in COUPLINGS:
             raise ValueError(f"coupling={coupling!r} is not allowed: choose one of "
                              f"{', '.join(COUPLINGS)}")
+        if zero_initial_connectors and coupling != "jacobi":
+            raise ValueError("zero_initial_connectors needs coupling='jacobi'")
+        self.zero_initial_connectors = zero_initial_connectors
         self.case = case
         self.jacobi = coupling == "jacobi"
         self.k = 0
@@ -198,6 +206,9 @@ class CoSimulation:
         # The force the plant holds under Jacobi coupling: the last exchanged one.
         self.u_held = (fmi2Real * 1)(self.ctrl.out_values[0])
         self.rows = np.empty((case.n_steps + 1, len(FIELDS)))
+        self._initial_x = list(self.plant.out_values)
+        if zero_initial_connectors:
+            self.plant.out_values[:] = [0.0] * len(PLANT_OUTPUTS)
 
     def __enter__(self):
         return self
@@ -225,6 +236,7 @@ class CoSimulation:
         # The plant's outputs are the controller's inputs, in the same order.
         plant_input = u_held if self.jacobi else u
         fmu, call, k = ctrl, "fmi2SetReal", self.k
+        first = k
         try:
             for k in range(self.k, end):
                 t = k * h
@@ -248,6 +260,10 @@ class CoSimulation:
         except FMICallException as exc:
             self.k = k
             raise fmu.error(call, k * h, exc) from None
+        finally:
+            if first == 0 and self.zero_initial_connectors:
+                # Record the true initial state, though the controller sampled zeros.
+                rows[0, 1:5] = self._initial_x
         self.k = end
         if end == n:
             row = rows[n]
@@ -298,6 +314,9 @@ class CoSimulation:
         self.case = case
         self.k = 0
         self.u_held[0] = self.ctrl.out_values[0]
+        self._initial_x = list(self.plant.out_values)
+        if self.zero_initial_connectors:
+            self.plant.out_values[:] = [0.0] * len(PLANT_OUTPUTS)
         if len(self.rows) != case.n_steps + 1:
             self.rows = np.empty((case.n_steps + 1, len(FIELDS)))
 
@@ -310,7 +329,8 @@ class CoSimulation:
 
 
 def cosimulate(case: Case, controller_fmu="dist/CartPoleController.fmu",
-               plant_fmu="dist/CartPolePlant.fmu", coupling: str = "gauss-seidel") -> np.ndarray:
+               plant_fmu="dist/CartPolePlant.fmu", coupling: str = "gauss-seidel",
+               zero_initial_connectors: bool = False) -> np.ndarray:
     """Co-simulate ``case`` through the two FMUs; returns a ``RESULT_DTYPE`` array.
 
     See :class:`CoSimulation` for the coupling schemes.
@@ -320,6 +340,6 @@ def cosimulate(case: Case, controller_fmu="dist/CartPoleController.fmu",
     CoSimulationError
         When an FMU call fails: names the FMU, the call and the time.
     """
-    with CoSimulation(case, controller_fmu, plant_fmu, coupling) as sim:
+    with CoSimulation(case, controller_fmu, plant_fmu, coupling, zero_initial_connectors) as sim:
         sim.run()
         return sim.result()

@@ -5,6 +5,7 @@ bundles that package (and ``plant``, the nominal model) as ``<module>_lib`` so
 that this FMU never imports a copy of the project loaded by its host.
 """
 import importlib
+import math
 
 from pythonfmu.default_experiment import DefaultExperiment
 
@@ -103,9 +104,11 @@ class CartPoleController(support.Slave):
         if law is None:
             return self.refuse_step(current_time)
         Ts = law.p.Ts
-        # Sample at start + k Ts for every instant in [t, t + h): one per step when h == Ts.
-        end = current_time + step_size - 1e-9 * Ts
-        while self._start + self._samples * Ts < end:
+        # Take every sample start + k Ts that falls in [t, t + h), deciding to the
+        # nearest half period so that a master's rounded or accumulated time
+        # (t += h) neither skips nor repeats one: one sample per step when h == Ts.
+        due = math.floor((current_time + step_size - self._start) / Ts + 0.5)
+        while self._samples < due:
             try:
                 self.u = law.step(self.theta, self.omega, self.x, self.v)
             except controller.ControllerFault as exc:
