@@ -12,7 +12,9 @@ from __future__ import annotations
 
 import argparse
 import hashlib
+import os
 import shutil
+import subprocess
 import sys
 import tempfile
 import zipfile
@@ -26,10 +28,11 @@ FMUS = {
     "CartPolePlant": ("fmu_src/cartpole_plant.py", ("plant",)),
 }
 SUPPORT = "fmu_src/fmu_support.py"
+SHIM = "fmu_src/shim/fmi2_shim.c"
 
 
 def _sources(slave: str, packages) -> list[Path]:
-    files = [ROOT / slave, ROOT / SUPPORT]
+    files = [ROOT / slave, ROOT / SUPPORT, ROOT / SHIM]
     for pkg in packages:
         files += sorted((ROOT / pkg).rglob("*.py"))
     return files
@@ -42,10 +45,12 @@ def _digest(files) -> str:
     return h.hexdigest()
 
 
-def _reproducible_zip(path: Path) -> None:
-    """Rewrite a zip with sorted entries and fixed timestamps."""
+def _reproducible_zip(path: Path, replace: dict | None = None) -> None:
+    """Rewrite a zip with sorted entries and fixed timestamps; ``replace`` sets entries."""
     with zipfile.ZipFile(path) as z:
-        entries = sorted((i.filename, z.read(i)) for i in z.infolist() if not i.is_dir())
+        entries = {i.filename: z.read(i) for i in z.infolist() if not i.is_dir()}
+    entries.update(replace or {})
+    entries = sorted(entries.items())
     with zipfile.ZipFile(path, "w", zipfile.ZIP_DEFLATED) as z:
         for name, data in entries:
             info = zipfile.ZipInfo(name, date_time=(1980, 1, 1, 0, 0, 0))
@@ -54,8 +59,36 @@ def _reproducible_zip(path: Path) -> None:
             z.writestr(info, data)
 
 
-def build_fmu(name: str, dest: Path) -> Path:
-    """Build one FMU into ``dest`` and return its path."""
+def compile_shim(out: Path) -> Path | None:
+    """Compile the linux64 shim that loads Python for C hosts; None without a C compiler."""
+    cc = shutil.which(os.environ.get("CC", "cc")) or shutil.which("gcc")
+    if cc is None or not sys.platform.startswith("linux"):
+        return None
+    cmd = [cc, "-std=c11", "-O2", "-shared", "-fPIC", "-fvisibility=hidden", "-Wall", "-Wextra",
+           "-Werror", "-Wno-unused-parameter", "-o", str(out), str(ROOT / SHIM), "-ldl",
+           "-lpthread"]
+    subprocess.run(cmd, check=True)
+    return out
+
+
+def python_runtime() -> str:
+    """resources/python_runtime.txt: the runtime this build ran on, for hosts without Python."""
+    import sysconfig
+
+    lib = os.path.join(sysconfig.get_config_var("LIBDIR") or "",
+                       sysconfig.get_config_var("INSTSONAME") or "")
+    return ("# Where the FMU's linux64 binary looks for Python when its host has none\n"
+            "# (after CARTPOLE_FMU_LIBPYTHON, before the python3 on PATH). See README.\n"
+            f"libpython={lib if sysconfig.get_config_var('Py_ENABLE_SHARED') else ''}\n"
+            f"home={sys.base_prefix}\n")
+
+
+def build_fmu(name: str, dest: Path, shim: Path | None = None) -> Path:
+    """Build one FMU into ``dest`` and return its path.
+
+    With ``shim`` (a compiled ``fmi2_shim.c``), that is the FMU's linux64 binary
+    and pythonfmu's binary moves beside it as ``pythonfmu-export.so``.
+    """
     from pythonfmu import FmuBuilder
 
     slave, packages = FMUS[name]
@@ -71,6 +104,8 @@ def build_fmu(name: str, dest: Path) -> Path:
                                      digest[20:32])
         (lib / "__init__.py").write_text(f'"""Bundled project code of {name}."""\n'
                                          f'GUID = "{guid}"\n')
+        runtime = stage / "python_runtime.txt"
+        runtime.write_text(python_runtime())
         shutil.copy2(ROOT / SUPPORT, lib / "fmu_support.py")
         for pkg in packages:
             shutil.copytree(ROOT / pkg, lib / pkg,
@@ -79,14 +114,20 @@ def build_fmu(name: str, dest: Path) -> Path:
         out = dest / f"{name}.fmu"
         staged = stage / "out" / f"{name}.fmu"
         try:
-            FmuBuilder.build_FMU(script, dest=staged, project_files=[lib],
+            FmuBuilder.build_FMU(script, dest=staged, project_files=[lib, runtime],
                                  canGetAndSetFMUstate=True, canSerializeFMUstate=True)
         finally:
             for mod in [m for m in sys.modules if m == module or m.startswith(module + "_lib")]:
                 del sys.modules[mod]
             if str(stage) in sys.path:
                 sys.path.remove(str(stage))
-        _reproducible_zip(staged)
+        replace = {}
+        if shim is not None:
+            binary = f"binaries/linux64/{name}.so"
+            with zipfile.ZipFile(staged) as z:
+                replace["binaries/linux64/pythonfmu-export.so"] = z.read(binary)
+            replace[binary] = shim.read_bytes()
+        _reproducible_zip(staged, replace)
         unchanged = out.exists() and out.read_bytes() == staged.read_bytes()
         if not unchanged:
             shutil.copyfile(staged, out)
@@ -219,7 +260,12 @@ def _shown(path: Path) -> str:
 
 def build(dest: Path = ROOT / "dist") -> dict[str, Path]:
     """Build every FMU and the SSP into ``dest``; returns name -> path."""
-    out = {name: build_fmu(name, Path(dest)) for name in FMUS}
+    with tempfile.TemporaryDirectory(prefix="cartpole_shim_") as tmp:
+        shim = compile_shim(Path(tmp) / "shim.so")
+        if shim is None:
+            print("warning: no C compiler: the FMUs keep pythonfmu's own binary and load only "
+                  "in hosts that already run Python (or with LD_PRELOAD of libpython)")
+        out = {name: build_fmu(name, Path(dest), shim) for name in FMUS}
     out["CartPole.ssp"] = build_ssp(out, Path(dest))
     return out
 

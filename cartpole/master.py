@@ -52,9 +52,11 @@ class FmuInstance:
         Name used in messages (e.g. ``'controller'``).
     inputs, outputs : sequence of str
         Real variables exchanged every step, in this order.
+    logging_on : bool
+        ``loggingOn`` of ``fmi2Instantiate``; warnings and errors are logged either way.
     """
 
-    def __init__(self, path, label: str, inputs, outputs):
+    def __init__(self, path, label: str, inputs, outputs, logging_on: bool = True):
         self.path = Path(path)
         self.label = label
         if not self.path.is_file():
@@ -77,7 +79,7 @@ class FmuInstance:
         self._callbacks.logger = fmi2CallbackLoggerTYPE(self._on_log)
         self._callbacks.allocateMemory = defaultCallbacks.allocateMemory
         self._callbacks.freeMemory = defaultCallbacks.freeMemory
-        self.fmu.instantiate(callbacks=self._callbacks, loggingOn=True)
+        self.fmu.instantiate(callbacks=self._callbacks, loggingOn=logging_on)
         self.component = self.fmu.component
 
     def _vr_array(self, names):

@@ -59,6 +59,9 @@ class CartPoleController(support.Slave):
                                  ("beta_hat", "rad/s2", "adaptive gain (ADTSMC, ASTDTSMC)"),
                                  ("w", "rad/s2", "super-twisting integral term (ASTDTSMC)")):
             self.add_output(name, unit, desc, discrete=True)
+        self.add_flag("fault", "true once a measurement was not finite or the pole reached "
+                               "horizontal: u is held at 0 and every later doStep returns "
+                               "fmi2Discard until fmi2Reset")
         self.add_parameter("method", 4, None,
                            "control law: 1 DSMC, 2 DTSMC, 3 ADTSMC, 4 ASTDTSMC", lo=1, hi=4)
         for name, (unit, desc) in COMMON.items():
@@ -79,6 +82,7 @@ class CartPoleController(support.Slave):
 
     def exit_initialization_mode(self):
         self.error = None
+        self.fault = False
         self._law = None
         self._samples = 0
         try:
@@ -112,10 +116,12 @@ class CartPoleController(support.Slave):
             try:
                 self.u = law.step(self.theta, self.omega, self.x, self.v)
             except controller.ControllerFault as exc:
-                # Never pass a non-finite or singular force on: hold zero and stop.
+                # Never pass a non-finite or singular force on: hold zero, latch the fault.
                 self.u = 0.0
-                self.fail(f"t={current_time:.9g} s: {exc}; u set to 0")
+                self.fault = True
                 self._law = None
+                self.fail(f"t={current_time:.9g} s: {exc}; u set to 0",
+                          support.Fmi2Status.discard)
                 return False
             self._samples += 1
         self.S1, self.S2, self.z, self.beta_hat, self.w = law.S1, law.S2, law.z, law.beta, law.w

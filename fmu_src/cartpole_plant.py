@@ -86,7 +86,8 @@ class CartPolePlant(support.Slave):
             return self.refuse_step(current_time)
         if not math.isfinite(self.u):
             self.log(f"t={current_time:.9g} s: input u={self.u!r} is not allowed: the force "
-                     "must be a finite number; the state is left as it was", support.Fmi2Status.error)
+                     "must be a finite number; the state is left as it was",
+                     support.Fmi2Status.discard)
             return False
         self._sim.advance(self.u, step_size, current_time)
         self._publish()

@@ -10,7 +10,7 @@ import math
 import sys
 from xml.etree.ElementTree import SubElement
 
-from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real
+from pythonfmu import Boolean, Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real
 from pythonfmu.enums import Fmi2Status
 
 # Display names of the units used by the FMUs (FMI 2 UnitDefinitions with SI exponents).
@@ -106,15 +106,26 @@ class Slave(Fmi2Slave):
     # the slaves never raise: they log the error and refuse to step.
     error = None
 
-    def fail(self, message: str) -> None:
-        """Log ``message`` with fmi2Error status through the FMI logger; later steps are refused."""
+    # What stops an instance: an invalid parameter (fmi2Error, category
+    # logStatusError) or a latched fault in the data (fmi2Discard, category
+    # logStatusDiscard). The shim turns a logged error into the call's status.
+    error_status = Fmi2Status.error
+
+    def fail(self, message: str, status: Fmi2Status = Fmi2Status.error) -> None:
+        """Log ``message`` through the FMI logger; every later step is refused with ``status``."""
         self.error = message
-        self.log(message, Fmi2Status.error)
+        self.error_status = status
+        self.log(message, status)
 
     def refuse_step(self, current_time: float) -> bool:
         """Log why this instance cannot step; ``do_step`` returns it (False: fmi2Discard)."""
-        self.log(f"t={current_time:.9g} s: cannot step: {self.error}", Fmi2Status.error)
+        self.log(f"t={current_time:.9g} s: cannot step: {self.error}", self.error_status)
         return False
+
+    def add_flag(self, name, description):
+        """A discrete Boolean output, false at start."""
+        self._add(Boolean(name, causality=Fmi2Causality.output,
+                          variability=Fmi2Variability.discrete, description=description), False)
 
     # FMU state: every registered variable plus what the subclass keeps inside.
 
@@ -127,12 +138,14 @@ class Slave(Fmi2Slave):
 
     def _get_fmu_state(self):
         return {"vars": {v.local_name: getattr(self, v.local_name) for v in self.vars.values()},
-                "error": self.error, "internal": self.internal_state()}
+                "error": self.error, "error_status": int(self.error_status),
+                "internal": self.internal_state()}
 
     def _set_fmu_state(self, state):
         for name, value in state["vars"].items():
             setattr(self, name, value)
         self.error = state["error"]
+        self.error_status = Fmi2Status(state["error_status"])
         self.restore_internal_state(state["internal"])
 
     def to_xml(self, model_options=dict()):

@@ -1,4 +1,5 @@
 import gc
+import math
 import sys
 import zipfile
 import xml.etree.ElementTree as ET
@@ -9,8 +10,10 @@ from fmpy.validation import validate_fmu
 
 import build
 import controller
-from cartpole import Case, CoSimulationError, cosimulate, simulate_inprocess
-from cartpole.master import CONTROLLER_INPUTS, CONTROLLER_OUTPUTS, FmuInstance
+from fmpy.fmi1 import FMICallException
+
+from cartpole import Case, CoSimulation, CoSimulationError, cosimulate, simulate_inprocess
+from cartpole.master import CONTROLLER_INPUTS, CONTROLLER_OUTPUTS, PLANT_OUTPUTS, FmuInstance
 
 
 def flat(result):
@@ -122,21 +125,105 @@ def test_a_fault_during_the_run_names_fmu_call_and_time(fmus):
     with pytest.raises(CoSimulationError, match=r"controller FMU .*fmi2DoStep failed with status "
                                                 r"discard at t=0 s.*theta=1.5707 rad is not allowed"):
         cosimulate(case, *fmus)
+    with CoSimulation(case, *fmus) as sim:
+        with pytest.raises(CoSimulationError):
+            sim.run()
+        f = sim.ctrl.fmu
+        assert f.getBoolean([sim.ctrl.vars["fault"].valueReference]) == [True]
+        assert f.getReal([sim.ctrl.vars["u"].valueReference]) == [0.0]
 
 
-def test_a_bad_parameter_refuses_every_step_for_any_host(fmus):
-    # A host that ignores the logged error still cannot run the FMU.
+def test_a_bad_parameter_is_fmi2error_at_init_and_at_every_step(fmus):
     fmu = FmuInstance(fmus[0], "controller", CONTROLLER_INPUTS, CONTROLLER_OUTPUTS)
     try:
         fmu.fmu.setupExperiment(startTime=0.0)
         fmu.fmu.enterInitializationMode()
         fmu.set_start_values({"K": -1.0})
-        fmu.fmu.exitInitializationMode()        # returns fmi2OK; the error is in the log
-        with pytest.raises(Exception, match="status 2"):
+        with pytest.raises(FMICallException) as init:
+            fmu.fmu.exitInitializationMode()
+        assert init.value.status == 3                      # fmi2Error, not fmi2Fatal
+        with pytest.raises(FMICallException) as step:       # a host that ignores it cannot step
             fmu.fmu.doStep(0.0, 1e-3)
-        assert any("cannot step: parameter K=-1.0 is not allowed" in m for m in fmu.log)
+        assert step.value.status == 3
+        assert any("[error] parameter K=-1.0 is not allowed: it must be > 0" in m for m in fmu.log)
+        assert any("cannot step: parameter K=-1.0" in m for m in fmu.log)
     finally:
         fmu.close()
+
+
+def controller_at(fmus, inputs, logging_on=True):
+    fmu = FmuInstance(fmus[0], "controller", CONTROLLER_INPUTS, CONTROLLER_OUTPUTS, logging_on)
+    fmu.initialize({"method": 4}, 0.0, 1.0)
+    fmu.fmu.setReal(list(fmu.in_vr), inputs)
+    return fmu
+
+
+@pytest.mark.parametrize("bad", [[math.nan, 0, 0, 0], [0.1, math.inf, 0, 0], [0, 0, 0, -math.inf]])
+def test_non_finite_measurement_gives_safe_force_fault_and_discard(fmus, bad):
+    fmu = controller_at(fmus, [0.1, 0.0, 0.0, 0.0])
+    f = fmu.fmu
+    fault = [fmu.vars["fault"].valueReference]
+    u = [fmu.vars["u"].valueReference]
+    try:
+        f.doStep(0.0, 1e-3)
+        assert f.getReal(u)[0] != 0.0 and f.getBoolean(fault) == [False]
+        f.setReal(list(fmu.in_vr), bad)
+        with pytest.raises(FMICallException) as exc:
+            f.doStep(1e-3, 1e-3)
+        assert exc.value.status == 2                        # fmi2Discard: outputs stay valid
+        assert f.getReal(u) == [0.0] and f.getBoolean(fault) == [True]
+        assert any(m.startswith("[discard]") and "not allowed: every measurement must be "
+                   "a finite number; u set to 0" in m for m in fmu.log)
+        f.setReal(list(fmu.in_vr), [0.1, 0.0, 0.0, 0.0])  # latched until reset
+        with pytest.raises(FMICallException):
+            f.doStep(2e-3, 1e-3)
+        assert f.getReal(u) == [0.0]
+        f.reset()
+        fmu.initialize({"method": 4}, 0.0, 1.0)
+        assert f.getBoolean(fault) == [False]
+    finally:
+        fmu.close()
+
+
+def test_plant_refuses_a_non_finite_force_and_keeps_its_state(fmus):
+    fmu = FmuInstance(fmus[1], "plant", ("u",), PLANT_OUTPUTS)
+    try:
+        fmu.initialize({"scenario": 1}, 0.0, 1.0)
+        before = list(fmu.get_outputs())
+        fmu.fmu.setReal(list(fmu.in_vr), [math.nan])
+        with pytest.raises(FMICallException) as exc:
+            fmu.fmu.doStep(0.0, 1e-3)
+        assert exc.value.status == 2
+        assert list(fmu.get_outputs()) == before
+        assert any("input u=nan is not allowed" in m for m in fmu.log)
+        fmu.fmu.setReal(list(fmu.in_vr), [1.0])            # not latched: a finite force steps
+        fmu.fmu.doStep(0.0, 1e-3)
+        assert list(fmu.get_outputs()) != before
+    finally:
+        fmu.close()
+
+
+def test_log_categories_are_honoured(fmus):
+    info = "effective parameters"
+    quiet = controller_at(fmus, [0.1, 0, 0, 0], logging_on=False)
+    loud = controller_at(fmus, [0.1, 0, 0, 0], logging_on=True)
+    try:
+        assert not any(info in m for m in quiet.log)
+        assert any(info in m for m in loud.log)
+        # errors get through with logging off
+        quiet.fmu.setReal(list(quiet.in_vr), [math.nan, 0, 0, 0])
+        with pytest.raises(FMICallException):
+            quiet.fmu.doStep(0.0, 1e-3)
+        assert any("theta=nan" in m for m in quiet.log)
+        # only the enabled categories
+        loud.log.clear()
+        loud.fmu.setDebugLogging(True, ["logStatusError"])
+        loud.fmu.reset()
+        loud.initialize({"method": 4}, 0.0, 1.0)
+        assert not any(info in m for m in loud.log)
+    finally:
+        quiet.close()
+        loud.close()
 
 
 def test_many_failing_instances_do_not_corrupt_the_process(fmus):
