@@ -108,3 +108,25 @@ def test_c_host_gets_fmi2error_for_a_bad_parameter(host, extracted, tmp_path):
     assert proc.returncode == 4
     assert "method=9 is not allowed" in proc.stderr
     assert "ctrl.exit_init(ctrl.c) failed with status 3" in proc.stderr
+
+
+def test_libcosim_c_api_runs_the_ssp_without_python(fmus, tmp_path):
+    """libcosim's C++ engine itself (libcosimc from the libcosimpy wheel) in a Python-free host."""
+    import libcosimpy
+
+    from cartpole.engines import run_libcosim
+
+    libcosimc = Path(libcosimpy.__file__).parent / "libcosimc" / "libcosimc.so"
+    cc = shutil.which("gcc") or shutil.which("cc")
+    exe = tmp_path / "libcosim_host"
+    subprocess.run([cc, "-O1", "-Wall", "-Werror", "-o", str(exe),
+                    str(HOST_C.parent / "libcosim_host.c"), "-ldl"], check=True)
+    ssp = fmus[0].parent / "CartPole.ssp"
+    plant = {v.name: v.valueReference for v in read_model_description(str(fmus[1])).modelVariables}
+    proc = subprocess.run([str(exe), str(libcosimc), str(ssp), str(2 * 10**9), str(10**6), "1",
+                           str(plant["theta"]), str(plant["x"])], env=BARE_ENV,
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    theta, x = (float(v) for v in proc.stdout.split())
+    ref = run_libcosim(Case("astdtsmc", "nominal", stop_time=2.0), ssp=ssp)
+    assert (theta, x) == (ref["theta"][-1], ref["x"][-1])
