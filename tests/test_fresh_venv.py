@@ -1,0 +1,83 @@
+"""The FMUs are self-contained: a fresh venv with only fmpy (and what fmpy pulls in)
+co-simulates them with a master written here, and gets our trajectories."""
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+import pytest
+
+from cartpole import Case, cosimulate
+
+MASTER = textwrap.dedent('''
+    import sys
+    from fmpy import extract, read_model_description
+    from fmpy.fmi2 import FMU2Slave
+
+    ctrl_path, plant_path, out = sys.argv[1:4]
+
+    def load(path, name):
+        md = read_model_description(path)
+        fmu = FMU2Slave(guid=md.guid, unzipDirectory=extract(path),
+                        modelIdentifier=md.coSimulation.modelIdentifier, instanceName=name)
+        fmu.instantiate()
+        fmu.setupExperiment(startTime=0.0)
+        fmu.enterInitializationMode()
+        return fmu, {v.name: v.valueReference for v in md.modelVariables}
+
+    c, cv = load(ctrl_path, "controller")
+    p, pv = load(plant_path, "plant")
+    c.setInteger([cv["method"]], [3])
+    p.setInteger([pv["scenario"]], [2])
+    c.exitInitializationMode()
+    p.exitInitializationMode()
+    names = ["theta", "omega", "x", "v"]
+    x = p.getReal([pv[n] for n in names])
+    h, rows = 1e-3, []
+    for k in range(2000):
+        c.setReal([cv[n] for n in names], x)
+        c.doStep(k * h, h)
+        u = c.getReal([cv["u"]])
+        rows.append([k * h] + x + u)
+        p.setReal([pv["u"]], u)
+        p.doStep(k * h, h)
+        x = p.getReal([pv[n] for n in names])
+    with open(out, "w") as f:
+        for r in rows:
+            f.write(",".join(repr(v) for v in r) + "\\n")
+    for fmu in (c, p):
+        fmu.terminate()
+        fmu.freeInstance()
+''')
+
+
+@pytest.fixture(scope="module")
+def fresh_python(tmp_path_factory):
+    venv = tmp_path_factory.mktemp("fresh") / "venv"
+    subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True)
+    python = venv / "bin" / "python"
+    subprocess.run([str(python), "-m", "pip", "install", "-q", "fmpy==0.3.32"], check=True,
+                   timeout=600)
+    return python
+
+
+def test_fresh_venv_has_only_fmpy(fresh_python):
+    probe = ("import importlib.util as u; print([m for m in ('pythonfmu', 'controller', "
+             "'plant', 'cartpole', 'libcosimpy') if u.find_spec(m)])")
+    out = subprocess.run([str(fresh_python), "-c", probe], capture_output=True, text=True,
+                         check=True, cwd="/").stdout
+    assert out.strip() == "[]"
+
+
+def test_fresh_venv_cosimulates_the_fmus_like_the_dev_environment(fresh_python, fmus, tmp_path):
+    script = tmp_path / "master.py"
+    script.write_text(MASTER)
+    out = tmp_path / "fresh.csv"
+    proc = subprocess.run([str(fresh_python), str(script), str(fmus[0]), str(fmus[1]), str(out)],
+                          capture_output=True, text=True, timeout=300, cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout == ""                            # the FMUs print nothing on stdout
+    got = np.loadtxt(out, delimiter=",")
+    ref = cosimulate(Case("adtsmc", "robust", stop_time=2.0), *fmus)[:2000]
+    expected = np.column_stack([ref[n] for n in ("t", "theta", "omega", "x", "v", "u")])
+    np.testing.assert_array_equal(got, expected)
