@@ -28,6 +28,8 @@ PRESET_GAINS = {
     "L2": ("rad/s2", "super-twisting integral gain (ASTDTSMC)"),
     "Gamma": ("1", "adaptation constant of ASTDTSMC, betadot = sign(S1)/Gamma"),
 }
+# Upper bounds of the law (controller.validate); the lower bound of every gain is 0.
+UPPER = {"gamma1": 1.0, "gamma2": 1.0, "z_U": 1.0}
 COMMON = {
     "Ts": ("s", "sample period"),
     "phi_z": ("m/s", "boundary layer of z = sat(S2/phi_z) z_U"),
@@ -65,9 +67,11 @@ class CartPoleController(support.Slave):
         self.add_parameter("method", 4, None,
                            "control law: 1 DSMC, 2 DTSMC, 3 ADTSMC, 4 ASTDTSMC", lo=1, hi=4)
         for name, (unit, desc) in COMMON.items():
-            self.add_parameter(name, getattr(defaults, name), unit, desc, lo=0.0)
+            self.add_parameter(name, getattr(defaults, name), unit, desc, lo=0.0,
+                               hi=UPPER.get(name))
         for name, (unit, desc) in PRESET_GAINS.items():
-            self.add_parameter(name, 0.0, unit, desc + "; 0: the preset of `method`", lo=0.0)
+            self.add_parameter(name, 0.0, unit, desc + "; 0: the preset of `method`", lo=0.0,
+                               hi=UPPER.get(name))
         self._law = None
         self._start = 0.0
         self._samples = 0

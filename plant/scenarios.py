@@ -107,6 +107,9 @@ def scenario_from_parameters(name, **values) -> Scenario:
     x0 = list(base.x0)
     pert = {}
     for key, value in values.items():
+        if key in INITIAL_STATE_PARAMETERS + PERTURBATION_PARAMETERS and not (
+                isinstance(value, (int, float)) and math.isfinite(value)):
+            raise ValueError(f"{key}={value!r} is not allowed: it must be a finite number")
         if key in INITIAL_STATE_PARAMETERS:
             if value != 0.0:
                 x0[INITIAL_STATE_PARAMETERS.index(key)] = value

@@ -1,0 +1,58 @@
+"""Every FMU parameter out of range: fmi2Error and a log message naming it and its range."""
+import math
+
+import pytest
+from fmpy import read_model_description
+
+from cartpole import CoSimulationError
+from cartpole.master import CONTROLLER_INPUTS, CONTROLLER_OUTPUTS, PLANT_OUTPUTS, FmuInstance
+
+POSITIVE = "it must be > 0"
+FINITE = "it must be a finite number"
+CONTROLLER_BAD = {
+    "method": (7, "use 1 (DSMC), 2 (DTSMC), 3 (ADTSMC), 4 (ASTDTSMC)"),
+    "Ts": (-1e-3, POSITIVE), "phi_z": (-15.0, POSITIVE), "z_U": (1.0, "it must lie in (0, 1)"),
+    "eps": (-1e-4, POSITIVE), "m_p": (-0.05, POSITIVE), "m_c": (-1.0, POSITIVE),
+    "L": (-0.5, POSITIVE), "g": (-9.8, POSITIVE), "lambda1": (-6.0, POSITIVE),
+    "lambda2": (-0.7, POSITIVE), "gamma1": (1.5, "it must lie in (0, 1]"),
+    "gamma2": (-0.5, "it must lie in (0, 1]"), "K": (-10.0, POSITIVE), "phi1": (-5.0, POSITIVE),
+    "phi2": (-5.0, POSITIVE), "kappa1": (-0.41, POSITIVE), "L1": (-50.0, POSITIVE),
+    "L2": (-1.0, POSITIVE), "Gamma": (-10.0, POSITIVE),
+}
+FINITE_POSITIVE = "it must be a finite number > 0"
+PLANT_BAD = {
+    "m_p": (-0.05, FINITE_POSITIVE), "m_c": (0.0, FINITE_POSITIVE), "L": (-0.5, FINITE_POSITIVE),
+    "g": (math.inf, FINITE_POSITIVE),
+    "scenario": (3, "use 0 (none), 1 (nominal), 2 (robust)"),
+    "theta0": (math.inf, FINITE), "omega0": (-math.inf, FINITE), "x0": (math.nan, FINITE),
+    "v0": (math.inf, FINITE), "d1_amp": (math.inf, FINITE), "d2_amp": (math.nan, FINITE),
+    "d_freq": (math.inf, FINITE), "d_phase": (math.nan, FINITE), "df1_amp": (math.inf, FINITE),
+    "df2_amp": (-math.inf, FINITE), "substeps": (0, "it must be an integer >= 1"),
+}
+FMUS = {"controller": (0, CONTROLLER_INPUTS, CONTROLLER_OUTPUTS, CONTROLLER_BAD),
+        "plant": (1, ("u",), PLANT_OUTPUTS, PLANT_BAD)}
+
+
+@pytest.mark.parametrize("which", FMUS)
+def test_every_parameter_has_a_bad_value_case(fmus, which):
+    index, _, _, bad = FMUS[which]
+    md = read_model_description(str(fmus[index]))
+    assert {v.name for v in md.modelVariables if v.causality == "parameter"} == set(bad)
+
+
+CASES = [(which, name) for which, (_, _, _, bad) in FMUS.items() for name in bad]
+
+
+@pytest.mark.parametrize("which, name", CASES)
+def test_out_of_range_parameter_is_fmi2error_naming_it(fmus, which, name):
+    index, inputs, outputs, bad = FMUS[which]
+    value, allowed = bad[name]
+    fmu = FmuInstance(fmus[index], which, inputs, outputs, logging_on=False)
+    try:
+        with pytest.raises(CoSimulationError) as err:
+            fmu.initialize({name: value}, 0.0, 1.0)
+    finally:
+        fmu.close()
+    msg = str(err.value)
+    assert "fmi2ExitInitializationMode failed with status error" in msg
+    assert f"[error] parameter {name}={value!r} is not allowed: {allowed}" in msg
