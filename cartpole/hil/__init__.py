@@ -1,0 +1,7 @@
+"""Hardware in the loop: the controller FMU against a rig, through a small Rig interface.
+
+- :mod:`.rig`: the interface (:class:`Rig`, :class:`RigSample`), clocks, ``open_rig(url)``;
+- :mod:`.rigs`: one file per backend (``sim``, ``udp``); a real card's driver is one more;
+- :mod:`.protocol`: the UDP protocol of the network DAQ node and ``cartpole rig-emulator``;
+- :mod:`.master`: ``cartpole hil``: pacing, estimation, safety, logging, summary.
+"""

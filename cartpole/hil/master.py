@@ -1,0 +1,482 @@
+"""``cartpole hil``: the controller FMU against a rig, paced by absolute deadlines.
+
+Every period: read the rig; check safety; estimate the velocities from the
+encoder counts; during a swing-up, the energy law below; once balancing, set
+the FMU's inputs, step it and read ``u``; write the force (plus the motor's
+back-EMF compensation) to the rig; stream one log line.
+
+Velocity estimation: a first-order filtered difference of the counts over the
+real elapsed time between samples, ``v_k = v_k-1 + a (dq/dt - v_k-1)`` with
+``a = 1 - exp(-2 pi f_c dt)``. Why not a robust exact differentiator: at
+1 kHz one pole count (1.53 mrad) is a 1.5 rad/s step of the raw difference,
+and a differentiator exact on smooth signals passes that quantization on
+almost unfiltered, straight into the switching term of the law; the filtered
+difference bounds the noise (about 0.2 rad/s at ``f_c = 40 Hz``) at the
+price of a known 4 ms lag, which the sampled law tolerates (tests).
+"""
+from __future__ import annotations
+
+import atexit
+import collections
+import csv
+import json
+import math
+import signal
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from ..master import CONTROLLER_INPUTS, CONTROLLER_OUTPUTS, CoSimulationError, FmuInstance
+from .presets import PRESETS, Preset
+from .rig import RealClock, Rig, VirtualClock, open_rig
+
+LOG_FIELDS = ("k", "t", "t_sample", "lateness_us", "read_us", "compute_us", "write_us", "mode",
+              "theta", "omega", "x", "v", "u", "u_applied", "pole_counts", "cart_counts",
+              "flags")
+HIST_BINS_US = 20000          # lateness histogram: 1 us bins up to 20 ms, then overflow
+
+
+class SafeStop(Exception):
+    """A safety condition: the run stops with zero output, the reason logged."""
+
+
+@dataclass
+class HilConfig:
+    """One HIL run; see ``cartpole hil --help``."""
+
+    rig: str = "sim"
+    controller: str = "dist/CartPoleController.fmu"
+    preset: str = "catch"
+    method: int | None = None          # default: the preset's
+    rate: float = 1000.0
+    duration: float = 10.0
+    log: str = "hil_log.csv"
+    summary: str | None = None
+    clock: str = "real"
+    plots: bool = True
+    max_overruns: int = 10             # consecutive missed periods that stop the run
+    soft_limit_x: float = 0.30         # [m], inside the limit switches (0.38) and stops (0.40)
+    angle_limit_deg: float = 30.0      # once balancing
+    max_rate: float = 60.0             # [rad/s]: a faster jump of the pole counter is a glitch
+    cutoff_pole_hz: float = 40.0
+    cutoff_cart_hz: float = 40.0
+    seed: int = 0
+    faults: dict = field(default_factory=dict)   # sim only: see SimRig
+
+    def __post_init__(self):
+        if self.preset not in PRESETS:
+            raise ValueError(f"preset={self.preset!r} is not allowed: choose one of "
+                             f"{', '.join(PRESETS)}")
+        if self.clock not in ("real", "virtual"):
+            raise ValueError(f"clock={self.clock!r} is not allowed: choose real or virtual")
+        if self.clock == "virtual" and self.rig != "sim":
+            raise ValueError("clock='virtual' is allowed with the sim rig only: real hardware "
+                             "and the emulator run in real time")
+        for name in ("rate", "duration", "soft_limit_x", "angle_limit_deg", "max_rate",
+                     "cutoff_pole_hz", "cutoff_cart_hz"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ValueError(f"{name}={v!r} is not allowed: it must be a finite number > 0")
+        if not (isinstance(self.max_overruns, int) and self.max_overruns >= 1):
+            raise ValueError(f"max_overruns={self.max_overruns!r} is not allowed: "
+                             "it must be an integer >= 1")
+        if self.method is not None and self.method not in (1, 2, 3, 4):
+            raise ValueError(f"method={self.method!r} is not allowed: use 1 (DSMC), 2 (DTSMC), "
+                             "3 (ADTSMC) or 4 (ASTDTSMC)")
+
+
+class FilteredDifference:
+    """Velocity from a quantized position: first-order low-pass of the difference."""
+
+    def __init__(self, cutoff_hz: float):
+        self.w = 2.0 * math.pi * cutoff_hz
+        self.q = None
+        self.t = None
+        self.v = 0.0
+
+    def update(self, q: float, t: float) -> float:
+        if self.q is not None and t > self.t:
+            dt = t - self.t
+            a = 1.0 - math.exp(-self.w * dt)
+            self.v += a * ((q - self.q) / dt - self.v)
+        self.q, self.t = q, t
+        return self.v
+
+
+class LatenessHistogram:
+    """Bounded-memory lateness statistics: 1 us bins."""
+
+    def __init__(self):
+        self.bins = [0] * (HIST_BINS_US + 1)
+        self.n = 0
+        self.max_us = 0.0
+
+    def add(self, us: float) -> None:
+        self.bins[min(HIST_BINS_US, max(0, int(us)))] += 1
+        self.n += 1
+        if us > self.max_us:
+            self.max_us = us
+
+    def percentile(self, q: float) -> float:
+        if self.n == 0:
+            return 0.0
+        target = q / 100.0 * self.n
+        seen = 0
+        for us, count in enumerate(self.bins):
+            seen += count
+            if seen >= target:
+                return float(us)
+        return float(HIST_BINS_US)
+
+
+def swing_up_force(theta: float, omega: float, x: float, v: float, preset: Preset,
+                   m_p: float, m_c: float, L: float, g: float) -> float:
+    """Energy-based swing-up (after Astrom and Furuta) with cart centring, as a force [N].
+
+    The pole's energy about the pivot, ``m_p g L`` upright at rest:
+    ``E = (2/3) m_p L^2 omega^2 + m_p g L cos(theta)``; under eq. (29)
+    ``dE/dt = m_p L omega cos(theta) xddot``, so the cart acceleration
+    ``k sat((E_up - E) / (band E_up)) omega cos(theta)`` pumps energy in at a
+    constant gain until ``E`` is within ``band`` of ``E_up``, then tapers off.
+    Proportional to ``omega cos(theta)`` rather than its sign, it pushes in
+    phase with the swing from the first one; near hanging it acts as a negative
+    damping ``3 k / (4 L)``, which stays oscillatory (the cart swings instead of
+    running off) while ``k < 8 L omega_n / 3``, 4.8 m/s per rad/s on the rig.
+    From rest a fixed kick starts the swing. A PD term keeps the cart centred.
+    """
+    s = preset.swingup
+    e = (2.0 / 3.0) * m_p * L * L * omega * omega + m_p * g * L * math.cos(theta)
+    e_up = m_p * g * L
+    if abs(omega) < s["omega_kick"] and e < -0.9 * e_up:
+        a = s["a_kick"]
+    else:
+        shortfall = max(-1.0, min(1.0, (e_up - e) / (s["band"] * e_up)))
+        a = s["k_energy"] * shortfall * omega * math.cos(theta)
+    a = max(-s["a_max"], min(s["a_max"], a))
+    a -= s["k_x"] * x + s["k_v"] * v
+    return (m_p + m_c) * a
+
+
+def _safe(rig: Rig | None):
+    """Zero the output, ignoring every error: for handlers and atexit."""
+    if rig is not None:
+        try:
+            rig.zero_output()
+        except Exception:
+            pass
+
+
+def run_hil(cfg: HilConfig, progress=None) -> dict:
+    """Run one HIL experiment; returns the summary (also written to ``cfg.summary``)."""
+    preset = PRESETS[cfg.preset]
+    method = cfg.method or preset.method
+    period = 1.0 / cfg.rate
+    clock = VirtualClock() if cfg.clock == "virtual" else RealClock()
+    options = {"clock": clock} if cfg.rig == "sim" else {}
+    if cfg.rig == "sim":
+        options.update(placed=preset.placed, seed=cfg.seed, faults=cfg.faults)
+    elif cfg.faults:
+        raise ValueError("faults are injected into the sim rig only; the emulator has its own "
+                         "options (cartpole rig-emulator --help)")
+    ctrl = FmuInstance(cfg.controller, "controller", CONTROLLER_INPUTS, CONTROLLER_OUTPUTS,
+                       logging_on=False)
+    stats = _Stats(cfg, method, period)
+    log_path = Path(cfg.log)
+    log_path.parent.mkdir(parents=True, exist_ok=True)
+    rig = None
+    stop_flag = []
+    old_handlers = {}
+
+    def on_signal(signum, frame):
+        _safe(rig)                       # zero at once, then stop at the next check
+        stop_flag.append(signal.Signals(signum).name)
+
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        try:
+            old_handlers[sig] = signal.signal(sig, on_signal)
+        except ValueError:               # not the main thread: the caller handles signals
+            pass
+    log_file = open(log_path, "w", newline="", buffering=1 << 16)
+    writer = csv.writer(log_file)
+    writer.writerow(LOG_FIELDS)
+    log_file.flush()
+    try:
+        values = {"method": method, "Ts": period, **preset.gains}
+        ctrl.initialize(values, 0.0, cfg.duration)
+        rig = open_rig(cfg.rig, **options)
+        atexit.register(_safe, rig)
+        with rig:
+            _arm(rig, cfg, stats)
+            _loop(rig, ctrl, clock, cfg, preset, period, stats, writer, log_file, stop_flag,
+                  progress)
+    except SafeStop as exc:
+        stats.stop_reason = str(exc)
+    except CoSimulationError as exc:
+        stats.stop_reason = f"controller FMU failed: {exc}"
+    except Exception as exc:             # the run still ends safely and says why
+        stats.stop_reason = f"exception: {type(exc).__name__}: {exc}"
+    finally:
+        _safe(rig)
+        if rig is not None:
+            try:
+                rig.disarm()
+            except Exception:
+                pass
+            atexit.unregister(_safe)
+        for sig, handler in old_handlers.items():
+            signal.signal(sig, handler)
+        writer.writerow(["#", f"stop: {stats.stop_reason}"])
+        log_file.close()
+        ctrl.close()
+    summary = stats.summary(rig)
+    if cfg.summary:
+        Path(cfg.summary).write_text(json.dumps(summary, indent=2))
+    if cfg.plots:
+        plot_log(log_path, stats.hist, log_path.with_suffix(""))
+    return summary
+
+
+def _arm(rig: Rig, cfg: HilConfig, stats) -> None:
+    """Arming sequence: zero output, home, a fresh sample with nothing tripped, arm, confirm."""
+    rig.zero_output()
+    rig.home()
+    sample = rig.read()
+    if sample is None:
+        raise SafeStop("arming: no sample from the rig")
+    if sample.estop:
+        raise SafeStop("arming: the emergency stop is pressed")
+    if sample.limit_left or sample.limit_right or abs(sample.x) > cfg.soft_limit_x:
+        raise SafeStop(f"arming: the cart is outside the soft limits (x={sample.x:.3f} m)")
+    rig.arm()
+    sample = rig.read()
+    if sample is None or not sample.armed:
+        raise SafeStop("arming: the amplifier did not report enabled")
+    stats.armed = True
+
+
+class _Stats:
+    def __init__(self, cfg, method, period):
+        self.cfg = cfg
+        self.method = method
+        self.period = period
+        self.hist = LatenessHistogram()
+        self.samples = 0
+        self.overruns = 0
+        self.stale = 0
+        self.stop_reason = "not started"
+        self.armed = False
+        self.balance_start = None
+        self.balanced_s = 0.0
+        self.max_abs_x = 0.0
+        self.max_abs_theta_bal = 0.0
+        self.iae_theta = 0.0
+        self.last_second = collections.deque(maxlen=max(1, int(round(1.0 / period))))
+        self.saturated = 0
+        self.t_end = 0.0
+
+    def summary(self, rig) -> dict:
+        cfg = self.cfg
+        balancing = self.balance_start is not None
+        ended_well = self.stop_reason == "duration reached"
+        steady = bool(self.last_second) and max(self.last_second) < 5.0
+        out = {
+            "samples": self.samples,
+            "overruns": self.overruns,
+            "stale_samples": self.stale,
+            "lateness_us": {"p50": self.hist.percentile(50), "p99": self.hist.percentile(99),
+                            "p999": self.hist.percentile(99.9), "max": self.hist.max_us},
+            "balanced": bool(ended_well and balancing and steady),
+            "balanced_s": self.balanced_s,
+            "max_abs_x_m": self.max_abs_x,
+            "max_abs_theta_deg": self.max_abs_theta_bal,
+            "iae_theta_deg_s": self.iae_theta,
+            "saturated_samples": self.saturated,
+            "stop_reason": self.stop_reason,
+            "duration_s": self.t_end,
+            "preset": cfg.preset, "method": self.method, "rig": cfg.rig, "clock": cfg.clock,
+            "rate_hz": cfg.rate,
+        }
+        counters = getattr(rig, "counters", None)
+        if counters is not None:
+            out["packets"] = counters()
+        return out
+
+
+def _loop(rig, ctrl, clock, cfg, preset, period, stats, writer, log_file, stop_flag, progress):
+    f = ctrl.fmu
+    comp = ctrl.component
+    in_vr, out_vr = ctrl.in_vr, ctrl.out_vr
+    inputs, outputs = ctrl.in_values, ctrl.out_values
+    n_in, n_out = len(in_vr), len(out_vr)
+    p = rig.params
+    cp = p.cart_pole
+    # The FMU's model has no motor and no friction: the master adds the rig's
+    # calibrated back-EMF and viscous friction to the force it asks for.
+    kb = p.motor.back_emf_damping + p.B_eq
+    u_max = p.dac_range * p.motor.force_per_volt * p.motor.amp_gain
+    res_pole = p.pole_rad_per_count
+    res_cart = p.cart_m_per_count
+    pole_est = FilteredDifference(cfg.cutoff_pole_hz)
+    cart_est = FilteredDifference(cfg.cutoff_cart_hz)
+    angle_limit = math.radians(cfg.angle_limit_deg)
+    max_jump = cfg.max_rate * period * 3.0
+    mode = "swingup" if preset.swingup else "balance"
+    if mode == "balance":
+        stats.balance_start = 0.0
+    handover = math.radians(preset.handover_deg)
+    t_fmu = 0.0
+    consecutive = 0
+    missing = 0
+    prev_counts = None
+    last_flush = time.monotonic()
+    t0 = clock.now()
+    k = 0
+    n_periods = int(round(cfg.duration / period))
+    stats.stop_reason = "duration reached"
+    while k < n_periods:
+        deadline = t0 + k * period
+        clock.sleep_until(deadline)
+        t_read = clock.now()
+        lateness = t_read - deadline
+        if lateness > period:
+            # Missed one or more periods: count them, re-align to the next deadline.
+            stats.overruns += 1
+            consecutive += 1
+            if consecutive >= cfg.max_overruns:
+                raise SafeStop(f"{consecutive} consecutive overruns (lateness "
+                               f"{lateness * 1e6:.0f} us at t={t_read:.3f} s)")
+            k = int(math.ceil((t_read - t0) / period))
+            continue
+        consecutive = 0
+        stats.hist.add(lateness * 1e6)
+        if stop_flag:
+            raise SafeStop(f"signal {stop_flag[0]}")
+        sample = rig.read()
+        t_got = clock.now()
+        if sample is None:
+            stats.stale += 1
+            missing += 1
+            if missing >= 2:
+                raise SafeStop(f"watchdog: no fresh sensor sample for {missing} periods "
+                               f"(t={t_read:.3f} s)")
+            k += 1
+            continue
+        missing = 0
+        if sample.estop:
+            raise SafeStop(f"emergency stop at t={sample.t:.3f} s")
+        if sample.limit_left or sample.limit_right:
+            raise SafeStop(f"limit switch {'left' if sample.limit_left else 'right'} at "
+                           f"t={sample.t:.3f} s (x={sample.x:.3f} m)")
+        if abs(sample.x) > cfg.soft_limit_x:
+            raise SafeStop(f"soft limit: cart at x={sample.x:.3f} m beyond +-"
+                           f"{cfg.soft_limit_x} m at t={sample.t:.3f} s")
+        if prev_counts is not None and abs(sample.pole_counts - prev_counts) * res_pole > max_jump:
+            raise SafeStop(f"encoder glitch: the pole counter jumped "
+                           f"{sample.pole_counts - prev_counts} counts in one period at "
+                           f"t={sample.t:.3f} s")
+        prev_counts = sample.pole_counts
+        omega = pole_est.update(sample.pole_counts * res_pole, sample.t)
+        v = cart_est.update(sample.cart_counts * res_cart, sample.t)
+        theta, x = sample.theta, sample.x
+        if mode == "swingup" and abs(theta) < handover:
+            mode = "balance"
+            stats.balance_start = sample.t
+            t_fmu = 0.0
+        if mode == "balance":
+            if abs(theta) > angle_limit:
+                raise SafeStop(f"pole angle {math.degrees(theta):.1f} deg beyond +-"
+                               f"{cfg.angle_limit_deg} deg while balancing at t={sample.t:.3f} s")
+            inputs[0], inputs[1], inputs[2], inputs[3] = theta, omega, x, v
+            try:
+                f.fmi2SetReal(comp, in_vr, n_in, inputs)
+                f.fmi2DoStep(comp, t_fmu, period, 1)
+                f.fmi2GetReal(comp, out_vr, n_out, outputs)
+            except Exception as exc:
+                raise ctrl.error("fmi2DoStep", sample.t, exc) from None
+            t_fmu += period
+            u = outputs[0]
+        else:
+            u = swing_up_force(theta, omega, x, v, preset, cp.m_p, cp.m_c, cp.L, cp.g)
+        t_computed = clock.now()
+        applied = rig.write(u + kb * v)
+        t_written = clock.now()
+        if abs(applied) >= u_max - 1e-9:
+            stats.saturated += 1
+        stats.samples += 1
+        stats.t_end = sample.t
+        if abs(x) > stats.max_abs_x:
+            stats.max_abs_x = abs(x)
+        if mode == "balance":
+            deg = abs(math.degrees(theta))
+            stats.max_abs_theta_bal = max(stats.max_abs_theta_bal, deg)
+            stats.iae_theta += deg * period
+            stats.balanced_s = sample.t - stats.balance_start
+            stats.last_second.append(deg)
+        flags = (sample.limit_left | sample.limit_right << 1 | sample.estop << 2
+                 | sample.armed << 3)
+        writer.writerow((k, f"{deadline:.6f}", f"{sample.t:.6f}", f"{lateness * 1e6:.1f}",
+                         f"{(t_got - t_read) * 1e6:.1f}", f"{(t_computed - t_got) * 1e6:.1f}",
+                         f"{(t_written - t_computed) * 1e6:.1f}", mode, f"{theta:.6f}",
+                         f"{omega:.5f}", f"{x:.6f}", f"{v:.5f}", f"{u:.4f}", f"{applied:.4f}",
+                         sample.pole_counts, sample.cart_counts, flags))
+        now = time.monotonic()
+        if now - last_flush >= 0.05 or clock.virtual and k % 100 == 0:
+            log_file.flush()
+            last_flush = now
+            if progress is not None and k % 1000 == 0:
+                progress(k, n_periods, mode, theta, x)
+        k += 1
+
+
+def read_log(path):
+    """The log's rows as a dict of lists (floats where numeric), up to any interruption."""
+    cols = {name: [] for name in LOG_FIELDS}
+    with open(path, newline="") as f:
+        reader = csv.reader(f)
+        header = next(reader)
+        for row in reader:
+            if not row or row[0] == "#" or len(row) != len(header):
+                continue
+            for name, value in zip(header, row):
+                cols[name].append(value if name == "mode" else float(value))
+    return cols
+
+
+def plot_log(path, hist: LatenessHistogram, stem) -> list[Path]:
+    """PNGs of angle, position, control and the lateness histogram."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    cols = read_log(path)
+    t = cols["t_sample"]
+    out = []
+    for name, ylabel, series in (("angle", "theta [deg]", [math.degrees(v) for v in cols["theta"]]),
+                                 ("position", "x [m]", cols["x"]),
+                                 ("control", "u [N]", cols["u_applied"])):
+        fig, ax = plt.subplots(figsize=(7, 3.2))
+        ax.plot(t, series, lw=0.8)
+        ax.set_xlabel("t [s]")
+        ax.set_ylabel(ylabel)
+        ax.grid(True, alpha=0.3)
+        fig.tight_layout()
+        png = Path(f"{stem}_{name}.png")
+        fig.savefig(png, dpi=100)
+        plt.close(fig)
+        out.append(png)
+    fig, ax = plt.subplots(figsize=(7, 3.2))
+    top = max((i for i, c in enumerate(hist.bins) if c), default=1)
+    ax.bar(range(top + 1), hist.bins[:top + 1], width=1.0)
+    ax.set_yscale("log")
+    ax.set_xlabel("lateness [us]")
+    ax.set_ylabel("periods")
+    fig.tight_layout()
+    png = Path(f"{stem}_lateness.png")
+    fig.savefig(png, dpi=100)
+    plt.close(fig)
+    out.append(png)
+    return out
+
+
+__all__ = ["HilConfig", "run_hil", "SafeStop", "FilteredDifference", "swing_up_force",
+           "read_log"]

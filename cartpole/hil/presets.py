@@ -1,0 +1,60 @@
+"""Rig experiments: the gains tuned for a 0.8 m track and the swing-up settings.
+
+The paper's Table 1 gains move the cart metres (READING.md); these keep it
+within the +-0.30 m soft limits. How they were found: ``python -m
+cartpole.hil.tune`` runs the HIL loop on the sim rig (virtual clock, the very
+FMU) in two stages: the balance gains over a grid on the catch (the smallest
+IAE of the angle among the runs that balance with the cart inside +-0.15 m),
+then the swing-up settings and the handover angle over a grid with those gains
+(the smallest cart excursion among the runs that balance). The README quotes
+its result.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+
+@dataclass(frozen=True)
+class Preset:
+    """A rig experiment.
+
+    Attributes
+    ----------
+    name, description : str
+    method : int
+        Controller FMU ``method`` (4: ASTDTSMC).
+    gains : dict
+        Controller FMU parameters over the method's preset.
+    placed : tuple or None
+        Where the operator puts pole and cart after homing (sim rig only).
+    swingup : dict or None
+        Energy swing-up settings; None starts balancing at once.
+    handover_deg : float
+        Hand over from the swing-up to the FMU below this angle from upright.
+    """
+
+    name: str
+    description: str
+    method: int
+    gains: dict
+    placed: tuple | None
+    swingup: dict | None = None
+    handover_deg: float = 0.0
+    extra: dict = field(default_factory=dict)
+
+
+# The controller's nominal model is the rig's pole and cart (plant.rig.RigParams).
+RIG_MODEL = {"m_p": 0.230, "m_c": 0.94, "L": 0.3302, "g": 9.81}
+# ASTDTSMC over its preset: z_U caps the pole tilt the cart loop may ask for.
+RIG_GAINS = {**RIG_MODEL, "lambda1": 8.0, "lambda2": 1.0, "z_U": 0.15, "phi_z": 1.0, "L1": 30.0}
+SWINGUP = {"k_energy": 3.0, "a_max": 10.0, "k_x": 8.0, "k_v": 1.0, "a_kick": 2.0,
+           "omega_kick": 0.2, "band": 0.1}
+
+PRESETS = {
+    "catch": Preset("catch", "balance from 6 degrees off upright, cart at the centre", 4,
+                    RIG_GAINS, placed=(math.radians(6.0), 0.0, 0.0, 0.0)),
+    "swingup": Preset("swingup", "from hanging (-pi) to upright: energy swing-up, then the "
+                                 "FMU near upright", 4, RIG_GAINS, placed=None,
+                      swingup=SWINGUP, handover_deg=25.0),
+}

@@ -1,0 +1,167 @@
+"""The Rig interface, SI units, angle 0 upright, and the clocks that pace a run.
+
+A backend is one module ``cartpole.hil.rigs.<scheme>`` defining
+``open_rig(url, **options) -> Rig``; ``open_rig("udp://127.0.0.1:9000")`` imports
+``cartpole.hil.rigs.udp``. A real card's driver is one new file there.
+"""
+from __future__ import annotations
+
+import abc
+import importlib
+import math
+import time
+from dataclasses import dataclass
+
+from plant.rig import RigParams, dac_code, dac_volts
+
+
+@dataclass(frozen=True)
+class RigSample:
+    """One sample of the rig.
+
+    Attributes
+    ----------
+    t : float
+        Sampling instant on the run's clock [s].
+    pole_counts, cart_counts : int
+        Raw encoder counts since :meth:`Rig.home`.
+    theta : float
+        Pole angle from upright [rad], in (-pi, pi].
+    x : float
+        Cart position from the homing point [m].
+    limit_left, limit_right, estop, armed : bool
+        Limit switches, the emergency stop, the amplifier enable.
+    """
+
+    t: float
+    pole_counts: int
+    cart_counts: int
+    theta: float
+    x: float
+    limit_left: bool
+    limit_right: bool
+    estop: bool
+    armed: bool
+
+
+class Rig(abc.ABC):
+    """A cart-pole rig behind a DAQ: encoders in, one DAC channel out.
+
+    Use as a context manager: ``__enter__`` opens, ``__exit__`` zeroes the
+    output, disarms and closes, whatever happened.
+
+    Attributes
+    ----------
+    params : plant.rig.RigParams
+        Calibration: encoder resolutions, DAC, motor (force per volt, back-EMF).
+    """
+
+    params: RigParams = RigParams()
+
+    def __enter__(self):
+        self.open()
+        return self
+
+    def __exit__(self, *exc):
+        try:
+            self.zero_output()
+            self.disarm()
+        finally:
+            self.close()
+
+    @abc.abstractmethod
+    def open(self) -> None: ...
+
+    @abc.abstractmethod
+    def close(self) -> None: ...
+
+    @abc.abstractmethod
+    def arm(self) -> None:
+        """Enable the amplifier (after :meth:`home` and a zero output)."""
+
+    @abc.abstractmethod
+    def disarm(self) -> None:
+        """Disable the amplifier."""
+
+    @abc.abstractmethod
+    def home(self) -> None:
+        """Zero both encoder counters (the pole hanging at rest, the cart where it is)."""
+
+    @abc.abstractmethod
+    def read(self) -> RigSample | None:
+        """The next fresh sample, or None when none came in time."""
+
+    @abc.abstractmethod
+    def write_code(self, code: int) -> None:
+        """Send a raw DAC code."""
+
+    @abc.abstractmethod
+    def zero_output(self) -> None:
+        """Put the DAC at 0 V. Idempotent, never raises: safe from exception and
+        signal handlers and from ``atexit``."""
+
+    def write(self, force: float) -> float:
+        """Command a force [N]; returns the force actually applied at standstill
+        after conversion to volts, 12-bit quantization and saturation."""
+        p = self.params
+        if not math.isfinite(force):
+            self.zero_output()
+            raise ValueError(f"force={force!r} is not allowed: it must be a finite number")
+        code = dac_code(force / (p.motor.force_per_volt * p.motor.amp_gain), p)
+        self.write_code(code)
+        return self.applied_force(code)
+
+    def applied_force(self, code: int) -> float:
+        p = self.params
+        return dac_volts(code, p) * p.motor.force_per_volt * p.motor.amp_gain
+
+
+def open_rig(url: str, **options) -> Rig:
+    """The rig at ``url``: ``sim`` or ``sim:...``, ``udp://HOST:PORT``, or any
+    ``SCHEME:...`` with a module ``cartpole.hil.rigs.SCHEME``."""
+    scheme = url.split(":", 1)[0]
+    if not scheme.isidentifier():
+        raise ValueError(f"rig={url!r} is not allowed: use sim or udp://HOST:PORT")
+    try:
+        module = importlib.import_module(f"cartpole.hil.rigs.{scheme}")
+    except ModuleNotFoundError:
+        raise ValueError(f"rig={url!r} is not allowed: no backend {scheme!r} "
+                         f"(cartpole/hil/rigs/{scheme}.py); use sim or udp://HOST:PORT") from None
+    return module.open_rig(url, **options)
+
+
+class RealClock:
+    """Monotonic wall time; waits by sleeping to ``spin`` before the deadline, then spinning."""
+
+    virtual = False
+
+    def __init__(self, spin: float = 150e-6):
+        self.spin = spin
+        self._t0 = time.perf_counter()
+
+    def now(self) -> float:
+        return time.perf_counter() - self._t0
+
+    def sleep_until(self, t: float) -> None:
+        while True:
+            left = t - self.now()
+            if left <= 0.0:
+                return
+            if left > self.spin:
+                time.sleep(left - self.spin)
+
+
+class VirtualClock:
+    """Simulated time: waiting jumps to the deadline; work takes no time."""
+
+    virtual = True
+
+    def __init__(self):
+        self.t = 0.0
+
+    def now(self) -> float:
+        return self.t
+
+    def sleep_until(self, t: float) -> None:
+        if t > self.t:
+            self.t = t
