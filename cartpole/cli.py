@@ -71,6 +71,51 @@ def cmd_describe(args) -> int:
     return 0
 
 
+def _fault(text: str):
+    name, sep, value = text.partition("=")
+    if not sep:
+        raise argparse.ArgumentTypeError(f"{text!r} is not NAME=SECONDS")
+    try:
+        return name, float(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: the value must be a number") from None
+
+
+def cmd_hil(args) -> int:
+    import json
+
+    from .hil.master import HilConfig, run_hil
+
+    cfg = HilConfig(rig=args.rig, controller=args.controller, preset=args.preset,
+                    method=args.method, rate=args.rate, duration=args.duration, log=args.log,
+                    summary=args.summary, clock=args.clock, plots=not args.no_plots,
+                    max_overruns=args.max_overruns, watchdog_periods=args.watchdog_periods,
+                    seed=args.seed, faults=dict(args.fault))
+
+    def progress(k, n, mode, theta, x):
+        print(f"[{k / cfg.rate:6.1f} s] {mode:8s} theta={theta:+.3f} rad x={x:+.3f} m",
+              file=sys.stderr, flush=True)
+
+    summary = run_hil(cfg, progress=progress)
+    print(json.dumps(summary, indent=2))
+    return 0 if summary["stop_reason"] == "duration reached" else 3
+
+
+def cmd_rig_emulator(args) -> int:
+    from .hil.protocol import RigNode
+
+    faults = {k: v for k, v in (("silent_after", args.silent_after),
+                                ("corrupt_after", args.corrupt_after),
+                                ("delay_after", args.delay_after), ("delay_ms", args.delay_ms),
+                                ("duplicate_every", args.duplicate_every),
+                                ("glitch_at", args.glitch_at), ("estop_at", args.estop_at))
+              if v is not None}
+    node = RigNode(args.host, args.port, place_deg=args.place_deg, faults=faults)
+    print(f"rig-emulator listening on udp://{args.host}:{node.port}", flush=True)
+    node.serve(args.duration)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="cartpole", description="Sliding-mode control of the "
                                      "cart pole through FMUs (Mobayen et al., ISA Trans. 2018).")
@@ -96,6 +141,49 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--stop-time", type=float, default=10.0, help="horizon [s]")
     _add_fmu_options(p)
     p.set_defaults(func=cmd_reproduce)
+
+    from .hil.presets import PRESETS
+
+    p = sub.add_parser("hil", help="the controller FMU against a rig (sim or a UDP DAQ node)")
+    p.add_argument("--rig", default="sim", help="sim or udp://HOST:PORT (default %(default)s)")
+    p.add_argument("--controller", default="dist/CartPoleController.fmu",
+                   help="controller FMU (default %(default)s)")
+    p.add_argument("--preset", choices=sorted(PRESETS), default="catch")
+    p.add_argument("--method", type=int, choices=(1, 2, 3, 4),
+                   help="controller FMU method (default: the preset's, 4 ASTDTSMC)")
+    p.add_argument("--rate", type=float, default=1000.0, help="loop rate [Hz]")
+    p.add_argument("--duration", type=float, default=10.0, help="[s]")
+    p.add_argument("--log", default="hil_log.csv", help="streamed per-period log (CSV)")
+    p.add_argument("--summary", help="summary JSON file")
+    p.add_argument("--clock", choices=("real", "virtual"), default="real",
+                   help="virtual: as fast as it computes (sim rig only)")
+    p.add_argument("--max-overruns", type=int, default=10,
+                   help="consecutive missed periods that stop the run")
+    p.add_argument("--watchdog-periods", type=int, default=2,
+                   help="periods without a fresh sensor sample that stop the run")
+    p.add_argument("--seed", type=int, default=0, help="seed of the sim rig's jitter")
+    p.add_argument("--fault", type=_fault, action="append", default=[], metavar="NAME=SECONDS",
+                   help="sim rig fault injection: estop_at, glitch_at, silent_at, raise_at, "
+                        "push_at with push (m/s)")
+    p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+    p.set_defaults(func=cmd_hil)
+
+    p = sub.add_parser("rig-emulator", help="the rig physics behind a UDP DAQ node, real time")
+    p.add_argument("--port", type=int, default=9000, help="UDP port (0: any free one)")
+    p.add_argument("--host", default="127.0.0.1", help="address to bind (default %(default)s)")
+    p.add_argument("--place-deg", type=float,
+                   help="put the pole this far from upright after homing (a catch); "
+                        "default: it stays hanging")
+    p.add_argument("--duration", type=float, help="stop after this many seconds")
+    for name, help_ in (("silent-after", "stop answering after S s"),
+                        ("corrupt-after", "corrupt every reply after S s"),
+                        ("delay-after", "delay every reply after S s"),
+                        ("delay-ms", "the delay [ms] (default 5)"),
+                        ("duplicate-every", "send every N-th reply twice"),
+                        ("glitch-at", "make the pole counter jump at S s"),
+                        ("estop-at", "press the emergency stop at S s")):
+        p.add_argument(f"--{name}", type=float, help=help_)
+    p.set_defaults(func=cmd_rig_emulator)
 
     p = sub.add_parser("describe", help="print an FMU's variables as a Markdown table")
     p.add_argument("fmu", help="path of the .fmu file")

@@ -19,6 +19,7 @@ from __future__ import annotations
 import atexit
 import collections
 import csv
+import gc
 import json
 import math
 import signal
@@ -55,6 +56,7 @@ class HilConfig:
     clock: str = "real"
     plots: bool = True
     max_overruns: int = 10             # consecutive missed periods that stop the run
+    watchdog_periods: int = 2          # periods without a fresh sample that stop the run
     soft_limit_x: float = 0.30         # [m], inside the limit switches (0.38) and stops (0.40)
     angle_limit_deg: float = 30.0      # once balancing
     max_rate: float = 60.0             # [rad/s]: a faster jump of the pole counter is a glitch
@@ -77,9 +79,10 @@ class HilConfig:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"{name}={v!r} is not allowed: it must be a finite number > 0")
-        if not (isinstance(self.max_overruns, int) and self.max_overruns >= 1):
-            raise ValueError(f"max_overruns={self.max_overruns!r} is not allowed: "
-                             "it must be an integer >= 1")
+        for name in ("max_overruns", "watchdog_periods"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not (isinstance(v, int) and v >= 1):
+                raise ValueError(f"{name}={v!r} is not allowed: it must be an integer >= 1")
         if self.method is not None and self.method not in (1, 2, 3, 4):
             raise ValueError(f"method={self.method!r} is not allowed: use 1 (DSMC), 2 (DTSMC), "
                              "3 (ADTSMC) or 4 (ASTDTSMC)")
@@ -166,23 +169,30 @@ def _safe(rig: Rig | None):
             pass
 
 
-def run_hil(cfg: HilConfig, progress=None) -> dict:
-    """Run one HIL experiment; returns the summary (also written to ``cfg.summary``)."""
+def run_hil(cfg: HilConfig, progress=None, rig: Rig | None = None) -> dict:
+    """Run one HIL experiment; returns the summary (also written to ``cfg.summary``).
+
+    ``rig``: an unopened Rig to use instead of opening ``cfg.rig`` (tests).
+    """
     preset = PRESETS[cfg.preset]
     method = cfg.method or preset.method
     period = 1.0 / cfg.rate
-    clock = VirtualClock() if cfg.clock == "virtual" else RealClock()
-    options = {"clock": clock} if cfg.rig == "sim" else {}
+    clock = getattr(rig, "clock", None) or (VirtualClock() if cfg.clock == "virtual"
+                                            else RealClock())
+    options = {"clock": clock}
     if cfg.rig == "sim":
         options.update(placed=preset.placed, seed=cfg.seed, faults=cfg.faults)
     elif cfg.faults:
         raise ValueError("faults are injected into the sim rig only; the emulator has its own "
                          "options (cartpole rig-emulator --help)")
+    else:
+        options["timeout"] = 0.8 * period
     ctrl = FmuInstance(cfg.controller, "controller", CONTROLLER_INPUTS, CONTROLLER_OUTPUTS,
                        logging_on=False)
     stats = _Stats(cfg, method, period)
     log_path = Path(cfg.log)
     log_path.parent.mkdir(parents=True, exist_ok=True)
+    given_rig = rig
     rig = None
     stop_flag = []
     old_handlers = {}
@@ -203,12 +213,21 @@ def run_hil(cfg: HilConfig, progress=None) -> dict:
     try:
         values = {"method": method, "Ts": period, **preset.gains}
         ctrl.initialize(values, 0.0, cfg.duration)
-        rig = open_rig(cfg.rig, **options)
+        rig = given_rig if given_rig is not None else open_rig(cfg.rig, **options)
         atexit.register(_safe, rig)
         with rig:
             _arm(rig, cfg, stats)
-            _loop(rig, ctrl, clock, cfg, preset, period, stats, writer, log_file, stop_flag,
-                  progress)
+            # No collector pauses in the loop: it allocates no reference cycles,
+            # so reference counting frees everything (memory stays flat).
+            gc.collect()
+            gc.freeze()
+            gc.disable()
+            try:
+                _loop(rig, ctrl, clock, cfg, preset, period, stats, writer, log_file,
+                      stop_flag, progress)
+            finally:
+                gc.enable()
+                gc.unfreeze()
     except SafeStop as exc:
         stats.stop_reason = str(exc)
     except CoSimulationError as exc:
@@ -324,6 +343,7 @@ def _loop(rig, ctrl, clock, cfg, preset, period, stats, writer, log_file, stop_f
     if mode == "balance":
         stats.balance_start = 0.0
     handover = math.radians(preset.handover_deg)
+    handover_x = preset.handover_x
     t_fmu = 0.0
     consecutive = 0
     missing = 0
@@ -338,6 +358,7 @@ def _loop(rig, ctrl, clock, cfg, preset, period, stats, writer, log_file, stop_f
         clock.sleep_until(deadline)
         t_read = clock.now()
         lateness = t_read - deadline
+        stats.hist.add(lateness * 1e6)
         if lateness > period:
             # Missed one or more periods: count them, re-align to the next deadline.
             stats.overruns += 1
@@ -348,7 +369,6 @@ def _loop(rig, ctrl, clock, cfg, preset, period, stats, writer, log_file, stop_f
             k = int(math.ceil((t_read - t0) / period))
             continue
         consecutive = 0
-        stats.hist.add(lateness * 1e6)
         if stop_flag:
             raise SafeStop(f"signal {stop_flag[0]}")
         sample = rig.read()
@@ -356,7 +376,7 @@ def _loop(rig, ctrl, clock, cfg, preset, period, stats, writer, log_file, stop_f
         if sample is None:
             stats.stale += 1
             missing += 1
-            if missing >= 2:
+            if missing >= cfg.watchdog_periods:
                 raise SafeStop(f"watchdog: no fresh sensor sample for {missing} periods "
                                f"(t={t_read:.3f} s)")
             k += 1
@@ -378,7 +398,9 @@ def _loop(rig, ctrl, clock, cfg, preset, period, stats, writer, log_file, stop_f
         omega = pole_est.update(sample.pole_counts * res_pole, sample.t)
         v = cart_est.update(sample.cart_counts * res_cart, sample.t)
         theta, x = sample.theta, sample.x
-        if mode == "swingup" and abs(theta) < handover:
+        # Hand over near upright with the cart near the centre: the catch
+        # itself moves it by up to ~0.2 m.
+        if mode == "swingup" and abs(theta) < handover and abs(x) < handover_x:
             mode = "balance"
             stats.balance_start = sample.t
             t_fmu = 0.0

@@ -12,7 +12,7 @@ its result.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 
 @dataclass(frozen=True)
@@ -30,8 +30,10 @@ class Preset:
         Where the operator puts pole and cart after homing (sim rig only).
     swingup : dict or None
         Energy swing-up settings; None starts balancing at once.
-    handover_deg : float
-        Hand over from the swing-up to the FMU below this angle from upright.
+    handover_deg, handover_x : float
+        Hand over from the swing-up to the FMU below this angle from upright
+        [deg] with the cart within this distance of the centre [m]; otherwise
+        the pole swings on and comes back.
     """
 
     name: str
@@ -41,7 +43,7 @@ class Preset:
     placed: tuple | None
     swingup: dict | None = None
     handover_deg: float = 0.0
-    extra: dict = field(default_factory=dict)
+    handover_x: float = 0.1
 
 
 # The controller's nominal model is the rig's pole and cart (plant.rig.RigParams).

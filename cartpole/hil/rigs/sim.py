@@ -28,7 +28,8 @@ class SimRig(Rig):
     faults : dict, optional
         Fault injection at times of the run [s]: ``estop_at``, ``glitch_at``
         (the pole counter jumps by 500 counts), ``silent_at`` (no more samples),
-        ``push_at`` with ``push`` [m/s] (the cart is shoved).
+        ``push_at`` with ``push`` [m/s] (the cart is shoved), ``raise_at``
+        (``read`` raises, as a broken driver would).
     """
 
     def __init__(self, clock, params: RigParams = RigParams(), placed=None, seed: int = 0,
@@ -74,6 +75,8 @@ class SimRig(Rig):
     def read(self):
         f = self.faults
         now = self.clock.now()
+        if "raise_at" in f and now >= f["raise_at"]:
+            raise RuntimeError(f"injected driver failure at t={now:.3f} s")
         if "silent_at" in f and now >= f["silent_at"]:
             self._advance_to(now)
             return None
