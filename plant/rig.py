@@ -174,9 +174,10 @@ class RigPhysics:
             dv = -x4
             cp = self.p.cart_pole
             x2 += 3.0 * math.cos(x1) * dv / (4.0 * cp.L)
+            if abs(dv) > 1e-3:
+                self.end_stop_hits += 1   # an impact, not the cart resting on the stop
             x4 = 0.0
             x3 = math.copysign(end, x3)
-            self.end_stop_hits += 1
         self.x = [x1, x2, x3, x4]
 
     def limit_switches(self):

@@ -281,6 +281,7 @@ class _Stats:
         self.hist = LatenessHistogram()
         self.samples = 0
         self.overruns = 0
+        self.consecutive = 0
         self.stale = 0
         self.stop_reason = "not started"
         self.armed = False
@@ -345,7 +346,6 @@ def _loop(rig, ctrl, clock, cfg, preset, period, stats, writer, log_file, stop_f
     handover = math.radians(preset.handover_deg)
     handover_x = preset.handover_x
     t_fmu = 0.0
-    consecutive = 0
     missing = 0
     prev_counts = None
     last_flush = time.monotonic()
@@ -359,16 +359,6 @@ def _loop(rig, ctrl, clock, cfg, preset, period, stats, writer, log_file, stop_f
         t_read = clock.now()
         lateness = t_read - deadline
         stats.hist.add(lateness * 1e6)
-        if lateness > period:
-            # Missed one or more periods: count them, re-align to the next deadline.
-            stats.overruns += 1
-            consecutive += 1
-            if consecutive >= cfg.max_overruns:
-                raise SafeStop(f"{consecutive} consecutive overruns (lateness "
-                               f"{lateness * 1e6:.0f} us at t={t_read:.3f} s)")
-            k = int(math.ceil((t_read - t0) / period))
-            continue
-        consecutive = 0
         if stop_flag:
             raise SafeStop(f"signal {stop_flag[0]}")
         sample = rig.read()
@@ -379,7 +369,7 @@ def _loop(rig, ctrl, clock, cfg, preset, period, stats, writer, log_file, stop_f
             if missing >= cfg.watchdog_periods:
                 raise SafeStop(f"watchdog: no fresh sensor sample for {missing} periods "
                                f"(t={t_read:.3f} s)")
-            k += 1
+            k = _next_period(clock, t0, period, k, stats, cfg)
             continue
         missing = 0
         if sample.estop:
@@ -447,7 +437,22 @@ def _loop(rig, ctrl, clock, cfg, preset, period, stats, writer, log_file, stop_f
             last_flush = now
             if progress is not None and k % 1000 == 0:
                 progress(k, n_periods, mode, theta, x)
-        k += 1
+        k = _next_period(clock, t0, period, k, stats, cfg)
+
+
+def _next_period(clock, t0, period, k, stats, cfg) -> int:
+    """The next period to run: k+1, or, when this one's work ran past the next
+    deadline (an overrun), the first deadline still ahead (the loop re-aligns)."""
+    done = clock.now()
+    if done <= t0 + (k + 1) * period:
+        stats.consecutive = 0
+        return k + 1
+    stats.overruns += 1
+    stats.consecutive += 1
+    if stats.consecutive >= cfg.max_overruns:
+        raise SafeStop(f"{stats.consecutive} consecutive overruns (period {k} ended "
+                       f"{(done - t0 - (k + 1) * period) * 1e6:.0f} us past the next deadline)")
+    return int(math.ceil((done - t0) / period))
 
 
 def read_log(path):

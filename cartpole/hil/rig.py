@@ -63,9 +63,13 @@ class Rig(abc.ABC):
         return self
 
     def __exit__(self, *exc):
+        # Best effort, never raising: the reason the run stopped must survive,
+        # and a DAQ node disarms by itself when its commands stop.
+        self.zero_output()
         try:
-            self.zero_output()
             self.disarm()
+        except Exception:
+            pass
         finally:
             self.close()
 

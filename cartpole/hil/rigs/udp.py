@@ -109,8 +109,10 @@ class UdpRig(Rig):
                 continue
             echo, t_ns, pole, cart, status, _, *node = fields
             if echo != seq:
-                # An answer to an earlier READ: too late to use.
-                self.counters_local.stale += 1
+                if echo == self._samples.last:
+                    self.counters_local.duplicate += 1
+                else:
+                    self.counters_local.stale += 1    # answers an earlier READ: too late
                 continue
             if not self._samples.accept(echo):
                 continue

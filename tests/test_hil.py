@@ -1,0 +1,274 @@
+"""The HIL master: the same controller FMU against the sim rig and the UDP emulator."""
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+import tracemalloc
+from pathlib import Path
+
+import pytest
+
+from cartpole.hil import protocol as P
+from cartpole.hil.master import FilteredDifference, HilConfig, read_log, run_hil
+from cartpole.hil.rig import VirtualClock, open_rig
+from cartpole.hil.rigs.sim import SimRig
+from cartpole.hil.presets import PRESETS
+from plant.rig import RigParams, RigPhysics, dac_code, dac_volts, zero_code
+
+ROOT = Path(__file__).resolve().parents[1]
+SUMMARY_KEYS = {"samples", "overruns", "lateness_us", "balanced", "balanced_s", "max_abs_x_m",
+                "max_abs_theta_deg", "iae_theta_deg_s", "stop_reason"}
+
+
+def config(fmus, tmp_path, **kw):
+    kw.setdefault("clock", "virtual")
+    kw.setdefault("plots", False)
+    return HilConfig(controller=str(fmus[0]), log=str(tmp_path / "log.csv"),
+                     summary=str(tmp_path / "summary.json"), **kw)
+
+
+def log_is_complete(tmp_path, summary):
+    cols = read_log(tmp_path / "log.csv")
+    last = (tmp_path / "log.csv").read_text().strip().splitlines()[-1]
+    assert last == f"#,stop: {summary['stop_reason']}"
+    assert len(cols["k"]) == summary["samples"]
+    return cols
+
+
+def test_catch_balances_on_the_sim_rig(fmus, tmp_path):
+    s = run_hil(config(fmus, tmp_path, preset="catch", duration=8.0, plots=True))
+    assert SUMMARY_KEYS <= set(s) and {"p50", "p99", "max"} <= set(s["lateness_us"])
+    assert s["stop_reason"] == "duration reached" and s["balanced"]
+    assert s["max_abs_x_m"] < 0.3 and s["max_abs_theta_deg"] < 7.0
+    assert s["samples"] == 8000 and s["balanced_s"] > 7.9
+    log_is_complete(tmp_path, s)
+    for name in ("angle", "position", "control", "lateness"):
+        assert (tmp_path / f"log_{name}.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_swingup_from_hanging_balances_within_the_track(fmus, tmp_path):
+    s = run_hil(config(fmus, tmp_path, preset="swingup", duration=15.0))
+    cols = log_is_complete(tmp_path, s)
+    assert abs(abs(cols["theta"][0]) - math.pi) < 0.01          # starts hanging
+    assert cols["mode"][0] == "swingup" and cols["mode"][-1] == "balance"
+    assert s["balanced"] and s["max_abs_x_m"] < 0.3 and s["balanced_s"] > 5.0
+
+
+def sim_rig(**faults):
+    return SimRig(VirtualClock(), placed=PRESETS["catch"].placed, faults=faults)
+
+
+@pytest.mark.parametrize("faults, reason", [
+    ({"glitch_at": 2.0}, "encoder glitch: the pole counter jumped 500 counts"),
+    ({"push_at": 2.0, "push": 3.0}, "soft limit: cart at x="),
+    ({"estop_at": 2.0}, "emergency stop at t=2.00"),
+    ({"silent_at": 2.0}, "watchdog: no fresh sensor sample for 2 periods"),
+    ({"raise_at": 2.0}, "exception: RuntimeError: injected driver failure at t=2.000 s"),
+])
+def test_each_fault_ends_in_a_safe_stop(fmus, tmp_path, faults, reason):
+    rig = sim_rig(**faults)
+    s = run_hil(config(fmus, tmp_path, preset="catch", duration=5.0), rig=rig)
+    assert s["stop_reason"].startswith(reason), s["stop_reason"]
+    cols = log_is_complete(tmp_path, s)
+    # stopped within one period of the event (the push needs the cart to travel first)
+    if "push_at" not in faults:
+        assert 2.0 - 0.002 <= cols["t"][-1] <= 2.0 + 0.002
+    zero = zero_code(rig.params)
+    assert rig._pending == rig._active == zero and not rig.physics.armed
+
+
+def test_arming_refuses_a_pressed_estop(fmus, tmp_path):
+    rig = sim_rig(estop_at=0.0)
+    s = run_hil(config(fmus, tmp_path, preset="catch", duration=1.0), rig=rig)
+    assert s["stop_reason"] == "arming: the emergency stop is pressed" and s["samples"] == 0
+
+
+def test_consecutive_overruns_stop_the_run(fmus, tmp_path, monkeypatch):
+    clock = VirtualClock()
+    rig = SimRig(clock, placed=PRESETS["catch"].placed)
+    real_read = rig.read
+
+    def slow_read():
+        if clock.now() > 1.0:
+            clock.t += 0.0025                    # every period now takes 2.5 periods
+        return real_read()
+
+    rig.read = slow_read
+    s = run_hil(config(fmus, tmp_path, preset="catch", duration=3.0, max_overruns=5), rig=rig)
+    assert s["stop_reason"].startswith("5 consecutive overruns")
+    assert s["overruns"] == 5 and not rig.physics.armed
+
+
+def test_memory_does_not_grow_with_the_run(fmus, tmp_path):
+    peaks = []
+    for duration in (1.0, 10.0):
+        tracemalloc.start()
+        run_hil(config(fmus, tmp_path, preset="catch", duration=duration))
+        peaks.append(tracemalloc.get_traced_memory()[1])
+        tracemalloc.stop()
+    assert peaks[1] - peaks[0] < 512 * 1024, peaks
+
+
+# ---- the emulator process over UDP ------------------------------------------
+
+@pytest.fixture
+def emulator():
+    procs = []
+
+    def start(*args):
+        p = subprocess.Popen([sys.executable, "-m", "cartpole.cli", "rig-emulator", "--port",
+                              "0", "--duration", "30", *args], stdout=subprocess.PIPE,
+                             stderr=subprocess.PIPE, text=True, cwd=ROOT)
+        procs.append(p)
+        line = p.stdout.readline()
+        assert line.startswith("rig-emulator listening on udp://127.0.0.1:"), line
+        return f"udp://127.0.0.1:{int(line.rsplit(':', 1)[1])}"
+
+    yield start
+    for p in procs:
+        p.terminate()
+        p.communicate(timeout=10)
+
+
+# A shared 2-core VM stalls processes for tens of milliseconds now and then
+# (measured: p99.9 of the UDP round trip 1-15 ms, max 50 ms), so the real-time
+# tests run at 200 Hz with a 50 ms watchdog; the 1 kHz figures are a benchmark.
+REALTIME = dict(clock="real", rate=200.0, watchdog_periods=10, max_overruns=20)
+
+
+def test_realtime_catch_against_the_emulator_process(fmus, tmp_path, emulator):
+    url = emulator("--place-deg", "6")
+    s = run_hil(config(fmus, tmp_path, rig=url, preset="catch", duration=3.0, **REALTIME))
+    assert s["stop_reason"] == "duration reached", s
+    assert s["balanced"] and s["max_abs_x_m"] < 0.3
+    assert s["samples"] >= 0.9 * 600 and s["lateness_us"]["max"] > 0
+    assert set(s["packets"]) == {"master_rejected", "node_rejected"}
+    log_is_complete(tmp_path, s)
+
+
+@pytest.mark.parametrize("fault, check", [
+    (["--silent-after", "0.5"], lambda s: True),
+    (["--corrupt-after", "0.5"], lambda s: s["packets"]["master_rejected"]["malformed"] > 0),
+    (["--delay-after", "0.5", "--delay-ms", "20"],
+     lambda s: s["packets"]["master_rejected"]["stale"] > 0),
+])
+def test_emulator_faults_trip_the_watchdog(fmus, tmp_path, emulator, fault, check):
+    url = emulator("--place-deg", "6", *fault)
+    s = run_hil(config(fmus, tmp_path, rig=url, preset="catch", duration=5.0, **REALTIME))
+    assert s["stop_reason"].startswith("watchdog: no fresh sensor sample"), s["stop_reason"]
+    assert check(s), s["packets"]
+    cols = log_is_complete(tmp_path, s)
+    assert 0.45 <= cols["t_sample"][-1] - cols["t_sample"][0] <= 1.5
+
+
+def test_duplicated_replies_are_rejected_and_counted(fmus, tmp_path, emulator):
+    url = emulator("--place-deg", "6", "--duplicate-every", "5")
+    s = run_hil(config(fmus, tmp_path, rig=url, preset="catch", duration=2.0, **REALTIME))
+    assert s["stop_reason"] == "duration reached", s
+    assert s["packets"]["master_rejected"]["duplicate"] > 0
+
+
+def test_sigint_and_sigterm_end_with_zero_output_and_a_readable_log(fmus, tmp_path):
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        log = tmp_path / f"{sig.name}.csv"
+        summary = tmp_path / f"{sig.name}.json"
+        p = subprocess.Popen([sys.executable, "-m", "cartpole.cli", "hil", "--rig", "sim",
+                              "--controller", str(fmus[0]), "--duration", "30", "--log",
+                              str(log), "--summary", str(summary), "--no-plots", "--rate", "200",
+                              "--watchdog-periods", "10", "--max-overruns", "20"],
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
+        time.sleep(3.0)
+        p.send_signal(sig)
+        out, err = p.communicate(timeout=20)
+        assert p.returncode == 3, err
+        import json
+        s = json.loads(summary.read_text())
+        assert s["stop_reason"] == f"signal {sig.name}", s["stop_reason"]
+        rows = read_log(log)["k"]
+        assert len(rows) == s["samples"] > 100
+        assert log.read_text().rstrip().endswith(f"stop: signal {sig.name}")
+
+
+# ---- the pieces ---------------------------------------------------------------
+
+def test_protocol_roundtrip_and_rejections():
+    data = P.pack(P.SAMPLE, 7, 6, 123, -5, 9, P.ARMED, 2047, 0, 1, 2, t_ns=42)
+    assert P.unpack(data) == (P.SAMPLE, 7, 42, (6, 123, -5, 9, P.ARMED, 2047, 0, 1, 2))
+    for bad, why in ((data[:10], "short"), (b"XXXX" + data[4:], "magic"),
+                     (data[:4] + b"\x02" + data[5:], "version"),
+                     (data[:-1] + bytes([data[-1] ^ 1]), "checksum")):
+        with pytest.raises(P.ProtocolError, match=why):
+            P.unpack(bad)
+
+
+def test_node_rejects_and_counts_on_its_side():
+    node = P.RigNode(port=0)
+    try:
+        addr = ("127.0.0.1", 9)
+        node.handle(b"garbage", addr)
+        node.handle(P.pack(P.CONTROL, 1, P.ARM), addr)
+        node.handle(P.pack(P.WRITE, 5, 3000), addr)
+        node.handle(P.pack(P.WRITE, 5, 4000), addr)      # duplicate
+        node.handle(P.pack(P.WRITE, 4, 1000), addr)      # stale
+        assert node.counters.as_dict() == {"malformed": 1, "stale": 1, "duplicate": 1}
+        assert node.pending == 3000
+    finally:
+        node.sock.close()
+
+
+def test_rig_write_converts_quantizes_saturates_and_zeroes():
+    rig = SimRig(VirtualClock())
+    p = rig.params
+    step = p.motor.force_per_volt * 20.0 / p.dac_levels
+    applied = rig.write(1.0)
+    assert abs(applied - 1.0) <= step / 2 and abs(applied / step - round(applied / step)) > 0
+    assert rig.write(100.0) == pytest.approx(10.0 * p.motor.force_per_volt, rel=1e-12)
+    with pytest.raises(ValueError, match="force=nan is not allowed"):
+        rig.write(math.nan)
+    assert rig._pending == zero_code(p)
+    rig.zero_output()
+    rig.zero_output()                                     # idempotent
+    assert dac_volts(dac_code(0.0, p), p) == pytest.approx(0.0, abs=2.5e-3)
+
+
+def test_open_rig_names_what_is_allowed():
+    with pytest.raises(ValueError, match="no backend 'pci1751'"):
+        open_rig("pci1751:0")
+    with pytest.raises(ValueError, match="write udp://HOST:PORT"):
+        open_rig("udp://nohost")
+    with pytest.raises(ValueError, match="clock='virtual' is allowed with the sim rig only"):
+        HilConfig(rig="udp://127.0.0.1:1", clock="virtual")
+    with pytest.raises(ValueError, match="rate=-5 is not allowed"):
+        HilConfig(rate=-5)
+
+
+def test_rig_physics_reduces_to_eq29_without_motor_and_friction():
+    from plant import rhs
+
+    p = RigParams(B_eq=0.0, F_coulomb=0.0, B_p=0.0)
+    ph = RigPhysics(p, x0=(0.3, -0.5, 0.1, 0.2))
+    a1, a2 = ph.accelerations(*ph.x)
+    ref = rhs(0.0, ph.x, 0.0, p.cart_pole)
+    assert (a1, a2) == pytest.approx((ref[1], ref[3]), rel=1e-12)
+    ph.armed, ph.volts = True, 5.0
+    a1, a2 = ph.accelerations(*ph.x)
+    ref = rhs(0.0, ph.x, p.motor.force(5.0, 0.2), p.cart_pole)
+    assert (a1, a2) == pytest.approx((ref[1], ref[3]), rel=1e-12)
+
+
+def test_hard_stop_and_limit_switches():
+    ph = RigPhysics(RigParams(), x0=(-math.pi, 0.0, 0.35, 1.0))
+    ph.advance(0.2)
+    assert ph.x[2] == pytest.approx(0.40) and ph.end_stop_hits == 1
+    assert ph.limit_switches() == (False, True)
+
+
+def test_filtered_difference_tracks_a_ramp_through_quantization():
+    est = FilteredDifference(40.0)
+    res = 2 * math.pi / 4096
+    for k in range(500):
+        t = k * 1e-3
+        v = est.update(round(2.0 * t / res) * res, t)
+    assert v == pytest.approx(2.0, abs=0.3)
