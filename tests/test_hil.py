@@ -135,9 +135,12 @@ def emulator():
 # A shared 2-core VM stalls processes for tens of milliseconds now and then
 # (measured: p99.9 of the UDP round trip 1-15 ms, max 50 ms), so the real-time
 # tests run at 200 Hz with a 50 ms watchdog; the 1 kHz figures are a benchmark.
+# They also run apart from the parallel suite (pytest -m realtime): a third
+# busy process on two cores is exactly such a stall.
 REALTIME = dict(clock="real", rate=200.0, watchdog_periods=10, max_overruns=20)
 
 
+@pytest.mark.realtime
 def test_realtime_catch_against_the_emulator_process(fmus, tmp_path, emulator):
     url = emulator("--place-deg", "6")
     s = run_hil(config(fmus, tmp_path, rig=url, preset="catch", duration=3.0, **REALTIME))
@@ -148,6 +151,7 @@ def test_realtime_catch_against_the_emulator_process(fmus, tmp_path, emulator):
     log_is_complete(tmp_path, s)
 
 
+@pytest.mark.realtime
 @pytest.mark.parametrize("fault, check", [
     (["--silent-after", "0.5"], lambda s: True),
     (["--corrupt-after", "0.5"], lambda s: s["packets"]["master_rejected"]["malformed"] > 0),
@@ -163,6 +167,7 @@ def test_emulator_faults_trip_the_watchdog(fmus, tmp_path, emulator, fault, chec
     assert 0.45 <= cols["t_sample"][-1] - cols["t_sample"][0] <= 1.5
 
 
+@pytest.mark.realtime
 def test_duplicated_replies_are_rejected_and_counted(fmus, tmp_path, emulator):
     url = emulator("--place-deg", "6", "--duplicate-every", "5")
     s = run_hil(config(fmus, tmp_path, rig=url, preset="catch", duration=2.0, **REALTIME))
@@ -170,6 +175,7 @@ def test_duplicated_replies_are_rejected_and_counted(fmus, tmp_path, emulator):
     assert s["packets"]["master_rejected"]["duplicate"] > 0
 
 
+@pytest.mark.realtime
 def test_sigint_and_sigterm_end_with_zero_output_and_a_readable_log(fmus, tmp_path):
     for sig in (signal.SIGINT, signal.SIGTERM):
         log = tmp_path / f"{sig.name}.csv"
