@@ -61,7 +61,7 @@ def sim_rig(**faults):
 
 
 @pytest.mark.parametrize("faults, reason", [
-    ({"glitch_at": 2.0}, "encoder glitch: the pole counter jumped 500 counts"),
+    ({"glitch_at": 2.0}, "encoder glitch: the pole counter jumped 500 counts in "),
     ({"push_at": 2.0, "push": 3.0}, "soft limit: cart at x="),
     ({"estop_at": 2.0}, "emergency stop at t=2.00"),
     ({"silent_at": 2.0}, "watchdog: no fresh sensor sample for 2 periods"),

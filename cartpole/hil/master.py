@@ -339,7 +339,7 @@ def _loop(rig, ctrl, clock, cfg, preset, period, stats, writer, log_file, stop_f
     pole_est = FilteredDifference(cfg.cutoff_pole_hz)
     cart_est = FilteredDifference(cfg.cutoff_cart_hz)
     angle_limit = math.radians(cfg.angle_limit_deg)
-    max_jump = cfg.max_rate * period * 3.0
+    max_jump = 4 * res_pole          # and a few counts of slack for quantization
     mode = "swingup" if preset.swingup else "balance"
     if mode == "balance":
         stats.balance_start = 0.0
@@ -347,7 +347,7 @@ def _loop(rig, ctrl, clock, cfg, preset, period, stats, writer, log_file, stop_f
     handover_x = preset.handover_x
     t_fmu = 0.0
     missing = 0
-    prev_counts = None
+    prev_counts = prev_t = None
     last_flush = time.monotonic()
     t0 = clock.now()
     k = 0
@@ -380,11 +380,14 @@ def _loop(rig, ctrl, clock, cfg, preset, period, stats, writer, log_file, stop_f
         if abs(sample.x) > cfg.soft_limit_x:
             raise SafeStop(f"soft limit: cart at x={sample.x:.3f} m beyond +-"
                            f"{cfg.soft_limit_x} m at t={sample.t:.3f} s")
-        if prev_counts is not None and abs(sample.pole_counts - prev_counts) * res_pole > max_jump:
+        # A jump faster than any real swing over the time since the last sample
+        # (a stall makes that time longer than a period) is a glitch.
+        if prev_counts is not None and abs(sample.pole_counts - prev_counts) * res_pole > (
+                cfg.max_rate * max(sample.t - prev_t, period) + max_jump):
             raise SafeStop(f"encoder glitch: the pole counter jumped "
-                           f"{sample.pole_counts - prev_counts} counts in one period at "
-                           f"t={sample.t:.3f} s")
-        prev_counts = sample.pole_counts
+                           f"{sample.pole_counts - prev_counts} counts in "
+                           f"{(sample.t - prev_t) * 1e3:.1f} ms at t={sample.t:.3f} s")
+        prev_counts, prev_t = sample.pole_counts, sample.t
         omega = pole_est.update(sample.pole_counts * res_pole, sample.t)
         v = cart_est.update(sample.cart_counts * res_cart, sample.t)
         theta, x = sample.theta, sample.x
