@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
 METHOD_CHOICES = ("dsmc", "dtsmc", "adtsmc", "astdtsmc")
 SCENARIO_CHOICES = ("nominal", "robust", "none")
@@ -116,6 +117,43 @@ def cmd_rig_emulator(args) -> int:
     return 0
 
 
+def _axis_values(text: str):
+    axis, sep, values = text.partition("=")
+    if not sep:
+        raise argparse.ArgumentTypeError(f"{text!r} is not AXIS=V1,V2,...")
+    try:
+        return axis, [float(v) for v in values.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: the values must be numbers") from None
+
+
+def cmd_sweep(args) -> int:
+    from .sweep import Study, run_study
+
+    if args.study:
+        study = Study.from_file(args.study)
+    else:
+        fields = {"methods": args.methods.split(","), "grid": dict(args.grid),
+                  "ranges": dict(args.range), "samples": args.samples, "horizon": args.horizon,
+                  "theta_tol_deg": args.theta_tol_deg, "x_limit": args.x_limit,
+                  "settle_s": args.settle_s}
+        study = Study(**fields)
+    if args.seed is not None:
+        study.seed = args.seed
+    try:
+        run_study(study, args.out, workers=args.workers, scheduler=args.scheduler,
+                  resume=args.resume, controller_fmu=args.controller_fmu,
+                  plant_fmu=args.plant_fmu,
+                  map_axes=args.map_axes.split(",") if args.map_axes else None)
+    except KeyboardInterrupt:
+        print(f"interrupted: the finished runs are in {args.out}/results.csv; the same command "
+              "with --resume runs the rest", file=sys.stderr)
+        return 130
+    print((Path(args.out) / "table.md").read_text())
+    print(f"wrote {args.out}/results.csv, table.md, success_map.png, iae_distribution.png")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="cartpole", description="Sliding-mode control of the "
                                      "cart pole through FMUs (Mobayen et al., ISA Trans. 2018).")
@@ -184,6 +222,28 @@ def build_parser() -> argparse.ArgumentParser:
                         ("estop-at", "press the emergency stop at S s")):
         p.add_argument(f"--{name}", type=float, help=help_)
     p.set_defaults(func=cmd_rig_emulator)
+
+    p = sub.add_parser("sweep", help="a robustness study: many co-simulations on Dask")
+    p.add_argument("--study", help="the study as a TOML file (fields of cartpole.sweep.Study)")
+    p.add_argument("--methods", default="dsmc,dtsmc,adtsmc,astdtsmc")
+    p.add_argument("--grid", type=_axis_values, action="append", default=[],
+                   metavar="AXIS=V1,V2,...", help="grid values of an axis (theta0_deg, "
+                   "m_p_err_pct, m_c_err_pct, L_err_pct, dist_amp, dist_freq); repeatable")
+    p.add_argument("--range", type=_axis_values, action="append", default=[],
+                   metavar="AXIS=LOW,HIGH", help="sampling range of an axis (with --samples)")
+    p.add_argument("--samples", type=int, default=0, help="random points per method")
+    p.add_argument("--seed", type=int, help="seed of the random points")
+    p.add_argument("--horizon", type=float, default=10.0, help="stop time of each run [s]")
+    p.add_argument("--theta-tol-deg", type=float, default=2.0)
+    p.add_argument("--x-limit", type=float, default=10.0)
+    p.add_argument("--settle-s", type=float, default=2.0)
+    p.add_argument("--out", default="sweep", help="output folder (default %(default)s)")
+    p.add_argument("--workers", type=int, help="LocalCluster workers (default: one per core)")
+    p.add_argument("--scheduler", help="address of a running dask scheduler, e.g. tcp://HOST:8786")
+    p.add_argument("--resume", action="store_true", help="skip the runs already in results.csv")
+    p.add_argument("--map-axes", help="the two axes of the success map, e.g. theta0_deg,dist_amp")
+    _add_fmu_options(p)
+    p.set_defaults(func=cmd_sweep)
 
     p = sub.add_parser("describe", help="print an FMU's variables as a Markdown table")
     p.add_argument("fmu", help="path of the .fmu file")
