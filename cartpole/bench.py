@@ -1,44 +1,158 @@
-"""Cost per 1 ms communication step: in-process loop against the FMU co-simulation.
+"""Cost per 1 ms communication step of the same closed loop in four engines.
 
-Both rows run the same controller and plant code on the same case, interleaved
-in one process, so the ratio is measured side by side. Medians of repeats.
+Rows (all measured in one run, interleaved, medians of ``repeat`` runs):
+
+- ``inprocess`` (a): the controller and plant library objects in one Python loop, no FMI;
+- ``fmpy`` (b): our master (:func:`cartpole.master.cosimulate`) on the two FMUs, the whole
+  run (extracting and instantiating both FMUs included), and ``fmpy_stepping`` its stepping
+  only;
+- ``ssp`` (c): FMPy's ``simulate_ssp`` on ``dist/CartPole.ssp``, the whole run;
+- ``libcosim`` (d): libcosim's fixed-step algorithm on the two FMUs, the whole run;
+- ``controller_fmu`` and ``plant_fmu``: one FMU alone (set inputs, step, get outputs).
+
+Plus the ratios b/a, c/b, d/b, the wall time of 10 s of the nominal ASTDTSMC case through
+the FMUs, and the peak RSS of a 600 s streamed co-simulation (in a fresh process).
 """
 from __future__ import annotations
 
 import json
 import platform
 import statistics
+import subprocess
+import sys
+import tempfile
 import time
+from pathlib import Path
 
 from .case import Case
 from .inprocess import simulate_inprocess
-from .master import cosimulate
+from .master import (CONTROLLER_INPUTS, CONTROLLER_OUTPUTS, PLANT_INPUTS, PLANT_OUTPUTS,
+                     STREAM_BUFFER_STEPS, CoSimulation, FmuInstance, cosimulate)
+
+_RSS_SCRIPT = """
+import resource, sys
+from cartpole.case import Case
+from cartpole.master import CoSimulation, STREAM_BUFFER_STEPS
+case = Case("astdtsmc", "nominal", stop_time=float(sys.argv[3]))
+with CoSimulation(case, sys.argv[1], sys.argv[2], buffer_steps=STREAM_BUFFER_STEPS) as sim:
+    sim.stream(sys.argv[4])
+print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0)
+"""
 
 
-def measure(stop_time=2.0, repeat=5, controller_fmu="dist/CartPoleController.fmu",
-            plant_fmu="dist/CartPolePlant.fmu") -> dict:
+def peak_rss_mb(stop_time: float, controller_fmu, plant_fmu) -> float:
+    """Peak resident memory [MB] of a fresh process streaming ``stop_time`` s to a CSV."""
+    with tempfile.TemporaryDirectory() as tmp:
+        out = subprocess.run([sys.executable, "-c", _RSS_SCRIPT, str(controller_fmu),
+                              str(plant_fmu), str(stop_time), str(Path(tmp) / "run.csv")],
+                             capture_output=True, text=True, check=True)
+    return float(out.stdout.split()[-1])
+
+
+def _alone(path, label, inputs, outputs, values, n, step) -> float:
+    """Seconds for ``n`` steps of one FMU with fixed inputs."""
+    inst = FmuInstance(path, label, inputs, outputs, logging_on=False)
+    try:
+        inst.initialize(values, 0.0, n * step)
+        fmu, comp = inst.fmu, inst.component
+        set_real, do_step, get_real = fmu.fmi2SetReal, fmu.fmi2DoStep, fmu.fmi2GetReal
+        in_vr, out_vr, ins, outs = inst.in_vr, inst.out_vr, inst.in_values, inst.out_values
+        n_in, n_out = len(in_vr), len(out_vr)
+        for i, v in enumerate((0.05, 0.0, 0.0, 0.0)[:n_in]):
+            ins[i] = v
+        t0 = time.perf_counter()
+        for k in range(n):
+            set_real(comp, in_vr, n_in, ins)
+            do_step(comp, k * step, step, 1)
+            get_real(comp, out_vr, n_out, outs)
+        return time.perf_counter() - t0
+    finally:
+        inst.close()
+
+
+def _stepping(case, controller_fmu, plant_fmu) -> float:
+    with CoSimulation(case, controller_fmu, plant_fmu) as sim:
+        t0 = time.perf_counter()
+        sim.run()
+        return time.perf_counter() - t0
+
+
+def measure(stop_time=10.0, repeat=5, controller_fmu="dist/CartPoleController.fmu",
+            plant_fmu="dist/CartPolePlant.fmu", ssp=None, rss_stop_time=600.0) -> dict:
+    """All the figures as a dict (see the module docstring)."""
+    from .engines import run_libcosim, run_simulate_ssp
+
+    ssp = Path(ssp) if ssp else Path(controller_fmu).parent / "CartPole.ssp"
     case = Case("astdtsmc", "nominal", stop_time=stop_time)
-    runs = {"inprocess": [], "fmpy": []}
+    n = case.n_steps
+    ctrl_values = case.controller_values()
+    plant_values = case.plant_values()
+    rows = {
+        "inprocess": lambda: simulate_inprocess(case),
+        "fmpy": lambda: cosimulate(case, controller_fmu, plant_fmu),
+        "fmpy_stepping": None,
+        "ssp": lambda: run_simulate_ssp(case, ssp),
+        "libcosim": lambda: run_libcosim(case, controller_fmu, plant_fmu),
+        "controller_fmu": None,
+        "plant_fmu": None,
+    }
+    seconds = {name: [] for name in rows}
     for _ in range(repeat):
-        for name, run in (("inprocess", lambda: simulate_inprocess(case)),
-                          ("fmpy", lambda: cosimulate(case, controller_fmu, plant_fmu))):
-            t0 = time.perf_counter()
-            run()
-            runs[name].append((time.perf_counter() - t0) / case.n_steps * 1e6)
-    us = {k: statistics.median(v) for k, v in runs.items()}
-    return {"us_per_step": us, "ratios": {"fmpy_over_inprocess": us["fmpy"] / us["inprocess"]},
-            "steps_per_run": case.n_steps, "repeat": repeat,
-            "machine": f"{platform.processor() or platform.machine()}, "
-                       f"Python {platform.python_version()}"}
+        for name, run in rows.items():
+            if name == "fmpy_stepping":
+                dt = _stepping(case, controller_fmu, plant_fmu)
+            elif name == "controller_fmu":
+                dt = _alone(controller_fmu, "controller", CONTROLLER_INPUTS,
+                            CONTROLLER_OUTPUTS, ctrl_values, n, case.step)
+            elif name == "plant_fmu":
+                dt = _alone(plant_fmu, "plant", PLANT_INPUTS, PLANT_OUTPUTS, plant_values, n,
+                            case.step)
+            else:
+                t0 = time.perf_counter()
+                run()
+                dt = time.perf_counter() - t0
+            seconds[name].append(dt)
+    us = {name: statistics.median(v) / n * 1e6 for name, v in seconds.items()}
+    wall_10s = (statistics.median(seconds["fmpy"]) * 10.0 / stop_time)
+    return {
+        "us_per_step": us,
+        "ratios": {"b_over_a": us["fmpy"] / us["inprocess"],
+                   "c_over_b": us["ssp"] / us["fmpy"],
+                   "d_over_b": us["libcosim"] / us["fmpy"],
+                   "b_stepping_over_a": us["fmpy_stepping"] / us["inprocess"]},
+        "wall_s_10s_astdtsmc": wall_10s,
+        "peak_rss_mb_600s": peak_rss_mb(rss_stop_time, controller_fmu, plant_fmu),
+        "rss_stop_time_s": rss_stop_time,
+        "case": f"ASTDTSMC, nominal, {stop_time:g} s, {n} steps of 1 ms",
+        "repeat": repeat,
+        "machine": f"{platform.processor() or platform.machine()}, "
+                   f"Python {platform.python_version()}, {platform.system()}",
+    }
+
+
+LABELS = {
+    "inprocess": "(a) in-process loop, no FMI",
+    "fmpy": "(b) our fmpy master, 2 FMUs, whole run",
+    "fmpy_stepping": "    our fmpy master, stepping only",
+    "ssp": "(c) FMPy simulate_ssp, whole run",
+    "libcosim": "(d) libcosim, whole run",
+    "controller_fmu": "    controller FMU alone",
+    "plant_fmu": "    plant FMU alone",
+}
 
 
 def main(args) -> int:
-    fig = measure(args.stop_time, args.repeat, args.controller_fmu, args.plant_fmu)
-    print(f"case: ASTDTSMC, nominal, {fig['steps_per_run']} steps of 1 ms, median of "
-          f"{fig['repeat']} runs (FMU rows include instantiation and extraction)")
+    fig = measure(args.stop_time, args.repeat, args.controller_fmu, args.plant_fmu,
+                  rss_stop_time=args.rss_stop_time)
+    print(f"case: {fig['case']}; median of {fig['repeat']} interleaved runs; {fig['machine']}")
     for name, us in fig["us_per_step"].items():
-        print(f"  {name:10s} {us:8.1f} us/step")
-    print(f"  fmpy / inprocess = {fig['ratios']['fmpy_over_inprocess']:.2f}")
+        print(f"  {LABELS[name]:42s} {us:8.2f} us/step")
+    r = fig["ratios"]
+    print(f"  b/a = {r['b_over_a']:.2f} (stepping only {r['b_stepping_over_a']:.2f}), "
+          f"c/b = {r['c_over_b']:.2f}, d/b = {r['d_over_b']:.2f}")
+    print(f"  10 s of ASTDTSMC nominal through the FMUs: {fig['wall_s_10s_astdtsmc']:.3f} s wall")
+    print(f"  peak RSS of a {fig['rss_stop_time_s']:g} s streamed co-simulation: "
+          f"{fig['peak_rss_mb_600s']:.1f} MB")
     if args.json:
         with open(args.json, "w") as f:
             json.dump(fig, f, indent=2)

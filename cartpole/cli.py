@@ -29,7 +29,7 @@ def _add_fmu_options(p):
 def cmd_simulate(args) -> int:
     from .case import Case, PHYSICAL_PARAMETERS
     from .inprocess import simulate_inprocess
-    from .master import cosimulate
+    from .master import STREAM_BUFFER_STEPS, CoSimulation
     from .results import indices, write_csv
     import plant
 
@@ -42,12 +42,15 @@ def cmd_simulate(args) -> int:
                 substeps=args.substeps, gains=gains, plant=plant_values)
     if args.inprocess:
         result = simulate_inprocess(case)
-    else:
-        result = cosimulate(case, args.controller_fmu, args.plant_fmu)
-    write_csv(result, args.out)
-    for key, value in indices(result).items():
+        write_csv(result, args.out)
+        values = indices(result)
+    else:                                # streamed: memory does not grow with the horizon
+        with CoSimulation(case, args.controller_fmu, args.plant_fmu,
+                          buffer_steps=STREAM_BUFFER_STEPS) as sim:
+            values = sim.stream(args.out)
+    for key, value in values.items():
         print(f"{key:18s} {value:.6g}")
-    print(f"wrote {args.out} ({len(result)} rows)")
+    print(f"wrote {args.out} ({case.n_steps + 1} rows)")
     return 0
 
 
@@ -249,9 +252,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("fmu", help="path of the .fmu file")
     p.set_defaults(func=cmd_describe)
 
-    p = sub.add_parser("bench", help="cost per step: FMU co-simulation against in-process")
-    p.add_argument("--stop-time", type=float, default=2.0, help="horizon of one run [s]")
+    p = sub.add_parser("bench", help="cost per step: in-process, our master, simulate_ssp, "
+                       "libcosim; peak memory of a long run")
+    p.add_argument("--stop-time", type=float, default=10.0, help="horizon of one run [s]")
     p.add_argument("--repeat", type=int, default=5, help="runs per row (median)")
+    p.add_argument("--rss-stop-time", type=float, default=600.0,
+                   help="horizon of the peak-memory run [s] (default %(default)s)")
     p.add_argument("--json", help="also write the figures as JSON")
     _add_fmu_options(p)
     p.set_defaults(func=cmd_bench)

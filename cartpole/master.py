@@ -81,6 +81,11 @@ class FmuInstance:
         self._callbacks.freeMemory = defaultCallbacks.freeMemory
         self.fmu.instantiate(callbacks=self._callbacks, loggingOn=logging_on)
         self.component = self.fmu.component
+        # The bare ctypes functions for the per-step calls: fmpy's wrappers add two
+        # Python frames (~1.5 us) per call. They return the status; callers check it.
+        self.set_real = self.fmu.dll.fmi2SetReal
+        self.do_step = self.fmu.dll.fmi2DoStep
+        self.get_real = self.fmu.dll.fmi2GetReal
 
     def _vr_array(self, names):
         missing = [n for n in names if n not in self.vars]
@@ -94,8 +99,10 @@ class FmuInstance:
         self.log.append(f"[{STATUS[status] if 0 <= status < 6 else status}] "
                         f"{(message or b'').decode('utf-8', 'replace')}")
 
-    def error(self, call: str, t: float, exc: Exception | None = None) -> CoSimulationError:
-        status = getattr(exc, "status", None)
+    def error(self, call: str, t: float, exc: Exception | int | None = None
+              ) -> CoSimulationError:
+        """The error of a failed FMI call (``exc``: fmpy's exception or the status)."""
+        status = exc if isinstance(exc, int) else getattr(exc, "status", None)
         if exc is None:
             what = "an error logged by the FMU"
         elif isinstance(status, int) and 0 <= status < 6:
@@ -156,6 +163,7 @@ class FmuInstance:
 
 
 COUPLINGS = ("gauss-seidel", "jacobi")
+STREAM_BUFFER_STEPS = 10_000       # rows held between two writes of a streamed run (~1 MB)
 
 
 class CoSimulation:
@@ -183,7 +191,11 @@ class CoSimulation:
 
     def __init__(self, case: Case, controller_fmu="dist/CartPoleController.fmu",
                  plant_fmu="dist/CartPolePlant.fmu", coupling: str = "gauss-seidel",
-                 zero_initial_connectors: bool = False):
+                 zero_initial_connectors: bool = False, buffer_steps: int | None = None):
+        if buffer_steps is not None and not (isinstance(buffer_steps, int) and buffer_steps > 0):
+            raise ValueError(f"buffer_steps={buffer_steps!r} is not allowed: give a positive "
+                             "integer or None (keep every row)")
+        self.buffer_steps = buffer_steps
         if coupling not in COUPLINGS:
             raise ValueError(f"coupling={coupling!r} is not allowed: choose one of "
                              f"{', '.join(COUPLINGS)}")
@@ -207,7 +219,8 @@ class CoSimulation:
             raise
         # The force the plant holds under Jacobi coupling: the last exchanged one.
         self.u_held = (fmi2Real * 1)(self.ctrl.out_values[0])
-        self.rows = np.empty((case.n_steps + 1, len(FIELDS)))
+        self._base = 0                   # step of rows[0]; > 0 once rows were streamed out
+        self.rows = np.empty((self._capacity(case) + 1, len(FIELDS)))
         self._initial_x = list(self.plant.out_values)
         if zero_initial_connectors:
             self.plant.out_values[:] = [0.0] * len(PLANT_OUTPUTS)
@@ -218,6 +231,10 @@ class CoSimulation:
     def __exit__(self, *exc):
         self.close()
 
+    def _capacity(self, case: Case) -> int:
+        return case.n_steps if self.buffer_steps is None else min(self.buffer_steps,
+                                                                   case.n_steps)
+
     @property
     def time(self) -> float:
         return self.k * self.case.step
@@ -226,57 +243,95 @@ class CoSimulation:
         """Advance ``steps`` communication steps (default: to the case's stop time)."""
         n = self.case.n_steps
         end = n if steps is None else min(n, self.k + steps)
+        base = self._base
+        if end - base > len(self.rows) - 1:
+            raise ValueError(f"{end - self.k} steps do not fit the buffer of "
+                             f"{len(self.rows) - 1} rows: run fewer or use stream()")
         h = self.case.step
         ctrl, plnt = self.ctrl, self.plant
         x, u, u_held = plnt.out_values, ctrl.out_values, self.u_held
-        c_set, c_step, c_get = ctrl.fmu.fmi2SetReal, ctrl.fmu.fmi2DoStep, ctrl.fmu.fmi2GetReal
-        p_set, p_step, p_get = plnt.fmu.fmi2SetReal, plnt.fmu.fmi2DoStep, plnt.fmu.fmi2GetReal
+        c_set, c_step, c_get = ctrl.set_real, ctrl.do_step, ctrl.get_real
+        p_set, p_step, p_get = plnt.set_real, plnt.do_step, plnt.get_real
         c_comp, p_comp = ctrl.component, plnt.component
         c_in, c_out, p_in, p_out = ctrl.in_vr, ctrl.out_vr, plnt.in_vr, plnt.out_vr
         nc_in, nc_out, np_out = len(c_in), len(c_out), len(p_out)
         x_view, u_view, rows = plnt.out_view, ctrl.out_view, self.rows
         # The plant's outputs are the controller's inputs, in the same order.
         plant_input = u_held if self.jacobi else u
-        fmu, call, k = ctrl, "fmi2SetReal", self.k
-        first = k
+        k = first = self.k
+        failed = None
         try:
             for k in range(self.k, end):
                 t = k * h
-                fmu, call = ctrl, "fmi2SetReal"
-                c_set(c_comp, c_in, nc_in, x)
-                call = "fmi2DoStep"
-                c_step(c_comp, t, h, 1)
-                call = "fmi2GetReal"
-                c_get(c_comp, c_out, nc_out, u)
-                row = rows[k]
+                # Statuses above fmi2Warning (discard, error, fatal) stop the run.
+                if (status := c_set(c_comp, c_in, nc_in, x)) > 1:
+                    failed = ctrl, "fmi2SetReal", status
+                elif (status := c_step(c_comp, t, h, 1)) > 1:
+                    failed = ctrl, "fmi2DoStep", status
+                elif (status := c_get(c_comp, c_out, nc_out, u)) > 1:
+                    failed = ctrl, "fmi2GetReal", status
+                if failed:
+                    break
+                row = rows[k - base]
                 row[0] = t
                 row[1:5] = x_view
                 row[5:] = u_view
-                fmu, call = plnt, "fmi2SetReal"
-                p_set(p_comp, p_in, 1, plant_input)
-                call = "fmi2DoStep"
-                p_step(p_comp, t, h, 1)
-                call = "fmi2GetReal"
-                p_get(p_comp, p_out, np_out, x)
+                if (status := p_set(p_comp, p_in, 1, plant_input)) > 1:
+                    failed = plnt, "fmi2SetReal", status
+                elif (status := p_step(p_comp, t, h, 1)) > 1:
+                    failed = plnt, "fmi2DoStep", status
+                elif (status := p_get(p_comp, p_out, np_out, x)) > 1:
+                    failed = plnt, "fmi2GetReal", status
+                if failed:
+                    break
                 u_held[0] = u[0]
-        except FMICallException as exc:
-            self.k = k
-            raise fmu.error(call, k * h, exc) from None
         finally:
-            if first == 0 and self.zero_initial_connectors:
+            if first == 0 and base == 0 and self.zero_initial_connectors:
                 # Record the true initial state, though the controller sampled zeros.
                 rows[0, 1:5] = self._initial_x
+        if failed:
+            self.k = k
+            fmu, call, status = failed
+            raise fmu.error(call, k * h, status)
         self.k = end
         if end == n:
-            row = rows[n]
+            row = rows[n - base]
             row[0] = n * h
             row[1:5] = x_view
             row[5:] = u_view
 
     def result(self) -> np.ndarray:
         """The rows recorded so far, as a ``RESULT_DTYPE`` array."""
+        if self._base:
+            raise RuntimeError("the rows were streamed to a file: read that file")
         done = self.k + 1 if self.k == self.case.n_steps else self.k
         return as_result(self.rows[:done].copy())
+
+    def stream(self, path) -> dict:
+        """Run from the start to the stop time, appending the rows to CSV ``path`` as they
+        come (every ``buffer_steps``, flushed); returns the :func:`indices` of the run.
+
+        Memory stays bounded by the buffer, whatever the horizon. The file holds the
+        same rows as ``write_csv(result())`` would.
+        """
+        from .results import RunningIndices, append_csv_rows, write_csv_header
+
+        if self.k != 0:
+            raise RuntimeError(f"stream() starts at step 0, this run is at step {self.k}")
+        n = self.case.n_steps
+        running = RunningIndices()
+        with open(path, "w", newline="") as f:
+            write_csv_header(f)
+            while True:
+                self._base = self.k
+                self.run(len(self.rows) - 1)
+                count = self.k - self._base + (1 if self.k == n else 0)
+                chunk = as_result(self.rows[:count])
+                append_csv_rows(f, chunk)
+                f.flush()
+                running.add(chunk)
+                if self.k == n:
+                    return running.values
 
     def save(self) -> dict:
         """Both FMUs' serialized states and the master's own, restorable by :meth:`restore`."""
@@ -289,6 +344,8 @@ class CoSimulation:
         return saved
 
     def restore(self, saved: dict) -> None:
+        if saved["k"] < self._base:
+            raise RuntimeError(f"step {saved['k']} was already streamed out of the buffer")
         for name, inst in (("controller", self.ctrl), ("plant", self.plant)):
             state = inst.fmu.deSerializeFMUstate(saved[name])
             inst.fmu.setFMUstate(state)
@@ -315,12 +372,13 @@ class CoSimulation:
             inst.initialize(values, 0.0, case.stop_time)
         self.case = case
         self.k = 0
+        self._base = 0
         self.u_held[0] = self.ctrl.out_values[0]
         self._initial_x = list(self.plant.out_values)
         if self.zero_initial_connectors:
             self.plant.out_values[:] = [0.0] * len(PLANT_OUTPUTS)
-        if len(self.rows) != case.n_steps + 1:
-            self.rows = np.empty((case.n_steps + 1, len(FIELDS)))
+        if len(self.rows) != self._capacity(case) + 1:
+            self.rows = np.empty((self._capacity(case) + 1, len(FIELDS)))
 
     def close(self) -> None:
         for inst in ("plant", "ctrl"):

@@ -24,10 +24,19 @@ def as_result(rows) -> np.ndarray:
 def write_csv(result: np.ndarray, path) -> None:
     """Write a result as CSV with a header of the field names, full precision."""
     with open(path, "w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(FIELDS)
-        for row in result.tolist():
-            w.writerow([repr(v) for v in row])
+        write_csv_header(f)
+        append_csv_rows(f, result)
+
+
+def write_csv_header(f) -> None:
+    csv.writer(f).writerow(FIELDS)
+
+
+def append_csv_rows(f, result: np.ndarray) -> None:
+    """Append rows (a ``RESULT_DTYPE`` array) to an open CSV file, full precision."""
+    w = csv.writer(f)
+    for row in result.tolist():
+        w.writerow([repr(v) for v in row])
 
 
 def read_csv(path) -> np.ndarray:
@@ -56,3 +65,32 @@ def indices(result: np.ndarray) -> dict:
         "x3_peak": float(x3.max()),
     }
 
+
+
+class RunningIndices:
+    """:func:`indices` over a result that arrives in consecutive chunks.
+
+    Each chunk is joined to the last row of the one before, so the integrals and
+    the total variation cover every interval once; equal to :func:`indices` of
+    the whole result up to the rounding of the partial sums.
+    """
+
+    _SUMS = ("iae_x1", "iae_x3", "itae_x1", "itae_x3", "u_total_variation")
+
+    def __init__(self):
+        self._last = None
+        self.values = None
+
+    def add(self, chunk: np.ndarray) -> None:
+        if len(chunk) == 0:
+            return
+        joined = chunk if self._last is None else np.concatenate([self._last, chunk])
+        self._last = chunk[-1:].copy()
+        part = indices(joined)
+        if self.values is None:
+            self.values = part
+            return
+        for key in self._SUMS:
+            self.values[key] += part[key]
+        self.values["x3_peak"] = max(self.values["x3_peak"], part["x3_peak"])
+        self.values["beta_hat_end"] = part["beta_hat_end"]

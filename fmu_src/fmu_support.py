@@ -76,6 +76,10 @@ class Slave(Fmi2Slave):
     have no direct feedthrough (they change only in ``doStep``).
     """
 
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self._names_cache = {}
+
     def _add(self, var, value):
         setattr(self, var.local_name, value)
         self.register_variable(var)
@@ -100,6 +104,33 @@ class Slave(Fmi2Slave):
                           causality=Fmi2Causality.parameter, variability=Fmi2Variability.fixed,
                           description=description)
         self._add(var, start)
+
+    # Fast paths for the per-step calls: pythonfmu's own get_real/set_real run an
+    # isinstance check and a lambda per variable (~0.3 us each). The names of a
+    # value-reference list are looked up once; every variable here is a plain
+    # attribute (no custom getter or setter).
+    def _real_names(self, vrs):
+        key = tuple(vrs)
+        names = self._names_cache.get(key)
+        if names is None:
+            if not all(isinstance(self.vars.get(vr), Real) for vr in key):
+                return None                      # pythonfmu's path names the bad reference
+            names = tuple(self.vars[vr].local_name for vr in key)
+            self._names_cache[key] = names
+        return names
+
+    def get_real(self, vrs):
+        names = self._real_names(vrs)
+        if names is None:
+            return super().get_real(vrs)
+        return [getattr(self, name) for name in names]
+
+    def set_real(self, vrs, values):
+        names = self._real_names(vrs)
+        if names is None:
+            return super().set_real(vrs, values)
+        for name, value in zip(names, values):
+            setattr(self, name, value)
 
     # pythonfmu 0.7.0 turns a Python exception into fmi2Fatal and leaves the
     # GIL state it took unreleased, which later crashes the host process. So

@@ -164,7 +164,7 @@ def test_emulator_faults_trip_the_watchdog(fmus, tmp_path, emulator, fault, chec
     assert s["stop_reason"].startswith("watchdog: no fresh sensor sample"), s["stop_reason"]
     assert check(s), s["packets"]
     cols = log_is_complete(tmp_path, s)
-    assert 0.45 <= cols["t_sample"][-1] - cols["t_sample"][0] <= 1.5
+    assert 0.45 <= cols["t_sample"][-1] <= 1.5      # the node clock: the fault begins at 0.5 s
 
 
 @pytest.mark.realtime
