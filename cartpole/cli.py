@@ -86,8 +86,10 @@ def _fault(text: str):
 
 
 def cmd_hil(args) -> int:
+    import faulthandler
     import json
 
+    faulthandler.enable()                # a crash in native code still says where it was
     from .hil.master import HilConfig, run_hil
 
     cfg = HilConfig(rig=args.rig, controller=args.controller, preset=args.preset,
