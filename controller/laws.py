@@ -85,6 +85,13 @@ class SlidingModeController:
     def adapt(self, S1: float) -> None:
         """Forward-Euler update of the integrators over one sample."""
 
+    def condition(self, R: float) -> None:
+        """The force was clipped to ``u_max``: ``R`` is the reaching term it delivers.
+
+        Called between :meth:`reaching` and :meth:`adapt`; the paper's laws ignore it
+        (their integrators wind up), the implicit super-twisting law conditions on it.
+        """
+
     def step(self, x1: float, x2: float, x3: float, x4: float) -> float:
         """One sample: the force [N] for the measured state.
 
@@ -106,11 +113,14 @@ class SlidingModeController:
         ae = abs(x1 - z)
         if ae < p.eps:
             ae = p.eps
-        v = p.lambda1 * p.gamma1 * ae ** (p.gamma1 - 1.0) * (x2 - zdot) + f01 + self.reaching(S1)
-        u = -v / b1
+        a = p.lambda1 * p.gamma1 * ae ** (p.gamma1 - 1.0) * (x2 - zdot) + f01
+        u = -(a + self.reaching(S1)) / b1
         if not isfinite(u):
             raise ControllerFault(f"no finite force at theta={x1!r}, omega={x2!r}, x={x3!r}, "
                                   f"v={x4!r}: u={u!r}")
+        if p.u_max and abs(u) > p.u_max:
+            u = math.copysign(p.u_max, u)
+            self.condition(-u * b1 - a)
         self.adapt(S1)
         self._z_prev = z
         self.u, self.S1, self.S2, self.z, self.zdot = u, S1, S2, z, zdot
@@ -168,23 +178,123 @@ class ADTSMC(SlidingModeController):
         self.beta += self.p.Ts * self.p.kappa1 * abs(S1)
 
 
+def implicit_super_twisting(S: float, v: float, L1: float, k2: float, Ts: float):
+    """One backward-Euler step of the super-twisting system, in closed form.
+
+    Solves ``S+ = S + Ts (-L1 |S+|^(1/2) sign(S+) + v - Ts k2 xi)`` for ``S+``
+    with ``xi`` in the set-valued ``Sgn(S+)``: the implicit discretization of
+    ``Sdot = -L1 |S|^(1/2) sign(S) + v``, ``vdot = -k2 sign(S)`` (Brogliato,
+    Polyakov, Efimov, IEEE TAC 2020). Where ``|S + Ts v| <= Ts^2 k2`` the answer
+    is ``S+ = 0`` with ``|xi| <= 1``: the sign is replaced by a continuous value,
+    which is what removes the discretization chattering.
+
+    Returns
+    -------
+    S_next, xi : float
+    """
+    q = S + Ts * v
+    a = Ts * Ts * k2
+    if abs(q) <= a:
+        return 0.0, q / a
+    c = abs(q) - a
+    b = Ts * L1
+    root = 2.0 * c / (b + math.sqrt(b * b + 4.0 * c))       # sqrt|S+|, cancellation-free
+    return math.copysign(root * root, q), math.copysign(1.0, q)
+
+
 class ASTDTSMC(SlidingModeController):
     """Adaptive super-twisting DTSMC (eqs. 16, 28), errata E2 and E3 applied.
 
     ``R = L1 |S1|^(1/2) sign(S1) + w + beta``, ``wdot = +L2 sign(S1)``,
-    ``betadot = sign(S1) / Gamma``.
+    ``betadot = sign(S1) / Gamma``; ``w`` and ``beta`` integrate the same sign, so
+    the super-twisting integral gain is ``k2 = L2 + 1/Gamma`` and ``W = w + beta``
+    its integral state. With the equivalent control in place, ``S1dot = -R + d``
+    (``d``: what the nominal model misses).
+
+    ``discretization='explicit'`` (the paper preset): forward Euler; sample ``k``
+    uses ``W_k`` and ``sign(S1_k)``.
+
+    ``'implicit'``: :func:`implicit_super_twisting` on ``S1`` with the
+    super-twisting state ``v = d_hat - W``, where ``d_hat`` blends ``W`` with the
+    ``d`` that acted over the last sample, ``(S1_k - S1_(k-1))/Ts + R_(k-1)``
+    (``D_HAT_BLEND``; ``d_hat = W`` at the first sample);
+    ``R = L1 |S+|^(1/2) sign(S+) + W + Ts k2 xi`` and ``W`` advances by
+    ``Ts k2 xi``. The prediction ``S+ = S1 + Ts (d_hat - R)`` is then the one the
+    plant follows while ``d`` changes little over a sample: near the surface the
+    force is continuous in ``S1`` (no limit cycle) and ``S1`` settles within
+    ``O(Ts^2 |ddot|)``. Without ``d_hat`` (``v = -W``, the textbook controller-only
+    form) ``S1`` would settle at ``Ts d``, an ``O(Ts)`` band.
+
+    With a force limit ``u_max`` the implicit law is conditioned on the clipped
+    force: ``S+`` is predicted with the reaching term ``R_sat`` that force
+    delivers and ``W`` takes the value that makes ``L1 |S+|^(1/2) sign(S+) + W =
+    R_sat`` (back-calculation), so the integrators follow the saturated output
+    instead of winding up; ``d_hat`` uses ``R_sat``.
     """
 
     method = "astdtsmc"
+    # d_hat = W + D_HAT_BLEND (measured d - W). At 1 the one-sample lag of zdot in
+    # the cart pole's equivalent control makes the deadbeat loop ring (TV of u
+    # 42 N/s after the swing, nominal, 1 ms); 0.5 and 0.2 give 1.5 N/s. Any blend
+    # in (0, 1] keeps the O(Ts^2) band: the fixed point is still d_hat = d.
+    D_HAT_BLEND = 0.5
+
+    def reset(self) -> None:
+        super().reset()
+        self._S_prev = self._R_prev = 0.0
+        self._has_prev = False
+        self._S1 = self._d_hat = self._xi = self._R = 0.0
+        self._dW = None              # the integrators' change set by condition()
+
+    def get_state(self):
+        return (*super().get_state(), self._S_prev, self._R_prev, 1.0 if self._has_prev else 0.0)
+
+    def set_state(self, state) -> None:
+        state = tuple(state)
+        super().set_state(state[:-3])
+        self._S_prev, self._R_prev, has = (float(v) for v in state[-3:])
+        self._has_prev = bool(has)
+
+    def _k2(self):
+        return self.p.L2 + 1.0 / self.p.Gamma
 
     def reaching(self, S1):
-        return self.p.L1 * math.copysign(math.sqrt(abs(S1)), S1) + self.w + self.beta
+        p = self.p
+        if p.discretization == "explicit":
+            return p.L1 * math.copysign(math.sqrt(abs(S1)), S1) + self.w + self.beta
+        k2 = self._k2()
+        W = self.w + self.beta
+        d_hat = W
+        if self._has_prev:
+            d_hat += self.D_HAT_BLEND * ((S1 - self._S_prev) / p.Ts + self._R_prev - W)
+        S_next, self._xi = implicit_super_twisting(S1, d_hat - W, p.L1, k2, p.Ts)
+        self._S1, self._d_hat = S1, d_hat
+        self._R = p.L1 * math.copysign(math.sqrt(abs(S_next)), S_next) + W + p.Ts * k2 * self._xi
+        return self._R
+
+    def condition(self, R):
+        p = self.p
+        if p.discretization == "explicit":
+            return
+        S_next = self._S1 + p.Ts * (self._d_hat - R)
+        W_target = R - p.L1 * math.copysign(math.sqrt(abs(S_next)), S_next)
+        self._dW = W_target - (self.w + self.beta)
+        self._R = R
 
     def adapt(self, S1):
         p = self.p
-        s = sign(S1)
-        self.w += p.Ts * p.L2 * s
-        self.beta += p.Ts * s / p.Gamma
+        if p.discretization == "explicit":
+            s = sign(S1)
+            self.w += p.Ts * p.L2 * s
+            self.beta += p.Ts * s / p.Gamma
+            return
+        k2 = self._k2()
+        dW = p.Ts * k2 * self._xi if self._dW is None else self._dW
+        self._dW = None
+        # Shared in proportion to the two gains, as the sign is shared.
+        self.w += dW * (p.L2 / k2)
+        self.beta += dW * (1.0 / (p.Gamma * k2))
+        self._S_prev, self._R_prev, self._has_prev = S1, self._R, True
 
 
 CONTROLLERS = {cls.method: cls for cls in (DSMC, DTSMC, ADTSMC, ASTDTSMC)}

@@ -5,6 +5,9 @@ import math
 from dataclasses import asdict, dataclass, fields, replace
 
 METHODS = ("dsmc", "dtsmc", "adtsmc", "astdtsmc")
+DISCRETIZATIONS = ("explicit", "implicit")
+# Integer codes of the controller FMU's `discretization` parameter.
+DISCRETIZATION_CODES = {1: "explicit", 2: "implicit"}
 # Integer codes of the controller FMU's `method` parameter.
 METHOD_CODES = {1: "dsmc", 2: "dtsmc", 3: "adtsmc", 4: "astdtsmc"}
 
@@ -44,6 +47,14 @@ class ControllerParams:
     m_p, m_c, L, g : float
         The nominal plant the law cancels: pole and cart mass [kg], pole half
         length [m], gravity [m/s^2] (> 0).
+    discretization : {'explicit', 'implicit'}
+        Of ASTDTSMC's super-twisting term: ``'explicit'`` (forward Euler, the
+        paper preset) or ``'implicit'`` (backward Euler solved in closed form,
+        :func:`controller.implicit_super_twisting`). No effect on the other laws.
+    u_max : float
+        Force limit [N] (>= 0; 0: none). Every law clips its force to it; the
+        implicit super-twisting law also conditions its integrators on the
+        clipped force, so that they do not wind up.
     """
 
     method: str = "astdtsmc"
@@ -66,6 +77,8 @@ class ControllerParams:
     m_c: float = 1.0
     L: float = 0.5
     g: float = 9.8
+    discretization: str = "explicit"
+    u_max: float = 0.0
 
     def __post_init__(self):
         validate(self)
@@ -83,6 +96,7 @@ PRESETS = {
 }
 
 _OPEN_UNIT = ("z_U",)
+_NON_NEGATIVE = ("u_max",)
 _EXPONENTS = ("gamma1", "gamma2")
 
 
@@ -94,8 +108,10 @@ def validate(p: ControllerParams) -> None:
     """Raise ``ValueError`` naming the first parameter out of its allowed range."""
     if p.method not in METHODS:
         _fail("method", p.method, f"choose one of {', '.join(METHODS)}")
+    if p.discretization not in DISCRETIZATIONS:
+        _fail("discretization", p.discretization, f"choose one of {', '.join(DISCRETIZATIONS)}")
     for f in fields(p):
-        if f.name == "method":
+        if f.name in ("method", "discretization"):
             continue
         v = getattr(p, f.name)
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
@@ -106,6 +122,9 @@ def validate(p: ControllerParams) -> None:
         elif f.name in _OPEN_UNIT:
             if not 0.0 < v < 1.0:
                 _fail(f.name, v, "it must lie in (0, 1)")
+        elif f.name in _NON_NEGATIVE:
+            if not v >= 0.0:
+                _fail(f.name, v, "it must be >= 0 (0: no limit)")
         elif not v > 0.0:
             _fail(f.name, v, "it must be > 0")
     if p.method == "adtsmc" and p.gamma1 * p.kappa1 > 1.0:
@@ -152,8 +171,15 @@ def params_from_parameters(method, **values) -> ControllerParams:
     method : str or int
         Method name, or its FMU code (1 DSMC, 2 DTSMC, 3 ADTSMC, 4 ASTDTSMC).
     **values
+        ``discretization`` may be its FMU code (1 explicit, 2 implicit).
         Fields of :class:`ControllerParams`.
     """
+    code = values.get("discretization")
+    if isinstance(code, int) and not isinstance(code, bool):
+        if code not in DISCRETIZATION_CODES:
+            _fail("discretization", code, "use " + ", ".join(
+                f"{c} ({n})" for c, n in DISCRETIZATION_CODES.items()))
+        values = {**values, "discretization": DISCRETIZATION_CODES[code]}
     if isinstance(method, int) and not isinstance(method, bool):
         if method not in METHOD_CODES:
             _fail("method", method, "use " + ", ".join(f"{c} ({n.upper()})"

@@ -66,6 +66,12 @@ class CartPoleController(support.Slave):
                                "fmi2Discard until fmi2Reset")
         self.add_parameter("method", 4, None,
                            "control law: 1 DSMC, 2 DTSMC, 3 ADTSMC, 4 ASTDTSMC", lo=1, hi=4)
+        self.add_parameter("discretization", 1, None,
+                           "super-twisting term of ASTDTSMC: 1 explicit (forward Euler, the "
+                           "paper), 2 implicit (backward Euler, closed form)", lo=1, hi=2)
+        self.add_parameter("u_max", 0.0, "N", "force limit: u is clipped to +-u_max (the "
+                           "implicit law conditions its integrators on it); 0: no limit",
+                           lo=0.0)
         for name, (unit, desc) in COMMON.items():
             self.add_parameter(name, getattr(defaults, name), unit, desc, lo=0.0,
                                hi=UPPER.get(name))
@@ -81,7 +87,8 @@ class CartPoleController(support.Slave):
 
     def _make_law(self):
         params = controller.params_from_parameters(
-            self.method, **{n: getattr(self, n) for n in (*COMMON, *PRESET_GAINS)})
+            self.method, discretization=self.discretization, u_max=self.u_max,
+            **{n: getattr(self, n) for n in (*COMMON, *PRESET_GAINS)})
         return controller.make_controller(params, model=plant_model.drift_and_gain)
 
     def exit_initialization_mode(self):

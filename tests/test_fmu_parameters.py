@@ -18,6 +18,8 @@ CONTROLLER_BAD = {
     "gamma2": (-0.5, "it must lie in (0, 1]"), "K": (-10.0, POSITIVE), "phi1": (-5.0, POSITIVE),
     "phi2": (-5.0, POSITIVE), "kappa1": (-0.41, POSITIVE), "L1": (-50.0, POSITIVE),
     "L2": (-1.0, POSITIVE), "Gamma": (-10.0, POSITIVE),
+    "discretization": (3, "use 1 (explicit), 2 (implicit)"),
+    "u_max": (-5.0, "it must be >= 0 (0: no limit)"),
 }
 FINITE_POSITIVE = "it must be a finite number > 0"
 PLANT_BAD = {
