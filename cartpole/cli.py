@@ -19,6 +19,17 @@ def _assignment(text: str):
         raise argparse.ArgumentTypeError(f"{text!r}: VALUE must be a number") from None
 
 
+DISCRETIZATION_CHOICES = {"explicit": 1, "implicit": 2}
+
+
+def _add_super_twisting_options(p):
+    p.add_argument("--discretization", choices=tuple(DISCRETIZATION_CHOICES),
+                   default="explicit", help="of ASTDTSMC's super-twisting term (default "
+                   "%(default)s, the paper's forward Euler)")
+    p.add_argument("--u-max", type=float, default=0.0, help="force limit of the controller "
+                   "[N], conditioned on by the implicit law (default 0: none)")
+
+
 def _add_fmu_options(p):
     p.add_argument("--controller-fmu", default="dist/CartPoleController.fmu",
                    help="controller FMU (default %(default)s)")
@@ -36,6 +47,7 @@ def cmd_simulate(args) -> int:
     gains, plant_values = {}, {}
     plant_names = set(PHYSICAL_PARAMETERS + plant.INITIAL_STATE_PARAMETERS
                       + plant.PERTURBATION_PARAMETERS)
+    gains.update(discretization=DISCRETIZATION_CHOICES[args.discretization], u_max=args.u_max)
     for name, value in args.set:
         (plant_values if name in plant_names else gains)[name] = value
     case = Case(args.method, args.scenario, stop_time=args.stop_time, step=args.step,
@@ -96,7 +108,8 @@ def cmd_hil(args) -> int:
                     method=args.method, rate=args.rate, duration=args.duration, log=args.log,
                     summary=args.summary, clock=args.clock, plots=not args.no_plots,
                     max_overruns=args.max_overruns, watchdog_periods=args.watchdog_periods,
-                    seed=args.seed, faults=dict(args.fault))
+                    seed=args.seed, faults=dict(args.fault),
+                    discretization=DISCRETIZATION_CHOICES[args.discretization], u_max=args.u_max)
 
     def progress(k, n, mode, theta, x):
         print(f"[{k / cfg.rate:6.1f} s] {mode:8s} theta={theta:+.3f} rad x={x:+.3f} m",
@@ -177,6 +190,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="run the same loop in-process, without FMUs")
     p.add_argument("--out", default="run.csv", help="result CSV (default %(default)s)")
     _add_fmu_options(p)
+    _add_super_twisting_options(p)
     p.set_defaults(func=cmd_simulate)
 
     p = sub.add_parser("reproduce", help="the paper's simulation study through the FMUs")
@@ -205,6 +219,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--watchdog-periods", type=int, default=2,
                    help="periods without a fresh sensor sample that stop the run")
     p.add_argument("--seed", type=int, default=0, help="seed of the sim rig's jitter")
+    _add_super_twisting_options(p)
     p.add_argument("--fault", type=_fault, action="append", default=[], metavar="NAME=SECONDS",
                    help="sim rig fault injection: estop_at, glitch_at, silent_at, raise_at, "
                         "push_at with push (m/s)")

@@ -15,11 +15,12 @@ import numpy as np
 from . import paper
 from .case import Case
 from .master import cosimulate
-from .results import INDEX_COLUMNS, indices, write_csv
+from . import chattering as chatter
+from .results import CHATTERING_COLUMNS, INDEX_COLUMNS, chattering, indices, write_csv
 
 METHODS = ("dsmc", "dtsmc", "adtsmc", "astdtsmc")
 SCENARIOS = ("nominal", "robust")
-COLUMNS = ("scenario", "method") + INDEX_COLUMNS
+COLUMNS = ("scenario", "method", "Ts") + INDEX_COLUMNS + CHATTERING_COLUMNS
 FIGURES = (("pole_angle", "Pole angle x1 [deg]"), ("cart_position", "Cart position x3 [m]"),
            ("sliding_surfaces", "Sliding surfaces"), ("control_input", "Control input u [N]"))
 PAPER_FIGS = {"nominal": (2, 3, 4, 5), "robust": (6, 7, 8, 9)}
@@ -48,10 +49,16 @@ def run_study(out: Path, stop_time: float = 10.0, controller_fmu="dist/CartPoleC
     return results
 
 
-def write_indices(results: dict, path: Path) -> list[dict]:
+def write_indices(results: dict, path: Path, extra=()) -> list[dict]:
+    """``indices.csv``: the study's rows (``Ts`` = 1 ms), then the ``extra`` rows."""
     rows = []
     for (sc, m), res in results.items():
-        rows.append({"scenario": sc, "method": m, **indices(res)})
+        rows.append({"scenario": sc, "method": m, "Ts": float(res["t"][1] - res["t"][0]),
+                     **indices(res), **chattering(res)})
+    study = {(r["scenario"], r["method"], r["Ts"]) for r in rows}
+    rows += [r for r in extra
+             if (r["scenario"], r["method"], round(r["Ts"], 9)) not in
+             {(a, b, round(c, 9)) for a, b, c in study}]
     with open(path, "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=COLUMNS)
         w.writeheader()
@@ -149,8 +156,9 @@ def run_diagnostic(stop_time: float) -> dict:
 
 
 def write_report(results: dict, rows: list[dict], out: Path, stop_time: float,
-                 diagnostic: dict | None = None) -> Path:
-    by = {(r["scenario"], r["method"]): r for r in rows}
+                 diagnostic: dict | None = None, chatter_runs: dict | None = None) -> Path:
+    by = {(r["scenario"], r["method"]): r for r in rows if (r["scenario"], r["method"]) in
+          results}
     L = []
     L.append("# The paper's simulation study, re-run through the two FMUs\n")
     L.append(f"All runs: `dist/CartPoleController.fmu` and `dist/CartPolePlant.fmu` co-simulated "
@@ -256,6 +264,13 @@ def write_report(results: dict, rows: list[dict], out: Path, stop_time: float,
         L.append(f"Over the first {short:g} s this unphysical plant gives indices of the printed "
                  "order; over the whole run its undriven cart drifts metres away. Neither "
                  "reading matches the printed table entry for entry.")
+    if chatter_runs:
+        L.append("")
+        boundary = [(m, by["nominal", m]["u_tv_per_s"], by["nominal", m]["u_rms_above_50hz"],
+                     by["nominal", m]["s1_band"]) for m in ("dsmc", "dtsmc", "adtsmc")
+                    if ("nominal", m) in by]
+        L += chatter.report_lines(chatter_runs, chatter.rows(chatter_runs),
+                                  min(boundary, key=lambda b: b[1]))
     L.append("")
     L.append("## Figures\n")
     for sc in SCENARIOS:
@@ -273,6 +288,10 @@ def reproduce(out="results", stop_time: float = 10.0, controller_fmu="dist/CartP
     """Run the study and write every output into ``out``; returns the report's path."""
     out = Path(out)
     results = run_study(out, stop_time, controller_fmu, plant_fmu, progress)
-    rows = write_indices(results, out / "indices.csv")
+    chatter_runs = chatter.run_chattering(
+        out, stop_time, controller_fmu, plant_fmu, sys.stderr if progress is True else progress,
+        reuse={(sc, m): r for (sc, m), r in results.items() if m == "astdtsmc"})
+    rows = write_indices(results, out / "indices.csv", chatter.rows(chatter_runs))
     plot_figures(results, out)
-    return write_report(results, rows, out, stop_time, run_diagnostic(stop_time))
+    chatter.plot(chatter_runs, out)
+    return write_report(results, rows, out, stop_time, run_diagnostic(stop_time), chatter_runs)

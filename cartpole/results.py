@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import csv
+import math
 
 import numpy as np
 
@@ -13,6 +14,7 @@ RESULT_DTYPE = np.dtype([(name, "f8") for name in FIELDS])
 
 INDEX_COLUMNS = ("iae_x1", "iae_x3", "itae_x1", "itae_x3", "beta_hat_end",
                  "u_total_variation", "x3_peak")
+CHATTERING_COLUMNS = ("u_tv_per_s", "u_rms_above_50hz", "s1_band")
 
 
 def as_result(rows) -> np.ndarray:
@@ -94,3 +96,31 @@ class RunningIndices:
             self.values[key] += part[key]
         self.values["x3_peak"] = max(self.values["x3_peak"], part["x3_peak"])
         self.values["beta_hat_end"] = part["beta_hat_end"]
+
+
+def chattering(result: np.ndarray, after: float = 1.0, cutoff_hz: float = 50.0,
+               resolution: float = 1e-3) -> dict:
+    """Chattering of a run past its first swing (``t >= after``, or the second half of a
+    run shorter than ``2 after``).
+
+    ``u_tv_per_s``: total variation of ``u`` over that part, per second [N/s];
+    ``u_rms_above_50hz``: RMS of the force's content above ``cutoff_hz`` [N], from
+    the zero-order-hold force resampled every ``resolution`` s (so a 10 ms
+    controller's staircase counts, as the cart feels it); ``s1_band``: ``max |S1|``
+    over the last half of the run [rad/s].
+    """
+    t, u = result["t"], result["u"]
+    after = min(after, t[-1] / 2)                  # a short run: its second half
+    late = t >= after
+    duration = t[-1] - after
+    tv = float(np.abs(np.diff(u[late])).sum() / duration) if duration > 0 else math.nan
+    grid = np.arange(after, t[-1], resolution)
+    held = u[np.clip(np.searchsorted(t, grid, side="right") - 1, 0, len(u) - 1)]
+    spectrum = np.fft.rfft(held - held.mean())
+    freqs = np.fft.rfftfreq(len(held), resolution)
+    high = spectrum[freqs > cutoff_hz]
+    # Parseval: the RMS of the part of the signal above the cut-off.
+    rms = float(np.sqrt(2.0 * np.sum(np.abs(high) ** 2)) / len(held)) if len(held) else math.nan
+    half = t >= t[-1] / 2
+    return {"u_tv_per_s": tv, "u_rms_above_50hz": rms,
+            "s1_band": float(np.abs(result["S1"][half]).max())}

@@ -226,10 +226,13 @@ class ASTDTSMC(SlidingModeController):
     form) ``S1`` would settle at ``Ts d``, an ``O(Ts)`` band.
 
     With a force limit ``u_max`` the implicit law is conditioned on the clipped
-    force: ``S+`` is predicted with the reaching term ``R_sat`` that force
-    delivers and ``W`` takes the value that makes ``L1 |S+|^(1/2) sign(S+) + W =
-    R_sat`` (back-calculation), so the integrators follow the saturated output
-    instead of winding up; ``d_hat`` uses ``R_sat``.
+    force: while it is clipped, ``W`` does not move in the direction that would
+    deepen the saturation (conditional integration), and ``d_hat`` is computed
+    with the reaching term ``R_sat`` the clipped force delivers, so the integrators
+    neither wind up nor mistake the saturation for a perturbation. (Setting ``W``
+    by back-calculation, so that the law's output equals ``R_sat``, was tried:
+    with ``L1 |S1|^(1/2)`` large during a saturated transient it drives ``W`` far to
+    the other side and the rig's cart drifts into its soft limit.)
     """
 
     method = "astdtsmc"
@@ -273,12 +276,12 @@ class ASTDTSMC(SlidingModeController):
         return self._R
 
     def condition(self, R):
-        p = self.p
-        if p.discretization == "explicit":
+        if self.p.discretization == "explicit":
             return
-        S_next = self._S1 + p.Ts * (self._d_hat - R)
-        W_target = R - p.L1 * math.copysign(math.sqrt(abs(S_next)), S_next)
-        self._dW = W_target - (self.w + self.beta)
+        # Conditional integration: W may not move in the direction that deepens
+        # the saturation (the law asked for self._R, the force delivers R).
+        if self._xi * (self._R - R) > 0.0:
+            self._dW = 0.0
         self._R = R
 
     def adapt(self, S1):

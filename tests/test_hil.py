@@ -48,6 +48,20 @@ def test_catch_balances_on_the_sim_rig(fmus, tmp_path):
         assert (tmp_path / f"log_{name}.png").read_bytes()[:4] == b"\x89PNG"
 
 
+@pytest.mark.parametrize("rate", [1000.0, 100.0])
+def test_implicit_super_twisting_with_the_rig_force_limit_balances(fmus, tmp_path, rate):
+    from cartpole.chattering import rig_force_limit
+
+    u_max = rig_force_limit()
+    s = run_hil(config(fmus, tmp_path, preset="catch", duration=6.0, rate=rate,
+                       discretization=2, u_max=u_max))
+    assert s["stop_reason"] == "duration reached" and s["balanced"]
+    cols = log_is_complete(tmp_path, s)
+    # The FMU applied its limit and reached it (the log keeps 4 decimals).
+    assert max(abs(u) for u in cols["u"]) <= u_max + 1e-4
+    assert max(abs(u) for u in cols["u"]) == pytest.approx(u_max, abs=1e-4)
+
+
 def test_swingup_from_hanging_balances_within_the_track(fmus, tmp_path):
     s = run_hil(config(fmus, tmp_path, preset="swingup", duration=15.0))
     cols = log_is_complete(tmp_path, s)

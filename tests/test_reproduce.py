@@ -7,7 +7,8 @@ from cartpole import read_csv
 from cartpole.cli import main
 from cartpole.reproduce import reproduce
 
-COLUMNS = "scenario,method,iae_x1,iae_x3,itae_x1,itae_x3,beta_hat_end,u_total_variation,x3_peak"
+COLUMNS = ("scenario,method,Ts,iae_x1,iae_x3,itae_x1,itae_x3,beta_hat_end,u_total_variation,"
+           "x3_peak,u_tv_per_s,u_rms_above_50hz,s1_band")
 
 
 def test_reproduce_on_a_short_horizon_writes_every_file(fmus, tmp_path, capsys):
@@ -17,10 +18,16 @@ def test_reproduce_on_a_short_horizon_writes_every_file(fmus, tmp_path, capsys):
     with open(out / "indices.csv") as f:
         assert f.readline().strip() == COLUMNS
         rows = list(csv.DictReader(open(out / "indices.csv")))
-    assert [(r["scenario"], r["method"]) for r in rows] == [
-        (sc, m) for sc in ("nominal", "robust") for m in ("dsmc", "dtsmc", "adtsmc", "astdtsmc")]
+    study = [(sc, m, "0.001") for sc in ("nominal", "robust")
+             for m in ("dsmc", "dtsmc", "adtsmc", "astdtsmc")]
+    chatter = [(sc, m, ts) for sc in ("nominal", "robust", "rig-catch")
+               for m in ("astdtsmc", "astdtsmc-implicit") for ts in ("0.001", "0.005", "0.01")
+               if (sc, m, ts) not in study]
+    assert [(r["scenario"], r["method"], r["Ts"]) for r in rows] == study + chatter
     for r in rows:
-        assert all(np.isfinite(float(r[k])) for k in COLUMNS.split(",")[2:])
+        finite = [k for k in COLUMNS.split(",")[3:]
+                  if not (r["scenario"] == "rig-catch" and k == "beta_hat_end")]
+        assert all(np.isfinite(float(r[k])) for k in finite), r
         assert float(r["iae_x1"]) > 0
     for sc in ("nominal", "robust"):
         for name in ("pole_angle", "cart_position", "sliding_surfaces", "control_input"):
@@ -31,6 +38,11 @@ def test_reproduce_on_a_short_horizon_writes_every_file(fmus, tmp_path, capsys):
     text = report.read_text()
     assert "not reproduced" in text and "Table 2" in text and "35.9506" in text
     assert "Diagnostic, unphysical" in text
+    assert "## Chattering: explicit against implicit super-twisting" in text
+    assert (out / "chattering.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    # The implicit law at 1 ms varies u far less than the explicit one, even over 0.5 s.
+    tv = {(r["scenario"], r["method"], r["Ts"]): float(r["u_tv_per_s"]) for r in rows}
+    assert tv["nominal", "astdtsmc-implicit", "0.001"] < 0.1 * tv["nominal", "astdtsmc", "0.001"]
 
 
 def test_simulate_command_writes_one_case(fmus, tmp_path, capsys):

@@ -64,6 +64,8 @@ class HilConfig:
     cutoff_cart_hz: float = 40.0
     seed: int = 0
     faults: dict = field(default_factory=dict)   # sim only: see SimRig
+    discretization: int = 1            # the FMU's: 1 explicit, 2 implicit super-twisting
+    u_max: float = 0.0                 # the FMU's force limit [N]; 0: none
 
     def __post_init__(self):
         if self.preset not in PRESETS:
@@ -211,7 +213,8 @@ def run_hil(cfg: HilConfig, progress=None, rig: Rig | None = None) -> dict:
     writer.writerow(LOG_FIELDS)
     log_file.flush()
     try:
-        values = {"method": method, "Ts": period, **preset.gains}
+        values = {"method": method, "Ts": period, **preset.gains,
+                  "discretization": cfg.discretization, "u_max": cfg.u_max}
         ctrl.initialize(values, 0.0, cfg.duration)
         rig = given_rig if given_rig is not None else open_rig(cfg.rig, **options)
         atexit.register(_safe, rig)
