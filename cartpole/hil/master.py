@@ -22,6 +22,7 @@ import csv
 import gc
 import json
 import math
+import os
 import signal
 import time
 from dataclasses import dataclass, field
@@ -142,7 +143,8 @@ def swing_up_force(theta: float, omega: float, x: float, v: float, preset: Prese
     ``E = (2/3) m_p L^2 omega^2 + m_p g L cos(theta)``; under eq. (29)
     ``dE/dt = m_p L omega cos(theta) xddot``, so the cart acceleration
     ``k sat((E_up - E) / (band E_up)) omega cos(theta)`` pumps energy in at a
-    constant gain until ``E`` is within ``band`` of ``E_up``, then tapers off.
+    constant gain until ``E`` is within ``band`` of the target ``(1 + overshoot) E_up``,
+    then tapers off (the overshoot makes up for friction, so the pole gets over the top).
     Proportional to ``omega cos(theta)`` rather than its sign, it pushes in
     phase with the swing from the first one; near hanging it acts as a negative
     damping ``3 k / (4 L)``, which stays oscillatory (the cart swings instead of
@@ -155,11 +157,21 @@ def swing_up_force(theta: float, omega: float, x: float, v: float, preset: Prese
     if abs(omega) < s["omega_kick"] and e < -0.9 * e_up:
         a = s["a_kick"]
     else:
-        shortfall = max(-1.0, min(1.0, (e_up - e) / (s["band"] * e_up)))
+        e_target = e_up * (1.0 + s.get("overshoot", 0.0))
+        shortfall = max(-1.0, min(1.0, (e_target - e) / (s["band"] * e_up)))
         a = s["k_energy"] * shortfall * omega * math.cos(theta)
     a = max(-s["a_max"], min(s["a_max"], a))
     a -= s["k_x"] * x + s["k_v"] * v
     return (m_p + m_c) * a
+
+
+def resident_mb() -> float | None:
+    """This process's resident memory [MB] now (Linux; None elsewhere)."""
+    try:
+        with open("/proc/self/statm") as f:
+            return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2 ** 20
+    except (OSError, ValueError, IndexError):
+        return None
 
 
 def _safe(rig: Rig | None):
@@ -295,6 +307,7 @@ class _Stats:
         self.iae_theta = 0.0
         self.last_second = collections.deque(maxlen=max(1, int(round(1.0 / period))))
         self.saturated = 0
+        self.rss_1min_mb = None
         self.t_end = 0.0
 
     def summary(self, rig) -> dict:
@@ -314,6 +327,8 @@ class _Stats:
             "max_abs_theta_deg": self.max_abs_theta_bal,
             "iae_theta_deg_s": self.iae_theta,
             "saturated_samples": self.saturated,
+            # Resident memory after one minute of the loop (None if shorter) and at the end.
+            "rss_mb": {"after_1_min": self.rss_1min_mb, "end": resident_mb()},
             "stop_reason": self.stop_reason,
             "duration_s": self.t_end,
             "preset": cfg.preset, "method": self.method, "rig": cfg.rig, "clock": cfg.clock,
@@ -355,6 +370,7 @@ def _loop(rig, ctrl, clock, cfg, preset, period, stats, writer, log_file, stop_f
     t0 = clock.now()
     k = 0
     n_periods = int(round(cfg.duration / period))
+    k_1min = int(round(60.0 / period))
     stats.stop_reason = "duration reached"
     while k < n_periods:
         deadline = t0 + k * period
@@ -441,6 +457,8 @@ def _loop(rig, ctrl, clock, cfg, preset, period, stats, writer, log_file, stop_f
         if now - last_flush >= 0.05 or clock.virtual and k % 100 == 0:
             log_file.flush()
             last_flush = now
+            if k >= k_1min and stats.rss_1min_mb is None:
+                stats.rss_1min_mb = resident_mb()
             if progress is not None and k % 1000 == 0:
                 progress(k, n_periods, mode, theta, x)
         k = _next_period(clock, t0, period, k, stats, cfg)

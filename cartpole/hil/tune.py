@@ -7,7 +7,11 @@ controller FMU. Stage 1: the balance gains (ASTDTSMC over its preset) on the
 catch; a point qualifies when it balances with the cart inside +-0.15 m, the
 smallest IAE of the angle wins. Stage 2: with those gains, the swing-up settings
 and the handover angle; a point qualifies when the swing-up ends balanced, the
-smallest cart excursion wins. Prints every point and the winners.
+smallest cart excursion wins. Stage 3 (``--stage 3`` runs it alone, over the
+current presets): the swing-up's energy overshoot and handover window, scored by
+the number of loop rates in ``RATES`` at which the swing-up balances (the catch
+at the handover depends on where the sampling lands), ties broken by the cart
+excursion. Prints every point and the winners.
 """
 from __future__ import annotations
 
@@ -24,6 +28,9 @@ BALANCE_GRID = {"lambda1": [4.0, 8.0], "lambda2": [1.0, 2.0], "z_U": [0.15, 0.3]
                 "phi_z": [0.5, 1.0], "L1": [10.0, 30.0]}
 SWING_GRID = {"k_energy": [3.0, 4.5], "k_x": [3.0, 8.0], "k_v": [1.0, 3.0],
               "handover_deg": [25.0, 30.0]}
+HANDOVER_GRID = {"overshoot": [0.0, 0.05, 0.1], "handover_deg": [15.0, 25.0],
+                 "handover_x": [0.1, 0.15]}
+RATES = (200.0, 250.0, 300.0, 400.0, 500.0, 600.0, 800.0, 1000.0, 1250.0)
 
 
 def _grid(grid):
@@ -31,7 +38,7 @@ def _grid(grid):
 
 
 def run_point(name: str, gains: dict, swing: dict | None, controller: str,
-              duration: float) -> dict:
+              duration: float, rate: float = 1000.0) -> dict:
     """One virtual-clock HIL run of preset ``name`` with gains and swing-up settings over it."""
     from .master import HilConfig, run_hil
 
@@ -40,13 +47,14 @@ def run_point(name: str, gains: dict, swing: dict | None, controller: str,
     if swing:
         swing = dict(swing)
         changes["handover_deg"] = swing.pop("handover_deg", base.handover_deg)
+        changes["handover_x"] = swing.pop("handover_x", base.handover_x)
         changes["swingup"] = {**base.swingup, **swing}
     presets.PRESETS[name] = dataclasses.replace(base, **changes)
     try:
         with tempfile.TemporaryDirectory() as tmp:
             return run_hil(HilConfig(rig="sim", controller=controller, preset=name,
                                      clock="virtual", duration=duration, plots=False,
-                                     log=str(Path(tmp) / "log.csv")))
+                                     rate=rate, log=str(Path(tmp) / "log.csv")))
     finally:
         presets.PRESETS[name] = base
 
@@ -61,12 +69,41 @@ def _swing(args):
     return swing, run_point("swingup", gains, swing, controller, 15.0)
 
 
+def _rates(args):
+    swing, rate, controller = args
+    return swing, rate, run_point("swingup", {}, swing, controller, 15.0, rate)
+
+
+def stage3(pool, controller) -> tuple:
+    """The handover settings balancing at the most loop rates (then the least cart travel)."""
+    points = _grid(HANDOVER_GRID)
+    score = {i: [0, 0.0] for i in range(len(points))}
+    jobs = [(sw, rate, controller) for sw in points for rate in RATES]
+    for swing, rate, s in pool.imap(_rates, jobs):
+        i = points.index(swing)
+        if s["balanced"]:                      # the cart travel of the runs that balance
+            score[i][0] += 1
+            score[i][1] = max(score[i][1], s["max_abs_x_m"])
+        print(f"handover {'OK' if s['balanced'] else '  '} {swing} {rate:g} Hz "
+              f"x={s['max_abs_x_m']:.3f} {s['stop_reason']}", flush=True)
+    best = max(score, key=lambda i: (score[i][0], -score[i][1]))
+    for i, (n, x) in score.items():
+        print(f"  {points[i]}: balanced at {n} of {len(RATES)} rates, max |x| {x:.3f} m "
+              "over those")
+    print(f"handover settings: {points[best]} ({score[best][0]} of {len(RATES)} rates)")
+    return points[best], score[best]
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--controller", default="dist/CartPoleController.fmu")
+    parser.add_argument("--stage", type=int, choices=(3,), help="run only stage 3")
     args = parser.parse_args(argv)
     with multiprocessing.get_context("spawn").Pool(args.workers) as pool:
+        if args.stage == 3:
+            stage3(pool, args.controller)
+            return 0
         best = None
         for gains, s in pool.imap(_catch, [(g, args.controller) for g in _grid(BALANCE_GRID)]):
             ok = s["balanced"] and s["max_abs_x_m"] < 0.15
@@ -88,6 +125,7 @@ def main(argv=None):
             if ok and (winner is None or s["max_abs_x_m"] < winner[1]):
                 winner = (swing, s["max_abs_x_m"])
         print(f"swing-up settings: {winner}")
+        stage3(pool, args.controller)
     return 0
 
 
