@@ -87,31 +87,30 @@ def measure(stop_time=10.0, repeat=5, controller_fmu="dist/CartPoleController.fm
     n = case.n_steps
     ctrl_values = case.controller_values()
     plant_values = case.plant_values()
+
+    def timed(run):                  # the whole call, set-up included
+
+        def seconds():
+            t0 = time.perf_counter()
+            run()
+            return time.perf_counter() - t0
+        return seconds
+
     rows = {
-        "inprocess": lambda: simulate_inprocess(case),
-        "fmpy": lambda: cosimulate(case, controller_fmu, plant_fmu),
-        "fmpy_stepping": None,
-        "ssp": lambda: run_simulate_ssp(case, ssp),
-        "libcosim": lambda: run_libcosim(case, controller_fmu, plant_fmu),
-        "controller_fmu": None,
-        "plant_fmu": None,
+        "inprocess": timed(lambda: simulate_inprocess(case)),
+        "fmpy": timed(lambda: cosimulate(case, controller_fmu, plant_fmu)),
+        "fmpy_stepping": lambda: _stepping(case, controller_fmu, plant_fmu),
+        "ssp": timed(lambda: run_simulate_ssp(case, ssp)),
+        "libcosim": timed(lambda: run_libcosim(case, controller_fmu, plant_fmu)),
+        "controller_fmu": lambda: _alone(controller_fmu, "controller", CONTROLLER_INPUTS,
+                                         CONTROLLER_OUTPUTS, ctrl_values, n, case.step),
+        "plant_fmu": lambda: _alone(plant_fmu, "plant", PLANT_INPUTS, PLANT_OUTPUTS,
+                                    plant_values, n, case.step),
     }
     seconds = {name: [] for name in rows}
     for _ in range(repeat):
         for name, run in rows.items():
-            if name == "fmpy_stepping":
-                dt = _stepping(case, controller_fmu, plant_fmu)
-            elif name == "controller_fmu":
-                dt = _alone(controller_fmu, "controller", CONTROLLER_INPUTS,
-                            CONTROLLER_OUTPUTS, ctrl_values, n, case.step)
-            elif name == "plant_fmu":
-                dt = _alone(plant_fmu, "plant", PLANT_INPUTS, PLANT_OUTPUTS, plant_values, n,
-                            case.step)
-            else:
-                t0 = time.perf_counter()
-                run()
-                dt = time.perf_counter() - t0
-            seconds[name].append(dt)
+            seconds[name].append(run())
     us = {name: statistics.median(v) / n * 1e6 for name, v in seconds.items()}
     wall_10s = (statistics.median(seconds["fmpy"]) * 10.0 / stop_time)
     return {

@@ -107,6 +107,7 @@ def rows(found: dict) -> list[dict]:
 def report_lines(found: dict, table: list[dict], smoothest: tuple) -> list[str]:
     """The report's section: the table, the targets checked, the figure.
 
+    ``table``: rows of ``indices.csv`` holding at least those of ``found``;
     ``smoothest``: ``(method, TV per s, RMS above 50 Hz, S1 band)`` of the smoothest
     boundary-layer law on the nominal scenario.
     """

@@ -55,10 +55,8 @@ def write_indices(results: dict, path: Path, extra=()) -> list[dict]:
     for (sc, m), res in results.items():
         rows.append({"scenario": sc, "method": m, "Ts": float(res["t"][1] - res["t"][0]),
                      **indices(res), **chattering(res)})
-    study = {(r["scenario"], r["method"], r["Ts"]) for r in rows}
-    rows += [r for r in extra
-             if (r["scenario"], r["method"], round(r["Ts"], 9)) not in
-             {(a, b, round(c, 9)) for a, b, c in study}]
+    seen = {(r["scenario"], r["method"], r["Ts"]) for r in rows}
+    rows += [r for r in extra if (r["scenario"], r["method"], r["Ts"]) not in seen]
     with open(path, "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=COLUMNS)
         w.writeheader()
@@ -269,8 +267,7 @@ def write_report(results: dict, rows: list[dict], out: Path, stop_time: float,
         boundary = [(m, by["nominal", m]["u_tv_per_s"], by["nominal", m]["u_rms_above_50hz"],
                      by["nominal", m]["s1_band"]) for m in ("dsmc", "dtsmc", "adtsmc")
                     if ("nominal", m) in by]
-        L += chatter.report_lines(chatter_runs, chatter.rows(chatter_runs),
-                                  min(boundary, key=lambda b: b[1]))
+        L += chatter.report_lines(chatter_runs, rows, min(boundary, key=lambda b: b[1]))
     L.append("")
     L.append("## Figures\n")
     for sc in SCENARIOS:
