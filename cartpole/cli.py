@@ -290,31 +290,5 @@ def main(argv=None) -> int:
         return 2
 
 
-def entry() -> None:
-    """The ``cartpole`` command: :func:`main`, then leave without the interpreter's teardown.
-
-    Once the command has finished (every file written and closed, the rig's output at
-    zero), the process ends with ``os._exit``: a process that has loaded pythonfmu FMUs
-    has, rarely, aborted in native code during teardown ("corrupted double-linked list",
-    seen after `cartpole bench` and `cartpole hil` had printed their results; root
-    cause not found). Skipping the teardown keeps the exit status the command's.
-    """
-    import os
-
-    try:
-        rc = main()
-    except SystemExit as exc:                # argparse's --help and usage errors
-        rc = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 2)
-        if not isinstance(exc.code, int) and exc.code is not None:
-            print(exc.code, file=sys.stderr)
-    except BaseException:
-        import traceback
-        traceback.print_exc()
-        rc = 1
-    sys.stdout.flush()
-    sys.stderr.flush()
-    os._exit(rc)
-
-
 if __name__ == "__main__":
-    entry()
+    sys.exit(main())

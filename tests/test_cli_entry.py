@@ -1,4 +1,4 @@
-"""The `cartpole` command as a process: exit statuses and output survive its fast exit."""
+"""The `cartpole` command as a process: its exit statuses and output."""
 import subprocess
 import sys
 from pathlib import Path

@@ -238,6 +238,20 @@ static int load_python(char *tried) {
     return 0;
 }
 
+/* pythonfmu 0.7.0's binary keeps a static std::shared_ptr<PyState> and also resets it
+ * in a destructor function, finalizePythonInterpreter. At exit the static's C++
+ * destructor (an exit handler) releases the shared state first; the destructor
+ * function, run later by _dl_fini, then decrements the freed control block's counts:
+ * a write into freed heap memory (valgrind: "Invalid read of size 4 in
+ * finalizePythonInterpreter ... free'd by __run_exit_handlers"), which now and then
+ * aborts the host with "corrupted double-linked list". Calling it from an exit handler
+ * registered after pythonfmu's (so it runs before) releases the state once and leaves
+ * the pointer null, so both later steps find nothing to do. */
+static void (*inner_finalize)(void);
+static void finalize_inner(void) {
+    if (inner_finalize) inner_finalize();
+}
+
 static int load_inner(char *tried) {
     char dir[PATH_MAX], path[PATH_MAX + 32];
     if (!shim_dir(dir, sizeof dir)) {
@@ -258,6 +272,8 @@ static int load_inner(char *tried) {
         return 0;                                                  \
     }
     INNER_FUNCTIONS(RESOLVE)
+    inner_finalize = (void (*)(void))dlsym(h, "finalizePythonInterpreter");
+    if (inner_finalize) atexit(finalize_inner);
     return 1;
 }
 
