@@ -160,6 +160,41 @@ def _fmu_files(blobs: dict) -> tuple[str, str]:
     return paths[0], paths[1]
 
 
+def release_worker() -> int:
+    """Close this process's FMU instances and delete its copies of the FMU files.
+
+    A worker runs it when its process ends (a multiprocessing finalizer: Dask's worker
+    processes leave through multiprocessing, which skips ``atexit``), so the extracted
+    folders and the FMU copies do not stay in the temporary folder. Not while tasks
+    run: a running task may be using the instances.
+    """
+    import shutil
+
+    n = len(_WORKER_SIMS)
+    while _WORKER_SIMS:
+        _, sim = _WORKER_SIMS.popitem()
+        try:
+            sim.close()
+        except Exception:
+            pass
+    for folder in Path(tempfile.gettempdir()).glob(f"cartpole_sweep_{os.getpid()}_*"):
+        shutil.rmtree(folder, ignore_errors=True)
+    return n
+
+
+_RELEASE_REGISTERED = []
+
+
+def _release_at_exit():
+    if not _RELEASE_REGISTERED:
+        import atexit
+        from multiprocessing import util
+
+        util.Finalize(None, release_worker, exitpriority=10)
+        atexit.register(release_worker)            # a plain process (serial runs)
+        _RELEASE_REGISTERED.append(True)
+
+
 def _failed(row: dict, exc: Exception) -> dict:
     row.update({"ok": False, "success": False, "iae_x1": math.nan, "iae_x3": math.nan,
                 "max_abs_theta_deg": math.nan, "max_abs_x_m": math.nan,
@@ -173,6 +208,8 @@ def _simulation(case, ctrl: str, plnt: str):
     from .master import CoSimulation
 
     key = (ctrl, plnt)
+    if not _WORKER_SIMS:
+        _release_at_exit()
     sim = _WORKER_SIMS.get(key)
     if sim is not None:
         try:
@@ -448,6 +485,7 @@ def bench(runs: int = 40, horizon: float = 10.0, workers: int = 2, repeats: int 
             client.gather([client.submit(run_one, r, sd, bf, pure=False)
                            for r in study.runs()])
             warm.append(runs / (time.perf_counter() - t))
+    release_worker()                               # this process's own instances
     s, w = float(np.median(serial)), float(np.median(warm))
     print(f"{runs} runs of {horizon:g} s, medians of {repeats} alternating passes: serial "
           f"{s:.2f} runs/s; LocalCluster({workers}) {w:.2f} runs/s warm (ratio {w / s:.2f}); "

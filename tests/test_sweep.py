@@ -1,5 +1,7 @@
 """Robustness studies on a two-worker LocalCluster."""
 import csv
+import tempfile
+from pathlib import Path
 
 import pytest
 
@@ -31,6 +33,10 @@ def test_study_is_deterministic_and_records_failures(fmus, tmp_path):
     assert all(r["ok"] for r in ra if r["m_p_err_pct"] > -100)
     for png in ("success_map.png", "iae_distribution.png"):
         assert (tmp_path / "a" / png).read_bytes()[:4] == b"\x89PNG"
+    # The workers have ended and taken their FMU copies with them.
+    left = [d for d in Path(tempfile.gettempdir()).glob("cartpole_sweep_*")
+            if not Path(f"/proc/{d.name.split('_')[2]}").exists()]
+    assert not left, left
 
 
 def test_resume_after_an_interruption_gives_the_same_table(fmus, tmp_path):
