@@ -10,15 +10,18 @@ import pytest
 from cartpole import Case, cosimulate
 
 MASTER = textwrap.dedent('''
+    import shutil
     import sys
     from fmpy import extract, read_model_description
     from fmpy.fmi2 import FMU2Slave
 
     ctrl_path, plant_path, out = sys.argv[1:4]
+    unzipped = []
 
     def load(path, name):
         md = read_model_description(path)
-        fmu = FMU2Slave(guid=md.guid, unzipDirectory=extract(path),
+        unzipped.append(extract(path))
+        fmu = FMU2Slave(guid=md.guid, unzipDirectory=unzipped[-1],
                         modelIdentifier=md.coSimulation.modelIdentifier, instanceName=name)
         fmu.instantiate()
         fmu.setupExperiment(startTime=0.0)
@@ -48,6 +51,8 @@ MASTER = textwrap.dedent('''
     for fmu in (c, p):
         fmu.terminate()
         fmu.freeInstance()
+    for folder in unzipped:
+        shutil.rmtree(folder)
 ''')
 
 
