@@ -50,10 +50,11 @@ class Preset:
 RIG_MODEL = {"m_p": 0.230, "m_c": 0.94, "L": 0.3302, "g": 9.81}
 # ASTDTSMC over its preset: z_U caps the pole tilt the cart loop may ask for.
 RIG_GAINS = {**RIG_MODEL, "lambda1": 8.0, "lambda2": 1.0, "z_U": 0.15, "phi_z": 1.0, "L1": 30.0}
-# overshoot: pump to 10 % above the upright energy, so that the pole reaches upright
-# with friction and hands over at 15 degrees (not at the apex of a short swing, 25
-# degrees out, which made the catch run the cart into the soft limit at some rates).
-SWINGUP = {"k_energy": 3.0, "a_max": 10.0, "k_x": 8.0, "k_v": 1.0, "a_kick": 2.0,
+# Stage 3 of cartpole.hil.tune: pump to 10 % above the upright energy with the
+# acceleration capped at 5 m/s^2 and hand over at 15 degrees: the pole reaches upright
+# despite friction, and the catch balances at every loop rate tried (stage 2's
+# handover at the apex of a short swing, 25 degrees out, failed at 4 of 9 rates).
+SWINGUP = {"k_energy": 3.0, "a_max": 5.0, "k_x": 8.0, "k_v": 1.0, "a_kick": 2.0,
            "omega_kick": 0.2, "band": 0.1, "overshoot": 0.1}
 
 PRESETS = {

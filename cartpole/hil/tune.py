@@ -8,10 +8,11 @@ catch; a point qualifies when it balances with the cart inside +-0.15 m, the
 smallest IAE of the angle wins. Stage 2: with those gains, the swing-up settings
 and the handover angle; a point qualifies when the swing-up ends balanced, the
 smallest cart excursion wins. Stage 3 (``--stage 3`` runs it alone, over the
-current presets): the swing-up's energy overshoot and handover window, scored by
-the number of loop rates in ``RATES`` at which the swing-up balances (the catch
-at the handover depends on where the sampling lands), ties broken by the cart
-excursion. Prints every point and the winners.
+current presets): the swing-up's energy overshoot, acceleration cap and handover
+window, scored by the number of loop rates in ``RATES`` at which the swing-up
+balances (the catch at the handover depends on where the sampling lands), ties
+broken by the cart excursion of the runs that balance. Prints every point and the
+winners.
 """
 from __future__ import annotations
 
@@ -28,8 +29,8 @@ BALANCE_GRID = {"lambda1": [4.0, 8.0], "lambda2": [1.0, 2.0], "z_U": [0.15, 0.3]
                 "phi_z": [0.5, 1.0], "L1": [10.0, 30.0]}
 SWING_GRID = {"k_energy": [3.0, 4.5], "k_x": [3.0, 8.0], "k_v": [1.0, 3.0],
               "handover_deg": [25.0, 30.0]}
-HANDOVER_GRID = {"overshoot": [0.0, 0.05, 0.1], "handover_deg": [15.0, 25.0],
-                 "handover_x": [0.1, 0.15]}
+HANDOVER_GRID = {"overshoot": [0.0, 0.05, 0.1], "a_max": [5.0, 10.0],
+                 "handover_deg": [15.0, 25.0], "handover_x": [0.1, 0.15]}
 RATES = (200.0, 250.0, 300.0, 400.0, 500.0, 600.0, 800.0, 1000.0, 1250.0)
 
 
