@@ -30,8 +30,7 @@ def rig_force_limit() -> float:
     """The sim rig's largest force [N]: full DAC voltage through the amplifier, at standstill."""
     from plant.rig import RigParams
 
-    p = RigParams()
-    return p.dac_range * p.motor.force_per_volt * p.motor.amp_gain
+    return RigParams().max_force
 
 
 def _rig_result(log_path, Ts) -> np.ndarray:
@@ -177,16 +176,18 @@ def report_lines(found: dict, table: list[dict], smoothest: tuple) -> list[str]:
     return L
 
 
-def plot(found: dict, out: Path) -> Path:
+def plot(found: dict, table: list[dict], out: Path) -> Path:
+    """``chattering.png``; ``table``: rows of ``indices.csv`` holding those of ``found``."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    by = {(r["scenario"], r["method"], r["Ts"]): r for r in table}
     fig, axes = plt.subplots(1, 3, figsize=(13, 3.8))
     ax = axes[0]
     for sc, style in zip((*SCENARIOS, RIG_SCENARIO), ("-", "--", ":")):
         for m, color in zip(VARIANTS, ("tab:red", "tab:blue")):
-            tv = [chattering(found[sc, m, Ts][0])["u_tv_per_s"] for Ts in SAMPLE_PERIODS]
+            tv = [by[sc, m, Ts]["u_tv_per_s"] for Ts in SAMPLE_PERIODS]
             ax.semilogy([Ts * 1e3 for Ts in SAMPLE_PERIODS], tv, style, marker="o", color=color,
                         label=f"{sc}, {m}")
     ax.set_xlabel("Ts [ms]")

@@ -290,5 +290,5 @@ def reproduce(out="results", stop_time: float = 10.0, controller_fmu="dist/CartP
         reuse={(sc, m): r for (sc, m), r in results.items() if m == "astdtsmc"})
     rows = write_indices(results, out / "indices.csv", chatter.rows(chatter_runs))
     plot_figures(results, out)
-    chatter.plot(chatter_runs, out)
+    chatter.plot(chatter_runs, rows, out)
     return write_report(results, rows, out, stop_time, run_diagnostic(stop_time), chatter_runs)

@@ -208,8 +208,7 @@ def _simulation(case, ctrl: str, plnt: str):
     from .master import CoSimulation
 
     key = (ctrl, plnt)
-    if not _WORKER_SIMS:
-        _release_at_exit()
+    _release_at_exit()
     sim = _WORKER_SIMS.get(key)
     if sim is not None:
         try:

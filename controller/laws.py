@@ -246,7 +246,7 @@ class ASTDTSMC(SlidingModeController):
         super().reset()
         self._S_prev = self._R_prev = 0.0
         self._has_prev = False
-        self._S1 = self._d_hat = self._xi = self._R = 0.0
+        self._xi = self._R = 0.0
         self._dW = None              # the integrators' change set by condition()
 
     def get_state(self):
@@ -271,7 +271,6 @@ class ASTDTSMC(SlidingModeController):
         if self._has_prev:
             d_hat += self.D_HAT_BLEND * ((S1 - self._S_prev) / p.Ts + self._R_prev - W)
         S_next, self._xi = implicit_super_twisting(S1, d_hat - W, p.L1, k2, p.Ts)
-        self._S1, self._d_hat = S1, d_hat
         self._R = p.L1 * math.copysign(math.sqrt(abs(S_next)), S_next) + W + p.Ts * k2 * self._xi
         return self._R
 

@@ -94,6 +94,11 @@ class RigParams:
         return 2.0 * math.pi / self.pole_counts_per_rev
 
     @property
+    def max_force(self) -> float:
+        """The largest force [N]: full DAC voltage through the amplifier, at standstill."""
+        return self.dac_range * self.motor.force_per_volt * self.motor.amp_gain
+
+    @property
     def dac_levels(self) -> int:
         return 2 ** self.dac_bits - 1
 

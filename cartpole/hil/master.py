@@ -351,7 +351,7 @@ def _loop(rig, ctrl, clock, cfg, preset, period, stats, writer, log_file, stop_f
     # The FMU's model has no motor and no friction: the master adds the rig's
     # calibrated back-EMF and viscous friction to the force it asks for.
     kb = p.motor.back_emf_damping + p.B_eq
-    u_max = p.dac_range * p.motor.force_per_volt * p.motor.amp_gain
+    u_max = p.max_force
     res_pole = p.pole_rad_per_count
     res_cart = p.cart_m_per_count
     pole_est = FilteredDifference(cfg.cutoff_pole_hz)
