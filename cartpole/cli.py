@@ -9,6 +9,26 @@ METHOD_CHOICES = ("dsmc", "dtsmc", "adtsmc", "astdtsmc")
 SCENARIO_CHOICES = ("nominal", "robust", "none")
 
 
+def method_argument(text: str) -> str:
+    """A control law by name (dsmc ... astdtsmc) or by its FMU code (1 ... 4)."""
+    from controller import METHOD_CODES
+
+    name = text.strip().lower()
+    if name.isdigit() and int(name) in METHOD_CODES:
+        return METHOD_CODES[int(name)]
+    if name in METHOD_CHOICES:
+        return name
+    raise argparse.ArgumentTypeError(
+        f"method {text!r} is not allowed: choose one of "
+        + ", ".join(f"{n} ({c})" for c, n in METHOD_CODES.items()))
+
+
+def _add_method_option(p, default, help_default=None):
+    p.add_argument("--method", type=method_argument, default=default, metavar="METHOD",
+                   help="control law: dsmc, dtsmc, adtsmc, astdtsmc, or its FMU code 1-4 "
+                   f"(default {help_default or '%(default)s'})")
+
+
 def _assignment(text: str):
     name, sep, value = text.partition("=")
     if not sep or not name:
@@ -103,9 +123,13 @@ def cmd_hil(args) -> int:
 
     faulthandler.enable()                # a crash in native code still says where it was
     from .hil.master import HilConfig, run_hil
+    from controller import METHOD_CODES
 
-    cfg = HilConfig(rig=args.rig, controller=args.controller, preset=args.preset,
-                    method=args.method, rate=args.rate, duration=args.duration, log=args.log,
+    method_code = None if args.method is None else {
+        n: c for c, n in METHOD_CODES.items()}[args.method]
+
+    cfg = HilConfig(rig=args.rig, controller=args.controller_fmu, preset=args.preset,
+                    method=method_code, rate=args.rate, duration=args.duration, log=args.log,
                     summary=args.summary, clock=args.clock, plots=not args.no_plots,
                     max_overruns=args.max_overruns, watchdog_periods=args.watchdog_periods,
                     seed=args.seed, faults=dict(args.fault),
@@ -178,7 +202,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
 
     p = sub.add_parser("simulate", help="run one case through the FMUs")
-    p.add_argument("--method", choices=METHOD_CHOICES, default="astdtsmc")
+    _add_method_option(p, "astdtsmc")
     p.add_argument("--scenario", choices=SCENARIO_CHOICES, default="nominal")
     p.add_argument("--stop-time", type=float, default=10.0, help="horizon [s]")
     p.add_argument("--step", type=float, default=1e-3,
@@ -203,11 +227,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("hil", help="the controller FMU against a rig (sim or a UDP DAQ node)")
     p.add_argument("--rig", default="sim", help="sim or udp://HOST:PORT (default %(default)s)")
-    p.add_argument("--controller", default="dist/CartPoleController.fmu",
+    p.add_argument("--controller-fmu", default="dist/CartPoleController.fmu",
                    help="controller FMU (default %(default)s)")
     p.add_argument("--preset", choices=sorted(PRESETS), default="catch")
-    p.add_argument("--method", type=int, choices=(1, 2, 3, 4),
-                   help="controller FMU method (default: the preset's, 4 ASTDTSMC)")
+    _add_method_option(p, None, "the preset's, astdtsmc")
     p.add_argument("--rate", type=float, default=1000.0, help="loop rate [Hz]")
     p.add_argument("--duration", type=float, default=10.0, help="[s]")
     p.add_argument("--log", default="hil_log.csv", help="streamed per-period log (CSV)")

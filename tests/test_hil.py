@@ -195,7 +195,7 @@ def test_sigint_and_sigterm_end_with_zero_output_and_a_readable_log(fmus, tmp_pa
         log = tmp_path / f"{sig.name}.csv"
         summary = tmp_path / f"{sig.name}.json"
         p = subprocess.Popen([sys.executable, "-m", "cartpole.cli", "hil", "--rig", "sim",
-                              "--controller", str(fmus[0]), "--duration", "30", "--log",
+                              "--controller-fmu", str(fmus[0]), "--duration", "30", "--log",
                               str(log), "--summary", str(summary), "--no-plots", "--rate", "200",
                               "--watchdog-periods", "10", "--max-overruns", "20"],
                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)

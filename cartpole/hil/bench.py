@@ -44,7 +44,7 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--duration", type=float, default=60.0)
     parser.add_argument("--rate", type=float, default=1000.0)
-    parser.add_argument("--controller", default="dist/CartPoleController.fmu")
+    parser.add_argument("--controller-fmu", default="dist/CartPoleController.fmu")
     parser.add_argument("--json", help="also write the figures here")
     args = parser.parse_args(argv)
     bare = bare_loop(args.duration, args.rate)
@@ -55,7 +55,7 @@ def main(argv=None) -> int:
         url = "udp://127.0.0.1:" + node.stdout.readline().rsplit(":", 1)[1].strip()
         with tempfile.TemporaryDirectory() as tmp:
             t = time.perf_counter()
-            s = run_hil(HilConfig(rig=url, controller=args.controller, rate=args.rate,
+            s = run_hil(HilConfig(rig=url, controller=args.controller_fmu, rate=args.rate,
                                   duration=args.duration, log=str(Path(tmp) / "log.csv"),
                                   plots=False))
             wall = time.perf_counter() - t

@@ -98,15 +98,15 @@ def stage3(pool, controller) -> tuple:
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--workers", type=int, default=2)
-    parser.add_argument("--controller", default="dist/CartPoleController.fmu")
+    parser.add_argument("--controller-fmu", default="dist/CartPoleController.fmu")
     parser.add_argument("--stage", type=int, choices=(3,), help="run only stage 3")
     args = parser.parse_args(argv)
     with multiprocessing.get_context("spawn").Pool(args.workers) as pool:
         if args.stage == 3:
-            stage3(pool, args.controller)
+            stage3(pool, args.controller_fmu)
             return 0
         best = None
-        for gains, s in pool.imap(_catch, [(g, args.controller) for g in _grid(BALANCE_GRID)]):
+        for gains, s in pool.imap(_catch, [(g, args.controller_fmu) for g in _grid(BALANCE_GRID)]):
             ok = s["balanced"] and s["max_abs_x_m"] < 0.15
             print(f"catch   {'OK' if ok else '  '} {gains} iae={s['iae_theta_deg_s']:.2f} "
                   f"x={s['max_abs_x_m']:.3f} {s['stop_reason']}", flush=True)
@@ -118,7 +118,7 @@ def main(argv=None):
         gains = best[0]
         print(f"balance gains: {gains} (IAE {best[1]:.2f} deg s)")
         winner = None
-        jobs = [(gains, sw, args.controller) for sw in _grid(SWING_GRID)]
+        jobs = [(gains, sw, args.controller_fmu) for sw in _grid(SWING_GRID)]
         for swing, s in pool.imap(_swing, jobs):
             ok = s["balanced"]
             print(f"swingup {'OK' if ok else '  '} {swing} x={s['max_abs_x_m']:.3f} "
@@ -126,7 +126,7 @@ def main(argv=None):
             if ok and (winner is None or s["max_abs_x_m"] < winner[1]):
                 winner = (swing, s["max_abs_x_m"])
         print(f"swing-up settings: {winner}")
-        stage3(pool, args.controller)
+        stage3(pool, args.controller_fmu)
     return 0
 
 
