@@ -166,9 +166,11 @@ def _ssv(name: str, values: dict, units: dict) -> bytes:
 def parameter_sets() -> dict[str, dict[str, dict]]:
     """Per component, per name: the start values of that parameter set.
 
-    Only ``method`` (with ``Ts``) and ``scenario`` (with ``substeps``): every
-    gain and scenario value then follows the FMUs' rule (0 = the preset), so
-    switching the method over a bound set never mixes two methods' gains.
+    The controller's sets choose ``method`` with ``gains = 1`` (the FMU applies
+    that method's Table 1 preset), so switching the method over a bound set
+    never mixes two methods' gains; the plant's choose a named ``scenario``
+    (which fixes the initial state and perturbations) with the physical
+    parameters.
     """
     sys.path.insert(0, str(ROOT))
     import controller

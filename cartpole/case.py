@@ -14,10 +14,14 @@ PHYSICAL_PARAMETERS = ("m_p", "m_c", "L", "g")
 class Case:
     """A closed-loop run, described by the flat parameters of the two FMUs.
 
-    The same values configure the FMUs and the in-process objects, so both
-    paths apply one rule: a gain in ``controller.PRESET_GAINS`` left at 0
-    takes the method's preset, and a scenario parameter (``theta0`` ...
-    ``df2_amp``) left at 0 takes the scenario's value.
+    The same values configure the FMUs and the in-process objects. Every value
+    in ``gains`` and ``plant`` is used as given (0 included): ``gains``
+    overrides the paper preset of ``method``, and a scenario parameter
+    (``theta0`` ... ``df2_amp``) overrides the named ``scenario``. The FMUs get
+    the choice in plain FMI terms: with no gain overridden, ``gains = 1`` (the
+    paper preset, applied by the FMU); otherwise ``gains = 0`` (custom) and
+    every gain of the resolved preset. Likewise the plant gets the scenario's
+    code, or ``scenario = 3`` (custom) and every scenario parameter.
 
     Parameters
     ----------
@@ -30,8 +34,9 @@ class Case:
     substeps : int
         RK4 steps of the plant per communication step.
     gains : dict
-        Controller FMU parameters (fields of ``controller.ControllerParams``
-        except ``method`` and ``Ts``).
+        Controller FMU parameters over the paper preset of ``method`` (fields of
+        ``controller.ControllerParams`` except ``method`` and ``Ts``;
+        ``discretization`` by name or FMU code).
     plant : dict
         Plant FMU parameters: ``m_p``, ``m_c``, ``L``, ``g`` and the scenario
         parameters of ``plant.INITIAL_STATE_PARAMETERS`` and
@@ -65,8 +70,10 @@ class Case:
         if "Ts" in self.gains or "method" in self.gains:
             raise ValueError("gains may not hold 'Ts' or 'method': the sample period is `step` "
                              "and the method is `method`")
-        allowed_plant = set(PHYSICAL_PARAMETERS + plant.INITIAL_STATE_PARAMETERS
-                            + plant.PERTURBATION_PARAMETERS)
+        if "gains" in self.gains:
+            raise ValueError("gains may not hold 'gains': a gain given here overrides the "
+                             "preset, and the FMU's choice follows from that")
+        allowed_plant = set(PHYSICAL_PARAMETERS + plant.SCENARIO_PARAMETERS)
         for key in self.plant:
             if key not in allowed_plant:
                 raise ValueError(f"plant parameter {key!r} is not allowed: choose from "
@@ -81,23 +88,34 @@ class Case:
 
     def controller_values(self) -> dict:
         """Start values of the controller FMU."""
+        if any(name in controller.PRESET_GAINS for name in self.gains):
+            return controller.fmu_parameters(self.controller_params())
         code = {name: c for c, name in controller.METHOD_CODES.items()}[self.method]
-        return {"method": code, "Ts": self.step, **self.gains}
+        return {"method": code, "gains": 1, "Ts": self.step, **self.gains}
 
     def plant_values(self) -> dict:
         """Start values of the plant FMU."""
-        code = {name: c for c, name in plant.SCENARIO_CODES.items()}[self.scenario]
-        return {"scenario": code, "substeps": self.substeps, **self.plant}
+        params, sc = self.plant_model()
+        values = {"substeps": self.substeps,
+                  **{k: getattr(params, k) for k in PHYSICAL_PARAMETERS}}
+        if sc.name == plant.scenarios.CUSTOM:
+            return {"scenario": 3, **values, **plant.scenario_parameters(sc)}
+        code = {name: c for c, name in plant.SCENARIO_CODES.items()}[sc.name]
+        return {"scenario": code, **values}
 
     def controller_params(self) -> controller.ControllerParams:
-        return controller.params_from_parameters(self.method, Ts=self.step, **self.gains)
+        """The constants that run: the preset of ``method`` with ``gains`` over it."""
+        return controller.preset(self.method, Ts=self.step, **self.gains)
 
     def plant_model(self):
         """``(plant.CartPoleParams, plant.Scenario)`` of this case."""
         physical = {k: v for k, v in self.plant.items() if k in PHYSICAL_PARAMETERS}
         refine = {k: v for k, v in self.plant.items() if k not in PHYSICAL_PARAMETERS}
-        return (plant.CartPoleParams(**physical),
-                plant.scenario_from_parameters(self.scenario, **refine))
+        sc = plant.scenario(self.scenario)
+        if refine:
+            sc = plant.scenario_from_parameters(
+                plant.scenarios.CUSTOM, **{**plant.scenario_parameters(sc), **refine})
+        return plant.CartPoleParams(**physical), sc
 
     def make_controller(self) -> controller.SlidingModeController:
         return controller.make_controller(self.controller_params())

@@ -147,6 +147,19 @@ class FmuInstance:
         except FMICallException as exc:
             raise self.error(call, start, exc) from None
 
+    def parameters(self) -> dict:
+        """Every parameter's value as the FMU reports it (after initialization: what runs)."""
+        out = {}
+        for var in self.md.modelVariables:
+            if var.causality != "parameter":
+                continue
+            vr = [var.valueReference]
+            if var.type == "Integer":
+                out[var.name] = self.fmu.getInteger(vr)[0]
+            elif var.type == "Real":
+                out[var.name] = self.fmu.getReal(vr)[0]
+        return out
+
     def get_outputs(self):
         self.fmu.fmi2GetReal(self.component, self.out_vr, len(self.out_vr), self.out_values)
         return self.out_values
@@ -186,7 +199,8 @@ class CoSimulation:
 
     Row ``k`` of :meth:`result` holds the plant outputs at ``t_k`` and the
     controller outputs of the sample taken at ``t_k``; the last row repeats
-    the last controller outputs.
+    the last controller outputs. :meth:`parameters` reads back every parameter
+    of both FMUs after initialization: the values that run.
     """
 
     def __init__(self, case: Case, controller_fmu="dist/CartPoleController.fmu",
@@ -230,6 +244,10 @@ class CoSimulation:
 
     def __exit__(self, *exc):
         self.close()
+
+    def parameters(self) -> dict:
+        """``{"controller": {...}, "plant": {...}}``: every FMU parameter as it runs."""
+        return {"controller": self.ctrl.parameters(), "plant": self.plant.parameters()}
 
     def _capacity(self, case: Case) -> int:
         return case.n_steps if self.buffer_steps is None else min(self.buffer_steps,

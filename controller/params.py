@@ -132,58 +132,121 @@ def validate(p: ControllerParams) -> None:
               f"ADTSMC needs gamma1*kappa1 <= 1, i.e. kappa1 <= {1.0 / p.gamma1:.6g}")
 
 
+def _check_names(values) -> None:
+    allowed = {f.name for f in fields(ControllerParams)} - {"method"}
+    for key in values:
+        if key not in allowed:
+            _fail("parameter name", key, f"choose from {', '.join(sorted(allowed))}")
+
+
+def _method_name(method) -> str:
+    if isinstance(method, int) and not isinstance(method, bool):
+        if method not in METHOD_CODES:
+            _fail("method", method, "use " + ", ".join(f"{c} ({n.upper()})"
+                                                       for c, n in METHOD_CODES.items()))
+        return METHOD_CODES[method]
+    if not isinstance(method, str) or method.lower() not in METHODS:
+        _fail("method", method, f"choose one of {', '.join(METHODS)}")
+    return method.lower()
+
+
 def preset(method: str, **overrides) -> ControllerParams:
     """The paper preset of ``method`` with any constant overridden.
+
+    Every override is used as given (0 included) and validated.
 
     Parameters
     ----------
     method : {'dsmc', 'dtsmc', 'adtsmc', 'astdtsmc'}
     **overrides
-        Fields of :class:`ControllerParams`.
+        Fields of :class:`ControllerParams`; ``discretization`` may be its FMU
+        code (1 explicit, 2 implicit).
 
     Raises
     ------
     ValueError
         Unknown method or field, or a value out of its allowed range.
     """
-    if not isinstance(method, str) or method.lower() not in METHODS:
-        _fail("method", method, f"choose one of {', '.join(METHODS)}")
-    method = method.lower()
-    allowed = {f.name for f in fields(ControllerParams)} - {"method"}
-    for key in overrides:
-        if key not in allowed:
-            _fail("parameter name", key, f"choose from {', '.join(sorted(allowed))}")
+    method = _method_name(method)
+    overrides = _decoded(overrides)
     return replace(ControllerParams(), method=method, **{**PRESETS[method], **overrides})
 
 
-# Gains whose value differs by method; as FMU parameters, 0 means "the preset's".
+# The gains that differ by method (Table 1): what the controller FMU's `gains`
+# parameter chooses between the paper's preset and the host's own values.
 PRESET_GAINS = ("lambda1", "lambda2", "gamma1", "gamma2", "K", "phi1", "phi2", "kappa1",
                 "L1", "L2", "Gamma")
+# Integer codes of the controller FMU's `gains` parameter.
+GAIN_SET_CODES = {0: "custom", 1: "paper"}
 
 
-def params_from_parameters(method, **values) -> ControllerParams:
-    """Constants from flat parameters, where a gain of ``PRESET_GAINS`` at 0 keeps the preset.
+def _code(name, value, codes):
+    """The name of an FMU integer code (or a name given as such)."""
+    if isinstance(value, int) and not isinstance(value, bool):
+        if value not in codes:
+            _fail(name, value, "use " + ", ".join(f"{c} ({n})" for c, n in codes.items()))
+        return codes[value]
+    if value not in codes.values():
+        _fail(name, value, f"choose one of {', '.join(codes.values())}")
+    return value
 
-    This is the rule of the controller FMU's parameters.
+
+def _decoded(values: dict) -> dict:
+    """``values`` with known names only and ``discretization`` as a name."""
+    _check_names(values)
+    if "discretization" in values:
+        values = {**values, "discretization": _code("discretization", values["discretization"],
+                                                    DISCRETIZATION_CODES)}
+    return values
+
+
+def params_from_parameters(method, gains=1, set_by_host=(), **values) -> ControllerParams:
+    """Constants from the controller FMU's flat parameters: the FMU's rule.
 
     Parameters
     ----------
     method : str or int
         Method name, or its FMU code (1 DSMC, 2 DTSMC, 3 ADTSMC, 4 ASTDTSMC).
+    gains : {1, 0, 'paper', 'custom'}
+        ``1`` (``'paper'``): every gain of ``PRESET_GAINS`` is the Table 1 preset
+        of ``method``; ``0`` (``'custom'``): every gain as given in ``values``
+        (those not given keep the defaults of :class:`ControllerParams`, the
+        FMU's start values).
+    set_by_host : collection of str
+        Names the host set explicitly. With ``gains = 1`` a gain set to a value
+        other than the preset's is refused, never silently replaced.
     **values
+        Fields of :class:`ControllerParams`, each used as given (0 included);
         ``discretization`` may be its FMU code (1 explicit, 2 implicit).
-        Fields of :class:`ControllerParams`.
+
+    Raises
+    ------
+    ValueError
+        Naming the first value that is not allowed.
     """
-    code = values.get("discretization")
-    if isinstance(code, int) and not isinstance(code, bool):
-        if code not in DISCRETIZATION_CODES:
-            _fail("discretization", code, "use " + ", ".join(
-                f"{c} ({n})" for c, n in DISCRETIZATION_CODES.items()))
-        values = {**values, "discretization": DISCRETIZATION_CODES[code]}
-    if isinstance(method, int) and not isinstance(method, bool):
-        if method not in METHOD_CODES:
-            _fail("method", method, "use " + ", ".join(f"{c} ({n.upper()})"
-                                                       for c, n in METHOD_CODES.items()))
-        method = METHOD_CODES[method]
-    return preset(method, **{k: v for k, v in values.items()
-                             if not (k in PRESET_GAINS and v == 0.0)})
+    method = _method_name(method)
+    gain_set = _code("gains", gains, GAIN_SET_CODES)
+    values = _decoded(values)
+    if gain_set == "custom":
+        return replace(ControllerParams(), method=method, **values)
+    paper = PRESETS[method]
+    table = ControllerParams()
+    for name in PRESET_GAINS:
+        if name in set_by_host and name in values:
+            wanted = paper.get(name, getattr(table, name))
+            if values[name] != wanted:
+                raise ValueError(
+                    f"{name}={values[name]!r} is not used: gains=1 (paper) runs the Table 1 "
+                    f"preset of {method.upper()}, {name}={wanted!r}; set gains=0 (custom) "
+                    "to run your own gains")
+    return preset(method, **{k: v for k, v in values.items() if k not in PRESET_GAINS})
+
+
+def fmu_parameters(params: ControllerParams) -> dict:
+    """The controller FMU's start values that run exactly ``params`` (``gains = 0``)."""
+    codes = {n: c for c, n in METHOD_CODES.items()}
+    discretization = {n: c for c, n in DISCRETIZATION_CODES.items()}
+    values = params.as_dict()
+    values.update(method=codes[params.method], gains=0,
+                  discretization=discretization[params.discretization])
+    return values

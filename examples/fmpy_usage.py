@@ -8,11 +8,15 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def plant_alone(plant_fmu=ROOT / "dist" / "CartPolePlant.fmu", show_plot=False):
-    """The plant FMU on its own in fmpy's ``simulate_fmu``: the pole falls with u = 0."""
+    """The plant FMU on its own in fmpy's ``simulate_fmu``: the pole falls with u = 0.
+
+    ``scenario = 3`` (custom) runs the initial state and perturbations as given.
+    """
     from fmpy import simulate_fmu
 
     result = simulate_fmu(str(plant_fmu), stop_time=1.0, output_interval=1e-3,
-                          start_values={"scenario": 0, "theta0": -0.1})
+                          start_values={"scenario": 3, "theta0": -0.1, "d1_amp": 0.0,
+                                        "d2_amp": 0.0, "df1_amp": 0.0, "df2_amp": 0.0})
     if show_plot:
         from fmpy.util import plot_result
         plot_result(result)

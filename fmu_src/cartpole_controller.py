@@ -14,7 +14,8 @@ support = importlib.import_module(_lib + ".fmu_support")
 controller = importlib.import_module(_lib + ".controller")
 plant_model = importlib.import_module(_lib + ".plant.model")
 
-# Gains whose start value 0 means "the preset of `method`" (controller.PRESET_GAINS).
+# The gains of Table 1 (controller.PRESET_GAINS): the paper's preset of `method`
+# with `gains` = 1, the host's values with `gains` = 0.
 PRESET_GAINS = {
     "lambda1": ("1/s", "slope of the pole surface S1"),
     "lambda2": ("1/s", "slope of the cart surface S2"),
@@ -45,8 +46,9 @@ COMMON = {
 class CartPoleController(support.Slave):
     author = "cartpole-smc"
     description = ("Sampled sliding-mode controllers of the cart pole (DSMC, DTSMC, ADTSMC, "
-                   "ASTDTSMC; Mobayen et al., ISA Trans. 2018). Gains left at 0 take the "
-                   "preset of `method`.")
+                   "ASTDTSMC; Mobayen et al., ISA Trans. 2018). gains = 1 runs the Table 1 "
+                   "preset of `method`, gains = 0 the gain parameters as given; every "
+                   "parameter reads back the value that runs.")
     default_experiment = DefaultExperiment(start_time=0.0, stop_time=10.0, step_size=1e-3)
 
     def __init__(self, **kwargs):
@@ -66,6 +68,11 @@ class CartPoleController(support.Slave):
                                "fmi2Discard until fmi2Reset")
         self.add_parameter("method", 4, None,
                            "control law: 1 DSMC, 2 DTSMC, 3 ADTSMC, 4 ASTDTSMC", lo=1, hi=4)
+        self.add_parameter("gains", 1, None,
+                           "0 custom: the gain parameters as given; 1 paper: the Table 1 preset "
+                           "of `method` (a gain set to another value is refused); after "
+                           "initialization every gain reads back the value that runs",
+                           lo=0, hi=1)
         self.add_parameter("discretization", 1, None,
                            "super-twisting term of ASTDTSMC: 1 explicit (forward Euler, the "
                            "paper), 2 implicit (backward Euler, closed form)", lo=1, hi=2)
@@ -76,7 +83,8 @@ class CartPoleController(support.Slave):
             self.add_parameter(name, getattr(defaults, name), unit, desc, lo=0.0,
                                hi=UPPER.get(name))
         for name, (unit, desc) in PRESET_GAINS.items():
-            self.add_parameter(name, 0.0, unit, desc + "; 0: the preset of `method`", lo=0.0,
+            self.add_parameter(name, getattr(defaults, name), unit,
+                               desc + "; with gains = 1, the preset of `method`", lo=0.0,
                                hi=UPPER.get(name))
         self._law = None
         self._start = 0.0
@@ -85,10 +93,10 @@ class CartPoleController(support.Slave):
     def setup_experiment(self, start_time, stop_time, tolerance):
         self._start = start_time
 
-    def _make_law(self):
+    def _make_law(self, set_by_host=()):
         params = controller.params_from_parameters(
-            self.method, discretization=self.discretization, u_max=self.u_max,
-            **{n: getattr(self, n) for n in (*COMMON, *PRESET_GAINS)})
+            self.method, self.gains, set_by_host, discretization=self.discretization,
+            **self.parameter_values(("u_max", *COMMON, *PRESET_GAINS)))
         return controller.make_controller(params, model=plant_model.drift_and_gain)
 
     def exit_initialization_mode(self):
@@ -97,10 +105,12 @@ class CartPoleController(support.Slave):
         self._law = None
         self._samples = 0
         try:
-            self._law = self._make_law()
+            self._law = self._make_law(self.set_by_host)
         except ValueError as exc:
             self.fail(f"parameter {exc}")
             return
+        # Every parameter now reads back what runs (the preset's gains with gains = 1).
+        self.publish({n: getattr(self._law.p, n) for n in PRESET_GAINS})
         self.log(f"effective parameters: {self._law.p.as_dict()}")
 
     def internal_state(self):

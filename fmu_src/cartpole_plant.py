@@ -11,8 +11,8 @@ _lib = __name__ + "_lib"
 support = importlib.import_module(_lib + ".fmu_support")
 plant = importlib.import_module(_lib + ".plant")
 
-# Parameters whose start value 0 means "the value of `scenario`"
-# (plant.INITIAL_STATE_PARAMETERS and plant.PERTURBATION_PARAMETERS).
+# Initial state and perturbations (plant.SCENARIO_PARAMETERS): fixed by a named
+# `scenario`, the host's values with scenario = 3 (custom).
 SCENARIO_PARAMETERS = {
     "theta0": ("rad", "initial pole angle"),
     "omega0": ("rad/s", "initial pole rate"),
@@ -32,8 +32,9 @@ PHYSICAL = {"m_p": ("kg", "pole mass"), "m_c": ("kg", "cart mass"),
 class CartPolePlant(support.Slave):
     author = "cartpole-smc"
     description = ("Cart pole of eq. (29) (Mobayen et al., ISA Trans. 2018) with the paper's "
-                   "perturbations, fixed-step RK4. Scenario parameters left at 0 take the "
-                   "value of `scenario`.")
+                   "perturbations, fixed-step RK4. A named scenario fixes the initial state and "
+                   "perturbations, scenario = 3 (custom) runs them as given; every parameter "
+                   "reads back the value that runs.")
     default_experiment = DefaultExperiment(start_time=0.0, stop_time=10.0, step_size=1e-3)
 
     def __init__(self, **kwargs):
@@ -45,27 +46,33 @@ class CartPolePlant(support.Slave):
         for name, (unit, desc) in PHYSICAL.items():
             self.add_parameter(name, getattr(defaults, name), unit, desc, lo=0.0)
         self.add_parameter("scenario", 1, None,
-                           "0 none (unperturbed, -60 deg), 1 nominal (Table 2), 2 robust (Figs 6-9)",
-                           lo=0, hi=2)
+                           "0 none (unperturbed, -60 deg), 1 nominal (Table 2), 2 robust (Figs "
+                           "6-9), 3 custom (the initial state and perturbations as given); a "
+                           "named scenario refuses a parameter set to another value",
+                           lo=0, hi=3)
+        nominal = plant.scenario_parameters(plant.SCENARIOS["nominal"])
         for name, (unit, desc) in SCENARIO_PARAMETERS.items():
-            self.add_parameter(name, 0.0, unit, desc + "; 0: the value of `scenario`")
+            self.add_parameter(name, nominal[name], unit,
+                               desc + "; fixed by a named scenario, as given with scenario = 3")
         self.add_parameter("substeps", 4, None, "RK4 steps per communication step", lo=1)
         self._sim = None
 
-    def _make_sim(self):
-        params = plant.CartPoleParams(**{n: getattr(self, n) for n in PHYSICAL})
-        sc = plant.scenario_from_parameters(
-            self.scenario, **{n: getattr(self, n) for n in SCENARIO_PARAMETERS})
+    def _make_sim(self, set_by_host=()):
+        params = plant.CartPoleParams(**self.parameter_values(PHYSICAL))
+        sc = plant.scenario_from_parameters(self.scenario, set_by_host,
+                                            **self.parameter_values(SCENARIO_PARAMETERS))
         return plant.CartPole(params, sc, substeps=int(self.substeps))
 
     def exit_initialization_mode(self):
         self.error = None
         self._sim = None
         try:
-            self._sim = self._make_sim()
+            self._sim = self._make_sim(self.set_by_host)
         except ValueError as exc:
             self.fail(f"parameter {exc}")
             return
+        # Every parameter now reads back what runs (the scenario's values if named).
+        self.publish(plant.scenario_parameters(self._sim.scenario))
         self._publish()
         self.log(f"plant {self._sim.params}, scenario {self._sim.scenario}")
 

@@ -79,6 +79,9 @@ class Slave(Fmi2Slave):
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
         self._names_cache = {}
+        # Parameters the host set (fmi2SetReal/Integer): a preset choice refuses
+        # those that disagree with it instead of silently replacing them.
+        self.set_by_host = set()
 
     def _add(self, var, value):
         setattr(self, var.local_name, value)
@@ -116,20 +119,39 @@ class Slave(Fmi2Slave):
             if not all(isinstance(self.vars.get(vr), Real) for vr in key):
                 return None                      # pythonfmu's path names the bad reference
             names = tuple(self.vars[vr].local_name for vr in key)
-            self._names_cache[key] = names
+            params = tuple(self.vars[vr].local_name for vr in key
+                           if self.vars[vr].causality == Fmi2Causality.parameter)
+            names = self._names_cache[key] = (names, params)
         return names
 
     def get_real(self, vrs):
         names = self._real_names(vrs)
         if names is None:
             return super().get_real(vrs)
-        return [getattr(self, name) for name in names]
+        return [getattr(self, name) for name in names[0]]
 
     def set_real(self, vrs, values):
         names = self._real_names(vrs)
         if names is None:
             return super().set_real(vrs, values)
+        names, params = names
         for name, value in zip(names, values):
+            setattr(self, name, value)
+        if params:
+            self.set_by_host.update(params)
+
+    def set_integer(self, vrs, values):
+        super().set_integer(vrs, values)
+        self.set_by_host.update(self.vars[vr].local_name for vr in vrs
+                                if self.vars[vr].causality == Fmi2Causality.parameter)
+
+    def parameter_values(self, names) -> dict:
+        """``{name: value}`` of these parameters as they stand."""
+        return {name: getattr(self, name) for name in names}
+
+    def publish(self, values: dict) -> None:
+        """Write the values that really run into their parameters, so a host reads them back."""
+        for name, value in values.items():
             setattr(self, name, value)
 
     # pythonfmu 0.7.0 turns a Python exception into fmi2Fatal and leaves the

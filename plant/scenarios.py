@@ -39,8 +39,10 @@ SCENARIOS = {
     "none": Scenario("none", (-60.0 * DEG, 0.0, 0.0, 0.0), Perturbation()),
 }
 
-# Integer codes of the plant FMU's `scenario` parameter.
-SCENARIO_CODES = {0: "none", 1: "nominal", 2: "robust"}
+# Integer codes of the plant FMU's `scenario` parameter; 3 (custom) runs the
+# initial state and perturbations given as parameters.
+SCENARIO_CODES = {0: "none", 1: "nominal", 2: "robust", 3: "custom"}
+CUSTOM = "custom"
 
 
 def scenario(name: str, x0=None, **perturbation) -> Scenario:
@@ -79,44 +81,62 @@ def scenario(name: str, x0=None, **perturbation) -> Scenario:
     return sc
 
 
-# Flat parameters of the plant FMU (and of cartpole.Case) that refine a scenario.
+# Flat parameters of the plant FMU (and of cartpole.Case) that make a scenario.
 INITIAL_STATE_PARAMETERS = ("theta0", "omega0", "x0", "v0")
 PERTURBATION_PARAMETERS = ("d1_amp", "d2_amp", "d_freq", "d_phase", "df1_amp", "df2_amp")
+SCENARIO_PARAMETERS = INITIAL_STATE_PARAMETERS + PERTURBATION_PARAMETERS
 
 
-def scenario_from_parameters(name, **values) -> Scenario:
-    """A scenario refined by flat parameters, where 0 keeps the scenario's value.
+def scenario_parameters(sc: Scenario) -> dict:
+    """The flat parameters of ``sc``: ``{theta0: ..., df2_amp: ...}``."""
+    values = dict(zip(INITIAL_STATE_PARAMETERS, sc.x0))
+    values.update({k: getattr(sc.perturbation, k) for k in PERTURBATION_PARAMETERS})
+    return values
 
-    This is the rule of the plant FMU's parameters: ``theta0``, ``omega0``,
-    ``x0``, ``v0`` and the perturbation fields left at 0 take the value of the
-    scenario; any other value replaces it.
+
+def scenario_from_parameters(name, set_by_host=(), **values) -> Scenario:
+    """A scenario from the plant FMU's flat parameters: the FMU's rule.
 
     Parameters
     ----------
     name : str or int
-        Scenario name, or its FMU code (0 none, 1 nominal, 2 robust).
+        ``'none'``, ``'nominal'``, ``'robust'`` or ``'custom'``, or its FMU code
+        (0, 1, 2, 3). A named scenario fixes every parameter of
+        ``SCENARIO_PARAMETERS``; ``'custom'`` takes each as given (0 included),
+        those not given keeping the nominal scenario's values (the FMU's start
+        values).
+    set_by_host : collection of str
+        Names the host set explicitly. With a named scenario, one set to a value
+        other than the scenario's is refused, never silently replaced.
     **values
-        Any of ``INITIAL_STATE_PARAMETERS`` and ``PERTURBATION_PARAMETERS``.
+        Any of ``SCENARIO_PARAMETERS``.
+
+    Raises
+    ------
+    ValueError
+        Naming the first value that is not allowed.
     """
     if isinstance(name, int) and not isinstance(name, bool):
         if name not in SCENARIO_CODES:
             raise ValueError(f"scenario={name!r} is not allowed: use "
                              + ", ".join(f"{c} ({n})" for c, n in SCENARIO_CODES.items()))
         name = SCENARIO_CODES[name]
-    base = scenario(name)
-    x0 = list(base.x0)
-    pert = {}
     for key, value in values.items():
-        if key in INITIAL_STATE_PARAMETERS + PERTURBATION_PARAMETERS and not (
-                isinstance(value, (int, float)) and math.isfinite(value)):
-            raise ValueError(f"{key}={value!r} is not allowed: it must be a finite number")
-        if key in INITIAL_STATE_PARAMETERS:
-            if value != 0.0:
-                x0[INITIAL_STATE_PARAMETERS.index(key)] = value
-        elif key in PERTURBATION_PARAMETERS:
-            if value != 0.0:
-                pert[key] = value
-        else:
+        if key not in SCENARIO_PARAMETERS:
             raise ValueError(f"scenario parameter {key!r} is not allowed: choose from "
-                             f"{', '.join(INITIAL_STATE_PARAMETERS + PERTURBATION_PARAMETERS)}")
-    return scenario(name, x0=x0, **pert)
+                             f"{', '.join(SCENARIO_PARAMETERS)}")
+        if isinstance(value, bool) or not (isinstance(value, (int, float))
+                                           and math.isfinite(value)):
+            raise ValueError(f"{key}={value!r} is not allowed: it must be a finite number")
+    if name == CUSTOM:
+        given = {**scenario_parameters(SCENARIOS["nominal"]), **values}
+        return Scenario(CUSTOM, tuple(float(given[k]) for k in INITIAL_STATE_PARAMETERS),
+                        Perturbation(**{k: float(given[k]) for k in PERTURBATION_PARAMETERS}))
+    base = scenario(name)
+    fixed = scenario_parameters(base)
+    for key in SCENARIO_PARAMETERS:
+        if key in set_by_host and key in values and values[key] != fixed[key]:
+            raise ValueError(f"{key}={values[key]!r} is not used: scenario={name!r} fixes "
+                             f"{key}={fixed[key]!r}; set scenario=3 (custom) to run your own "
+                             "initial state and perturbations")
+    return base

@@ -22,6 +22,6 @@ def test_output_and_status_of_a_good_command(fmus, tmp_path):
 
 def test_status_of_bad_input_and_of_help():
     p = cartpole("simulate", "--method", "nope")
-    assert p.returncode == 2 and "invalid choice: 'nope'" in p.stderr
+    assert p.returncode == 2 and "method 'nope' is not allowed" in p.stderr
     p = cartpole("--help")
     assert p.returncode == 0 and "sweep" in p.stdout

@@ -148,9 +148,38 @@ def test_adtsmc_adaptation_condition():
         preset("adtsmc", kappa1=1.2)
 
 
-def test_fmu_rule_zero_gain_keeps_the_preset():
-    p = controller.params_from_parameters(1, lambda1=0.0, K=12.0)
-    assert (p.method, p.lambda1, p.K, p.gamma1) == ("dsmc", 5.0, 12.0, 1.0)
+def test_fmu_rule_paper_gains_ignore_start_values_and_refuse_a_set_one():
+    # gains = 1: the gains' start values give way to DTSMC's preset (K = 64) ...
+    p = controller.params_from_parameters(2, 1, (), K=10.0, lambda1=6.0, u_max=3.0)
+    assert (p.method, p.K, p.lambda1, p.u_max) == ("dtsmc", 64.0, 6.0, 3.0)
+    # ... but a gain the host set to another value is refused, naming both values.
+    with pytest.raises(ValueError, match=r"K=10.0 is not used: gains=1 \(paper\) runs the "
+                                         r"Table 1 preset of DTSMC, K=64.0; set gains=0"):
+        controller.params_from_parameters(2, 1, {"K"}, K=10.0)
+    # Set to the preset's own value is no conflict.
+    assert controller.params_from_parameters(2, 1, {"K"}, K=64.0).K == 64.0
+
+
+def test_fmu_rule_custom_gains_run_as_given():
+    p = controller.params_from_parameters(1, 0, {"K"}, K=12.0, discretization=2)
+    # Gains not given keep ControllerParams' defaults (the FMU's start values).
+    assert (p.method, p.K, p.lambda1, p.gamma1, p.discretization) == (
+        "dsmc", 12.0, 6.0, 19.0 / 21.0, "implicit")
+    with pytest.raises(ValueError, match=r"gains=2 is not allowed: use 0 \(custom\), 1 \(paper\)"):
+        controller.params_from_parameters(1, 2)
+
+
+def test_zero_is_used_where_allowed_and_refused_where_not():
+    assert preset("astdtsmc", u_max=0.0).u_max == 0.0
+    with pytest.raises(ValueError, match=r"K=0.0 is not allowed: it must be > 0"):
+        preset("dsmc", K=0.0)
+
+
+def test_fmu_parameters_round_trip():
+    p = preset("adtsmc", K=7.0, discretization="implicit", Ts=2e-3)
+    values = controller.fmu_parameters(p)
+    assert (values["method"], values["gains"], values["discretization"]) == (3, 0, 2)
+    assert controller.params_from_parameters(**values) == p
 
 
 @pytest.mark.parametrize("bad", [(math.nan, 0, 0, 0), (0, 0, math.inf, 0), (0, 0, 0, -math.inf)])

@@ -4,6 +4,8 @@ import math
 import pytest
 from fmpy import read_model_description
 
+import controller
+import plant
 from cartpole import CoSimulationError
 from cartpole.master import CONTROLLER_INPUTS, CONTROLLER_OUTPUTS, PLANT_OUTPUTS, FmuInstance
 
@@ -11,6 +13,7 @@ POSITIVE = "it must be > 0"
 FINITE = "it must be a finite number"
 CONTROLLER_BAD = {
     "method": (7, "use 1 (DSMC), 2 (DTSMC), 3 (ADTSMC), 4 (ASTDTSMC)"),
+    "gains": (2, "use 0 (custom), 1 (paper)"),
     "Ts": (-1e-3, POSITIVE), "phi_z": (-15.0, POSITIVE), "z_U": (1.0, "it must lie in (0, 1)"),
     "eps": (-1e-4, POSITIVE), "m_p": (-0.05, POSITIVE), "m_c": (-1.0, POSITIVE),
     "L": (-0.5, POSITIVE), "g": (-9.8, POSITIVE), "lambda1": (-6.0, POSITIVE),
@@ -25,7 +28,7 @@ FINITE_POSITIVE = "it must be a finite number > 0"
 PLANT_BAD = {
     "m_p": (-0.05, FINITE_POSITIVE), "m_c": (0.0, FINITE_POSITIVE), "L": (-0.5, FINITE_POSITIVE),
     "g": (math.inf, FINITE_POSITIVE),
-    "scenario": (3, "use 0 (none), 1 (nominal), 2 (robust)"),
+    "scenario": (4, "use 0 (none), 1 (nominal), 2 (robust), 3 (custom)"),
     "theta0": (math.inf, FINITE), "omega0": (-math.inf, FINITE), "x0": (math.nan, FINITE),
     "v0": (math.inf, FINITE), "d1_amp": (math.inf, FINITE), "d2_amp": (math.nan, FINITE),
     "d_freq": (math.inf, FINITE), "d_phase": (math.nan, FINITE), "df1_amp": (math.inf, FINITE),
@@ -49,10 +52,16 @@ CASES = [(which, name) for which, (_, _, _, bad) in FMUS.items() for name in bad
 def test_out_of_range_parameter_is_fmi2error_naming_it(fmus, which, name):
     index, inputs, outputs, bad = FMUS[which]
     value, allowed = bad[name]
+    # A gain or scenario value is checked against its range where it is used as given.
+    values = {name: value}
+    if name in controller.PRESET_GAINS:
+        values = {"gains": 0, **values}
+    elif name in plant.SCENARIO_PARAMETERS:
+        values = {"scenario": 3, **values}
     fmu = FmuInstance(fmus[index], which, inputs, outputs, logging_on=False)
     try:
         with pytest.raises(CoSimulationError) as err:
-            fmu.initialize({name: value}, 0.0, 1.0)
+            fmu.initialize(values, 0.0, 1.0)
     finally:
         fmu.close()
     msg = str(err.value)

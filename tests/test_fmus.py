@@ -100,14 +100,14 @@ def run_controller_with(path, values):
 ])
 def test_bad_controller_parameter_gives_fmi_error_naming_it(fmus, name, value, allowed):
     with pytest.raises(CoSimulationError) as err:
-        run_controller_with(fmus[0], {"method": 4, name: value})
+        run_controller_with(fmus[0], {"method": 4, "gains": 0, name: value})
     msg = str(err.value)
     assert "controller FMU" in msg and "fmi2ExitInitializationMode" in msg
     assert f"{name}={value!r}" in msg and allowed in msg
 
 
 @pytest.mark.parametrize("name, value, match", [
-    ("m_p", -1.0, "m_p=-1.0 is not allowed"), ("scenario", 3, "scenario=3 is not allowed"),
+    ("m_p", -1.0, "m_p=-1.0 is not allowed"), ("scenario", 4, "scenario=4 is not allowed"),
     ("substeps", 0, "substeps=0 is not allowed"), ("L", 0.0, "L=0.0 is not allowed"),
 ])
 def test_bad_plant_parameter_gives_fmi_error_naming_it(fmus, name, value, match):
@@ -138,7 +138,7 @@ def test_a_bad_parameter_is_fmi2error_at_init_and_at_every_step(fmus):
     try:
         fmu.fmu.setupExperiment(startTime=0.0)
         fmu.fmu.enterInitializationMode()
-        fmu.set_start_values({"K": -1.0})
+        fmu.set_start_values({"gains": 0, "K": -1.0})
         with pytest.raises(FMICallException) as init:
             fmu.fmu.exitInitializationMode()
         assert init.value.status == 3                      # fmi2Error, not fmi2Fatal

@@ -76,10 +76,32 @@ def test_paper_perturbations():
     assert r[3] - base[3] == pytest.approx(0.8 * math.sin(0.5) + 0.1 * math.cos(t))
 
 
-def test_fmu_rule_zero_keeps_scenario_value():
-    sc = plant.scenario_from_parameters(2, theta0=0.0, x0=0.25, df2_amp=0.0, d1_amp=0.3)
-    assert sc.x0 == pytest.approx((math.radians(-40), 0, 0.25, 0))
-    assert (sc.perturbation.df2_amp, sc.perturbation.d1_amp) == (0.8, 0.3)
+def test_fmu_rule_custom_scenario_runs_zero_as_given():
+    sc = plant.scenario_from_parameters(3, {"theta0"}, theta0=0.0, x0=0.25, df2_amp=0.0,
+                                        d1_amp=0.3)
+    assert sc.name == "custom" and sc.x0 == (0.0, 0.0, 0.25, 0.0)
+    assert (sc.perturbation.df2_amp, sc.perturbation.d1_amp) == (0.0, 0.3)
+    # What is not given keeps the nominal scenario's values (the FMU's start values).
+    assert sc.perturbation.df1_amp == 0.5 and sc.perturbation.d2_amp == 0.0873
+
+
+def test_fmu_rule_named_scenario_refuses_a_set_value():
+    robust = plant.scenario("robust")
+    # Start values the host did not set give way to the named scenario ...
+    assert plant.scenario_from_parameters(2, (), theta0=-1.0472, d1_amp=0.0873) == robust
+    # ... one it set to another value is refused, naming both values.
+    with pytest.raises(ValueError, match=r"theta0=0.0 is not used: scenario='robust' fixes "
+                                         r"theta0=-0.69813.*set scenario=3 \(custom\)"):
+        plant.scenario_from_parameters(2, {"theta0"}, theta0=0.0)
+    assert plant.scenario_from_parameters(
+        2, {"d1_amp"}, d1_amp=robust.perturbation.d1_amp) == robust
+
+
+def test_scenario_parameters_round_trip():
+    for name in plant.SCENARIOS:
+        sc = plant.scenario(name)
+        back = plant.scenario_from_parameters(3, **plant.scenario_parameters(sc))
+        assert (back.x0, back.perturbation) == (sc.x0, sc.perturbation)
 
 
 @pytest.mark.parametrize("make, match", [
@@ -87,7 +109,8 @@ def test_fmu_rule_zero_keeps_scenario_value():
     (lambda: CartPoleParams(L=-1.0), r"L=-1.0 is not allowed"),
     (lambda: CartPole(P, scenario("none"), substeps=0), r"substeps=0 is not allowed"),
     (lambda: scenario("stormy"), r"scenario='stormy' is not allowed: choose one of nominal, robust, none"),
-    (lambda: plant.scenario_from_parameters(5), r"scenario=5 is not allowed"),
+    (lambda: plant.scenario_from_parameters(5), r"scenario=5 is not allowed: use 0 \(none\), "
+                                                r"1 \(nominal\), 2 \(robust\), 3 \(custom\)"),
     (lambda: scenario("nominal", x0=(0, 0, math.nan, 0)), r"x0=.* is not allowed"),
     (lambda: Perturbation(d1_amp=math.inf), r"d1_amp=inf is not allowed"),
     (lambda: CartPole(P, scenario("none")).advance(math.nan, 1e-3), r"u=nan is not allowed"),

@@ -28,6 +28,8 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import controller
+
 from ..master import CONTROLLER_INPUTS, CONTROLLER_OUTPUTS, CoSimulationError, FmuInstance
 from .presets import PRESETS, Preset
 from .rig import RealClock, Rig, VirtualClock, open_rig
@@ -225,8 +227,9 @@ def run_hil(cfg: HilConfig, progress=None, rig: Rig | None = None) -> dict:
     writer.writerow(LOG_FIELDS)
     log_file.flush()
     try:
-        values = {"method": method, "Ts": period, **preset.gains,
-                  "discretization": cfg.discretization, "u_max": cfg.u_max}
+        values = controller.fmu_parameters(controller.preset(
+            method, Ts=period, **preset.gains, discretization=cfg.discretization,
+            u_max=cfg.u_max))
         ctrl.initialize(values, 0.0, cfg.duration)
         rig = given_rig if given_rig is not None else open_rig(cfg.rig, **options)
         atexit.register(_safe, rig)

@@ -25,7 +25,7 @@ class Preset:
     method : int
         Controller FMU ``method`` (4: ASTDTSMC).
     gains : dict
-        Controller FMU parameters over the method's preset.
+        Controller parameters over the method's paper preset (used as given).
     placed : tuple or None
         Where the operator puts pole and cart after homing (sim rig only).
     swingup : dict or None
