@@ -88,10 +88,12 @@ class Case:
 
     def controller_values(self) -> dict:
         """Start values of the controller FMU."""
+        values = controller.fmu_parameters(self.controller_params())
         if any(name in controller.PRESET_GAINS for name in self.gains):
-            return controller.fmu_parameters(self.controller_params())
-        code = {name: c for c, name in controller.METHOD_CODES.items()}[self.method]
-        return {"method": code, "gains": 1, "Ts": self.step, **self.gains}
+            return values
+        # The FMU applies the paper preset itself; the other values go as resolved.
+        return {**{k: v for k, v in values.items() if k not in controller.PRESET_GAINS},
+                "gains": 1}
 
     def plant_values(self) -> dict:
         """Start values of the plant FMU."""
