@@ -277,9 +277,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--samples", type=int, default=0, help="random points per method")
     p.add_argument("--seed", type=int, help="seed of the random points")
     p.add_argument("--horizon", type=float, default=10.0, help="stop time of each run [s]")
-    p.add_argument("--theta-tol-deg", type=float, default=2.0)
-    p.add_argument("--x-limit", type=float, default=10.0)
-    p.add_argument("--settle-s", type=float, default=2.0)
+    from .sweep import Study
+
+    p.add_argument("--theta-tol-deg", type=float, default=Study.theta_tol_deg,
+                   help="balanced: |theta| below this [deg] over the last --settle-s "
+                   "(default %(default)s)")
+    p.add_argument("--x-limit", type=float, default=Study.x_limit,
+                   help="balanced: |x| below this [m] over the last --settle-s "
+                   "(default %(default)s)")
+    p.add_argument("--settle-s", type=float, default=Study.settle_s,
+                   help="the final window that decides balance [s] (default %(default)s)")
     p.add_argument("--out", default="sweep", help="output folder (default %(default)s)")
     p.add_argument("--workers", type=int, help="LocalCluster workers (default: one per core)")
     p.add_argument("--scheduler", help="address of a running dask scheduler, e.g. tcp://HOST:8786")

@@ -9,8 +9,10 @@ travel to the workers as bytes (no shared file system), and each worker
 extracts and instantiates each FMU once and resets the instances between runs.
 
 Results are appended to ``DIR/results.csv`` as runs finish; ``--resume`` skips
-the runs already there. A failing run (FMU error, NaN, invalid parameter) is a
-row with its reason, not the end of the study.
+the runs already there. A row's axis values are checked against what the FMUs
+really run, read back from them after initialization (a mismatch is an error). A failing run (FMU error, NaN, invalid
+parameter) is a row with its reason, not the end of the study; a run that
+finishes but loses the balance is a row with ``balanced = False``.
 """
 from __future__ import annotations
 
@@ -28,12 +30,23 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
 AXES = ("theta0_deg", "m_p_err_pct", "m_c_err_pct", "L_err_pct", "dist_amp", "dist_freq")
-AXIS_DEFAULTS = {"theta0_deg": -60.0, "m_p_err_pct": 0.0, "m_c_err_pct": 0.0,
-                 "L_err_pct": 0.0, "dist_amp": 0.0873, "dist_freq": 1.0}
-RESULT_FIELDS = ("run", "method", *AXES, "ok", "success", "iae_x1", "iae_x3",
+AXIS_UNITS = {"theta0_deg": "deg", "m_p_err_pct": "%", "m_c_err_pct": "%", "L_err_pct": "%",
+              "dist_amp": "rad/s2 and m/s2", "dist_freq": "rad/s"}
+RESULT_FIELDS = ("run", "method", *AXES, "ok", "balanced", "iae_x1", "iae_x3",
                  "max_abs_theta_deg", "max_abs_x_m", "final_theta_deg", "final_x_m", "reason")
+
+
+def axis_defaults() -> dict:
+    """The axes' values in the paper's nominal case (the plant's nominal scenario)."""
+    import plant
+
+    nominal = plant.scenario("nominal")
+    return {"theta0_deg": math.degrees(nominal.x0[0]), "m_p_err_pct": 0.0, "m_c_err_pct": 0.0,
+            "L_err_pct": 0.0, "dist_amp": nominal.perturbation.d1_amp,
+            "dist_freq": nominal.perturbation.d_freq}
 
 
 @dataclass
@@ -53,8 +66,11 @@ class Study:
     horizon : float
         Stop time of each run [s].
     theta_tol_deg, x_limit, settle_s : float
-        Success: ``|theta| < theta_tol_deg`` and ``|x| < x_limit`` over the last
-        ``settle_s`` seconds (and the run finished).
+        Balanced: the run finished with finite values, and ``|theta| <
+        theta_tol_deg`` and ``|x| < x_limit`` over its last ``settle_s``
+        seconds. The default 10 deg lies above the perturbed equilibria the
+        paper's own cases settle at (1.8 to 3.5 deg nominal, 3.8 to 4.5 deg
+        robust, every method), so the paper's cases count as balanced.
     """
 
     methods: list = field(default_factory=lambda: ["dsmc", "dtsmc", "adtsmc", "astdtsmc"])
@@ -63,7 +79,7 @@ class Study:
     samples: int = 0
     seed: int = 0
     horizon: float = 10.0
-    theta_tol_deg: float = 2.0
+    theta_tol_deg: float = 10.0
     x_limit: float = 10.0
     settle_s: float = 2.0
 
@@ -82,9 +98,19 @@ class Study:
                 raise ValueError(f"range of {axis}={r!r} is not allowed: give [low, high]")
         if self.samples < 0 or (self.samples and self.grid):
             raise ValueError("give either a grid or samples > 0 with ranges, not both")
+        for name in ("theta_tol_deg", "x_limit"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and v > 0 and math.isfinite(v)):
+                raise ValueError(f"{name}={v!r} is not allowed: it must be a finite number > 0")
         if not (self.horizon > self.settle_s > 0):
             raise ValueError(f"horizon={self.horizon!r} and settle_s={self.settle_s!r} are not "
                              "allowed: they need horizon > settle_s > 0")
+
+    def criterion(self) -> str:
+        """What "balanced" means in this study, in words."""
+        return (f"balanced: the run finished with finite values and |theta| < "
+                f"{self.theta_tol_deg:g} deg and |x| < {self.x_limit:g} m over its last "
+                f"{self.settle_s:g} s")
 
     @classmethod
     def from_file(cls, path) -> "Study":
@@ -105,23 +131,53 @@ class Study:
             points = [dict(zip(axes, values)) for values in
                       itertools.product(*(self.grid[a] for a in axes))] or [{}]
         out = []
+        defaults = axis_defaults()
         for method in self.methods:
             for p in points:
-                run = {"method": method, **AXIS_DEFAULTS, **{k: float(v) for k, v in p.items()}}
+                run = {"method": method, **defaults, **{k: float(v) for k, v in p.items()}}
                 run["run"] = len(out)
                 out.append(run)
         return out
 
 
+_ERRORS = {"m_p": "m_p_err_pct", "m_c": "m_c_err_pct", "L": "L_err_pct"}
+
+
 def case_for(run: dict, horizon: float):
-    """The co-simulation case of one run (raises ValueError for invalid values)."""
+    """The co-simulation case of one run (raises ValueError for invalid values).
+
+    The plant's masses and length differ from the controller's nominal model
+    by the run's errors; the rest is the nominal scenario with the run's
+    initial angle and disturbance, every value used as given (0 included).
+    """
     from .case import Case
 
-    nominal = {"m_p": 0.05, "m_c": 1.0, "L": 0.5}
-    plant = {name: nominal[name] * (1.0 + run[f"{name}_err_pct"] / 100.0) for name in nominal}
+    model = Case(run["method"]).controller_params()
+    plant = {name: getattr(model, name) * (1.0 + run[axis] / 100.0)
+             for name, axis in _ERRORS.items()}
     plant.update(theta0=math.radians(run["theta0_deg"]), d1_amp=run["dist_amp"],
                  d2_amp=run["dist_amp"], d_freq=run["dist_freq"])
     return Case(run["method"], "nominal", stop_time=horizon, plant=plant)
+
+
+def _check_axes(row: dict, ran: dict) -> None:
+    """The row's axis values are what the FMUs run (to rounding of deg/rad and %), or raise."""
+    for axis, value in ran.items():
+        if not math.isclose(value, row[axis], rel_tol=1e-12, abs_tol=1e-12):
+            raise RuntimeError(f"{axis}: the study asked for {row[axis]!r}, the FMUs run "
+                               f"{value!r}")
+
+
+def axes_that_ran(parameters: dict) -> dict:
+    """The axis values of a run from its FMUs' parameters as read back after initialization."""
+    ctrl, plnt = parameters["controller"], parameters["plant"]
+    if plnt["d1_amp"] != plnt["d2_amp"]:
+        raise ValueError(f"d1_amp={plnt['d1_amp']!r} and d2_amp={plnt['d2_amp']!r} differ: "
+                         "dist_amp sets both")
+    out = {f"{name}_err_pct": (plnt[name] / ctrl[name] - 1.0) * 100.0 for name in _ERRORS}
+    out.update(theta0_deg=math.degrees(plnt["theta0"]), dist_amp=plnt["d1_amp"],
+               dist_freq=plnt["d_freq"])
+    return out
 
 
 def score(result, study: Study) -> dict:
@@ -131,9 +187,9 @@ def score(result, study: Study) -> dict:
     from .results import indices
     idx = indices(result)
     finite = bool(np.isfinite(result.view("f8")).all())
-    success = finite and bool(np.all(np.abs(theta[late]) < study.theta_tol_deg)
-                              and np.all(np.abs(x[late]) < study.x_limit))
-    return {"ok": True, "success": success, "iae_x1": idx["iae_x1"], "iae_x3": idx["iae_x3"],
+    balanced = finite and bool(np.all(np.abs(theta[late]) < study.theta_tol_deg)
+                               and np.all(np.abs(x[late]) < study.x_limit))
+    return {"ok": True, "balanced": balanced, "iae_x1": idx["iae_x1"], "iae_x3": idx["iae_x3"],
             "max_abs_theta_deg": float(np.abs(theta).max()),
             "max_abs_x_m": float(np.abs(x).max()), "final_theta_deg": float(theta[-1]),
             "final_x_m": float(x[-1]), "reason": "" if finite else "non-finite result"}
@@ -196,7 +252,7 @@ def _release_at_exit():
 
 
 def _failed(row: dict, exc: Exception) -> dict:
-    row.update({"ok": False, "success": False, "iae_x1": math.nan, "iae_x3": math.nan,
+    row.update({"ok": False, "balanced": False, "iae_x1": math.nan, "iae_x3": math.nan,
                 "max_abs_theta_deg": math.nan, "max_abs_x_m": math.nan,
                 "final_theta_deg": math.nan, "final_x_m": math.nan,
                 "reason": f"{type(exc).__name__}: {exc}"[:500]})
@@ -231,6 +287,7 @@ def run_one(run: dict, study_dict: dict, blobs: dict) -> dict:
         return _failed(row, exc)
     try:
         sim = _simulation(case, *_fmu_files(blobs))
+        _check_axes(row, axes_that_ran(sim.parameters()))
         sim.run()
         row.update(score(sim.result(), study))
     except Exception as exc:                       # an FMU error, a fault: recorded
@@ -287,30 +344,6 @@ def _done_runs(path: Path, runs: list[dict]) -> set[int]:
     return done
 
 
-class Progress:
-    """A one-line progress bar with the rate and the time left, on stderr."""
-
-    def __init__(self, total: int, done: int = 0, stream=sys.stderr):
-        self.total, self.done, self.stream = total, done, stream
-        self.start, self.start_done = time.perf_counter(), done
-
-    def update(self, n: int = 1):
-        self.done += n
-        elapsed = time.perf_counter() - self.start
-        rate = (self.done - self.start_done) / elapsed if elapsed > 0 else 0.0
-        left = (self.total - self.done) / rate if rate > 0 else math.inf
-        width = 30
-        filled = int(width * self.done / max(1, self.total))
-        eta = "--" if math.isinf(left) else f"{left:5.0f} s"
-        self.stream.write(f"\r[{'#' * filled}{'.' * (width - filled)}] {self.done}/{self.total} "
-                          f"{rate:6.2f} runs/s, {eta} left")
-        self.stream.flush()
-
-    def close(self):
-        self.stream.write("\n")
-        self.stream.flush()
-
-
 def run_study(study: Study, out, workers: int | None = None, scheduler: str | None = None,
               resume: bool = False, controller_fmu="dist/CartPoleController.fmu",
               plant_fmu="dist/CartPolePlant.fmu", progress=True, stop_after: int | None = None,
@@ -322,7 +355,18 @@ def run_study(study: Study, out, workers: int | None = None, scheduler: str | No
     from dask.distributed import Client, as_completed
 
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    for a in map_axes or ():
+        if a not in AXES:
+            raise ValueError(f"map axis {a!r} is not allowed: choose from {', '.join(AXES)}")
+    if map_axes is not None and len(map_axes) != 2:
+        raise ValueError(f"map axes {','.join(map_axes)!r} are not allowed: give two axes")
+    for label, path in (("controller", controller_fmu), ("plant", plant_fmu)):
+        if not Path(path).is_file():
+            raise FileNotFoundError(f"{label} FMU {str(path)!r} not found: build it with "
+                                    "`python build.py`")
+    blobs = {"CartPoleController.fmu": Path(controller_fmu).read_bytes(),
+             "CartPolePlant.fmu": Path(plant_fmu).read_bytes()}
+    out.mkdir(parents=True, exist_ok=True)          # only once the study can start
     results = out / "results.csv"
     runs = study.runs()
     if not resume and results.exists():
@@ -330,15 +374,14 @@ def run_study(study: Study, out, workers: int | None = None, scheduler: str | No
     done = _done_runs(results, runs) if resume else set()
     todo = [r for r in runs if r["run"] not in done]
     (out / "study.json").write_text(json.dumps(asdict(study), indent=2))
-    blobs = {"CartPoleController.fmu": Path(controller_fmu).read_bytes(),
-             "CartPolePlant.fmu": Path(plant_fmu).read_bytes()}
     cluster = None
     if scheduler:
         client = Client(scheduler)
     else:
         cluster = local_cluster(workers)
         client = Client(cluster)
-    bar = Progress(len(runs), len(done)) if progress else None
+    bar = tqdm(total=len(runs), initial=len(done), unit="run", desc="sweep",
+               disable=not progress, file=sys.stderr)
     new = 0
     try:
         blobs_future = client.scatter(blobs, broadcast=True)
@@ -359,13 +402,11 @@ def run_study(study: Study, out, workers: int | None = None, scheduler: str | No
                 writer.writerow(row)
                 f.flush()
                 new += 1
-                if bar:
-                    bar.update()
+                bar.update()
                 if stop_after is not None and new >= stop_after:
                     raise KeyboardInterrupt
     finally:
-        if bar:
-            bar.close()
+        bar.close()
         client.close()
         if cluster is not None:
             cluster.close()
@@ -379,7 +420,7 @@ def read_results(path) -> list[dict]:
             for k in RESULT_FIELDS:
                 if k in ("method", "reason"):
                     continue
-                if k in ("ok", "success"):
+                if k in ("ok", "balanced"):
                     r[k] = r[k] == "True"
                 elif k == "run":
                     r[k] = int(r[k])
@@ -390,7 +431,13 @@ def read_results(path) -> list[dict]:
 
 
 def summarize(out, study: Study, map_axes=None) -> dict:
-    """The table (success rate, IAE quantiles per method) as Markdown and CSV, and the plots."""
+    """The table per method as Markdown, and the plots.
+
+    Per method: ``runs``; ``errors``, the runs that did not finish (invalid
+    parameter, FMU error, non-finite result, dead worker); ``not_balanced``,
+    the runs that finished but fail :meth:`Study.criterion`; ``balanced_rate``
+    of all runs; quantiles of the IAE of ``x1`` over the finished runs.
+    """
     out = Path(out)
     rows = read_results(out / "results.csv")
     table = {}
@@ -398,21 +445,43 @@ def summarize(out, study: Study, map_axes=None) -> dict:
         mine = [r for r in rows if r["method"] == m]
         iae = np.array([r["iae_x1"] for r in mine if r["ok"]])
         q = np.quantile(iae, [0.1, 0.5, 0.9]) if len(iae) else [math.nan] * 3
-        table[m] = {"runs": len(mine), "failed": sum(not r["ok"] for r in mine),
-                    "success_rate": (sum(r["success"] for r in mine) / len(mine)) if mine else 0.0,
+        balanced = sum(r["balanced"] for r in mine)
+        errors = sum(not r["ok"] for r in mine)
+        table[m] = {"runs": len(mine), "errors": errors,
+                    "not_balanced": len(mine) - errors - balanced, "balanced": balanced,
+                    "balanced_rate": balanced / len(mine) if mine else math.nan,
                     "iae_x1_p10": float(q[0]), "iae_x1_p50": float(q[1]),
                     "iae_x1_p90": float(q[2])}
-    lines = ["| method | runs | failed | success rate | IAE x1 p10 | p50 | p90 |",
-             "|---|---:|---:|---:|---:|---:|---:|"]
+    lines = [f"{study.criterion()[0].upper()}{study.criterion()[1:]}; errors: runs that did "
+             "not finish (see `reason` in results.csv). IAE of x1 [deg s] over the finished "
+             "runs.", "",
+             "| method | runs | errors | not balanced | balanced | balanced rate | "
+             "IAE x1 p10 | p50 | p90 |",
+             "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for m, t in table.items():
-        lines.append(f"| {m} | {t['runs']} | {t['failed']} | {t['success_rate']:.3f} | "
-                     f"{t['iae_x1_p10']:.3f} | {t['iae_x1_p50']:.3f} | {t['iae_x1_p90']:.3f} |")
+        lines.append(f"| {m} | {t['runs']} | {t['errors']} | {t['not_balanced']} | "
+                     f"{t['balanced']} | {t['balanced_rate']:.3f} | {t['iae_x1_p10']:.3f} | "
+                     f"{t['iae_x1_p50']:.3f} | {t['iae_x1_p90']:.3f} |")
     (out / "table.md").write_text("\n".join(lines) + "\n")
     plot_study(rows, study, out, map_axes)
     return table
 
 
+def _axis_label(axis: str) -> str:
+    return f"{axis} [{AXIS_UNITS[axis]}]"
+
+
+OUTCOMES = (("balanced", "tab:green", "o"), ("not balanced", "tab:red", "o"),
+            ("error", "black", "x"))
+
+
+def _outcome(row) -> str:
+    return "error" if not row["ok"] else "balanced" if row["balanced"] else "not balanced"
+
+
 def plot_study(rows, study: Study, out: Path, map_axes=None) -> None:
+    """``success_map.png`` (the outcome of every run over two axes, a panel per method) and
+    ``iae_distribution.png``."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -420,30 +489,40 @@ def plot_study(rows, study: Study, out: Path, map_axes=None) -> None:
     varied = [a for a in AXES if len({r[a] for r in rows}) > 1]
     axes = list(map_axes or varied[:2])
     if len(axes) == 2:
-        fig, grid = plt.subplots(1, len(study.methods), figsize=(4 * len(study.methods), 3.6),
-                                 squeeze=False)
+        n = len(study.methods)
+        fig, grid = plt.subplots(1, n, figsize=(3.6 * n + 0.6, 4.0), squeeze=False,
+                                 sharex=True, sharey=True)
         for ax, m in zip(grid[0], study.methods):
             mine = [r for r in rows if r["method"] == m]
-            for ok, color, label in ((True, "tab:green", "balanced"),
-                                     (False, "tab:red", "not balanced")):
-                pts = [(r[axes[0]], r[axes[1]]) for r in mine if r["success"] == ok]
-                if pts:
-                    ax.scatter(*zip(*pts), c=color, s=12, label=label)
-            ax.set_title(m.upper())
-            ax.set_xlabel(axes[0])
-            ax.set_ylabel(axes[1])
-        grid[0][0].legend(fontsize=7)
-        fig.tight_layout()
+            for outcome, color, marker in OUTCOMES:
+                pts = [(r[axes[0]], r[axes[1]]) for r in mine if _outcome(r) == outcome]
+                ax.scatter(*(zip(*pts) if pts else ([], [])), c=color, s=14, marker=marker,
+                           label=outcome)
+            counts = ", ".join(f"{sum(_outcome(r) == o for r in mine)} {o}"
+                               for o, _, _ in OUTCOMES)
+            ax.set_title(f"{m.upper()}\n{counts}", fontsize=9)
+            ax.set_xlabel(_axis_label(axes[0]))
+            ax.grid(alpha=0.3)
+        grid[0][0].set_ylabel(_axis_label(axes[1]))
+        handles, labels = grid[0][0].get_legend_handles_labels()
+        fig.legend(handles, labels, loc="lower center", ncol=3, fontsize=8, frameon=False)
+        hidden = [a for a in varied if a not in axes]
+        note = (f"\n{', '.join(hidden)} also vary{'s' if len(hidden) == 1 else ''}: a "
+                "point overlays the runs that differ only there" if hidden else "")
+        fig.suptitle(f"Outcome of each run; {study.criterion()}{note}", fontsize=9)
+        fig.tight_layout(rect=(0, 0.07, 1, 1))
         fig.savefig(out / "success_map.png", dpi=100)
         plt.close(fig)
-    fig, ax = plt.subplots(figsize=(7, 3.6))
+    fig, ax = plt.subplots(figsize=(7, 3.8))
     for m in study.methods:
         iae = [r["iae_x1"] for r in rows if r["method"] == m and r["ok"]]
         if iae:
-            ax.hist(iae, bins=30, alpha=0.5, label=m.upper())
+            ax.hist(iae, bins=30, alpha=0.5, label=f"{m.upper()} ({len(iae)} runs)")
+    ax.set_title(f"IAE of the pole angle over the {sum(r['ok'] for r in rows)} finished runs "
+                 f"of {study.horizon:g} s", fontsize=10)
     ax.set_xlabel("IAE of x1 [deg s]")
     ax.set_ylabel("runs")
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=8, loc="best")
     fig.tight_layout()
     fig.savefig(out / "iae_distribution.png", dpi=100)
     plt.close(fig)

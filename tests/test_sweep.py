@@ -1,5 +1,6 @@
 """Robustness studies on a two-worker LocalCluster."""
 import csv
+from dataclasses import asdict
 import tempfile
 from pathlib import Path
 
@@ -33,6 +34,14 @@ def test_study_is_deterministic_and_records_failures(fmus, tmp_path):
     assert all(r["ok"] for r in ra if r["m_p_err_pct"] > -100)
     for png in ("success_map.png", "iae_distribution.png"):
         assert (tmp_path / "a" / png).read_bytes()[:4] == b"\x89PNG"
+    # Errors and lost balance are apart, and the table says what "balanced" means.
+    for m, t in a.items():
+        mine = [r for r in ra if r["method"] == m]
+        assert t["errors"] == sum(not r["ok"] for r in mine)
+        assert t["not_balanced"] == sum(r["ok"] and not r["balanced"] for r in mine)
+        assert t["errors"] + t["not_balanced"] + t["balanced"] == t["runs"] == len(mine)
+    assert ta.startswith("Balanced: the run finished with finite values and |theta| < 5 deg "
+                         "and |x| < 20 m over its last 2 s")
     # The workers have ended and taken their FMU copies with them.
     left = [d for d in Path(tempfile.gettempdir()).glob("cartpole_sweep_*")
             if not Path(f"/proc/{d.name.split('_')[2]}").exists()]
@@ -70,3 +79,66 @@ def test_study_validation_and_toml(tmp_path):
     s = Study.from_file(f)
     runs = s.runs()
     assert len(runs) == 6 and runs[5]["theta0_deg"] == 20.0 and runs[5]["dist_amp"] == 0.2
+
+
+def test_zero_on_a_grid_runs_as_zero_and_rows_record_what_ran(fmus, tmp_path):
+    study = Study(methods=["astdtsmc"], grid={"theta0_deg": [-30.0, 0.0],
+                                              "dist_amp": [0.0, 0.2]}, horizon=2.5)
+    run_study(study, tmp_path, workers=1, controller_fmu=fmus[0], plant_fmu=fmus[1],
+              progress=False)
+    rows = read_results(tmp_path / "results.csv")
+    assert [(r["theta0_deg"], r["dist_amp"]) for r in rows] == [
+        (-30.0, 0.0), (-30.0, 0.2), (0.0, 0.0), (0.0, 0.2)]
+    # From upright without disturbance the pole never leaves it far; from -30 deg it does.
+    upright_calm = rows[2]
+    assert upright_calm["ok"] and upright_calm["max_abs_theta_deg"] < 1.0
+    assert rows[0]["max_abs_theta_deg"] == pytest.approx(30.0)
+
+
+def test_axes_recorded_are_read_back_from_the_fmus(fmus):
+    from cartpole.master import CoSimulation
+    from cartpole.sweep import axes_that_ran, case_for
+
+    run = {"method": "dtsmc", "theta0_deg": 12.5, "m_p_err_pct": -20.0, "m_c_err_pct": 0.0,
+           "L_err_pct": 35.0, "dist_amp": 0.0, "dist_freq": 2.0}
+    with CoSimulation(case_for(run, 1.0), *fmus) as sim:
+        back = axes_that_ran(sim.parameters())
+    assert back == pytest.approx({k: v for k, v in run.items() if k != "method"},
+                                 rel=1e-12, abs=1e-12)
+
+
+def test_default_criterion_counts_the_papers_own_cases_as_balanced():
+    from cartpole.case import Case
+    from cartpole.inprocess import simulate_inprocess
+    from cartpole.sweep import score
+
+    study = Study()
+    for scenario in ("nominal", "robust"):
+        for method in study.methods:
+            result = simulate_inprocess(Case(method, scenario, stop_time=study.horizon))
+            assert score(result, study)["balanced"], (scenario, method)
+
+
+def test_map_axes_and_missing_fmus_are_refused_before_anything_is_written(fmus, tmp_path):
+    out = tmp_path / "never"
+    with pytest.raises(ValueError, match=r"map axis 'mass' is not allowed"):
+        run_study(Study(), out, map_axes=["theta0_deg", "mass"], controller_fmu=fmus[0],
+                  plant_fmu=fmus[1], progress=False)
+    with pytest.raises(FileNotFoundError, match=r"plant FMU .*nope.fmu' not found"):
+        run_study(Study(), out, controller_fmu=fmus[0], plant_fmu=tmp_path / "nope.fmu",
+                  progress=False)
+    assert not out.exists()
+
+
+def test_a_run_whose_fmus_run_other_values_is_an_error_row(fmus, monkeypatch):
+    import cartpole.sweep as sweep
+
+    real = sweep.case_for
+    monkeypatch.setattr(sweep, "case_for", lambda run, horizon: real({**run, "dist_amp": 0.3},
+                                                                     horizon))
+    study = Study(methods=["dtsmc"], grid={"dist_amp": [0.0]}, horizon=1.0, settle_s=0.5)
+    blobs = {"CartPoleController.fmu": fmus[0].read_bytes(),
+             "CartPolePlant.fmu": fmus[1].read_bytes()}
+    row = sweep.run_one(study.runs()[0], asdict(study), blobs)
+    sweep.release_worker()
+    assert not row["ok"] and "dist_amp: the study asked for 0.0, the FMUs run 0.3" in row["reason"]
