@@ -507,8 +507,8 @@ def plot_study(rows, study: Study, out: Path, map_axes=None) -> None:
         handles, labels = grid[0][0].get_legend_handles_labels()
         fig.legend(handles, labels, loc="lower center", ncol=3, fontsize=8, frameon=False)
         hidden = [a for a in varied if a not in axes]
-        note = (f"\n{', '.join(hidden)} also vary{'s' if len(hidden) == 1 else ''}: a "
-                "point overlays the runs that differ only there" if hidden else "")
+        note = (f"\n{', '.join(hidden)} also vary{'s' if len(hidden) == 1 else ''}, not "
+                "shown: runs that differ only there overlay" if hidden else "")
         fig.suptitle(f"Outcome of each run; {study.criterion()}{note}", fontsize=9)
         fig.tight_layout(rect=(0, 0.07, 1, 1))
         fig.savefig(out / "success_map.png", dpi=100)
