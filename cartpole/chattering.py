@@ -17,7 +17,11 @@ import numpy as np
 
 from .case import Case
 from .master import cosimulate
-from .results import FIELDS, as_result, chattering, indices, write_csv
+from .results import FIELDS, as_result, chattering, indices, late_start, tail, write_csv
+
+__all__ = ["SAMPLE_PERIODS", "VARIANTS", "SCENARIOS", "RIG_SCENARIO", "rig_force_limit",
+           "run_file", "run_rig", "run_chattering", "rows", "after", "summary", "report_lines",
+           "plot"]
 
 SAMPLE_PERIODS = (1e-3, 5e-3, 1e-2)
 VARIANTS = {"astdtsmc": 1, "astdtsmc-implicit": 2}   # method label -> FMU discretization
@@ -51,6 +55,11 @@ def _rig_result(log_path, Ts) -> np.ndarray:
     return as_result(rows)
 
 
+def run_file(scenario: str, method: str, Ts: float) -> str:
+    """The name of a chattering run's CSV under ``runs/``."""
+    return f"{scenario}_{method}_{Ts * 1e3:g}ms.csv"
+
+
 def run_rig(method: str, Ts: float, stop_time: float, controller_fmu, log_path) -> tuple:
     """The rig preset ``catch`` for one variant; returns ``(result, stop_reason)``."""
     from .hil.master import HilConfig, run_hil
@@ -76,7 +85,7 @@ def run_chattering(out: Path, stop_time: float, controller_fmu, plant_fmu, progr
     for i, (sc, m, Ts) in enumerate(jobs, 1):
         ms = f"{Ts * 1e3:g}ms"
         if sc == RIG_SCENARIO:
-            res, note = run_rig(m, Ts, stop_time, controller_fmu, runs / f"{sc}_{m}_{ms}.csv")
+            res, note = run_rig(m, Ts, stop_time, controller_fmu, runs / run_file(sc, m, Ts))
         elif reuse and Ts == 1e-3 and (sc, m) in reuse:
             res, note = reuse[sc, m], ""
         else:
@@ -84,7 +93,7 @@ def run_chattering(out: Path, stop_time: float, controller_fmu, plant_fmu, progr
                         substeps=int(round(Ts / RK4_STEP)),
                         gains={"discretization": VARIANTS[m]})
             res, note = cosimulate(case, controller_fmu, plant_fmu), ""
-            write_csv(res, runs / f"{sc}_{m}_{ms}.csv")
+            write_csv(res, runs / run_file(sc, m, Ts))
         found[sc, m, Ts] = (res, note)
         if progress:
             print(f"[chattering {i}/{len(jobs)}] {sc:9s} {m:17s} Ts={ms}", file=progress,
@@ -103,108 +112,224 @@ def rows(found: dict) -> list[dict]:
     return out
 
 
+def after(stop_time: float) -> float:
+    """Where the chattering measures start in a run of ``stop_time`` seconds."""
+    return late_start(stop_time)
+
+
+def _row(table, sc, m, Ts):
+    from .reproduce import row_of
+
+    return row_of(table, sc, m, Ts)
+
+
+def _linear_zone(Ts: float) -> float:
+    """Half-width of the implicit law's linear zone at the rig's gains, ``Ts^2 L2`` [rad/s]."""
+    import controller
+    from .hil.presets import RIG_GAINS
+
+    return Ts ** 2 * controller.preset("astdtsmc", Ts=Ts, **RIG_GAINS).L2
+
+
+def _settle_text(res) -> str:
+    """What the last 2 s of ``res`` show, in words that hold for this run."""
+    from .reproduce import TAIL_S
+
+    tl = tail(res, TAIL_S)
+    text = f"keeps |theta| <= {tl['theta_max_deg']:.1f} deg over the last {tl['window']:g} s"
+    if tl["at_rest"]:
+        return text + f", at rest near {tl['theta_mean_deg']:.1f} deg, off the origin (E8)"
+    if tl["whole_run"]:
+        return text + ", which is the whole run: too short to show where it settles"
+    return text + f", not at rest (|omega| up to {tl['omega_max_deg']:.0f} deg/s)"
+
+
+def summary(found: dict, table: list[dict]) -> list[str]:
+    """The README's lines on the chattering study: the nominal table and the findings."""
+    from .reproduce import STUDY_TS, TAIL_S
+
+    need = [("nominal", m, Ts) for m in VARIANTS for Ts in SAMPLE_PERIODS]
+    if any(k not in found for k in need):
+        return []
+    t_end = found[need[0]][0]["t"][-1]
+    start = after(t_end)
+    L = [f"Past t = {start:g} s, nominal:\n",
+         "| Ts | TV of u, explicit [N/s] | implicit | RMS of u above 50 Hz, explicit [N] | "
+         "implicit | IAE x1 explicit [deg s] | implicit |",
+         "|---|---:|---:|---:|---:|---:|---:|"]
+    for Ts in SAMPLE_PERIODS:
+        e, i = (_row(table, "nominal", m, Ts) for m in VARIANTS)
+        L.append(f"| {Ts * 1e3:g} ms | {e['u_tv_per_s']:.3g} | {i['u_tv_per_s']:.3g} | "
+                 f"{e['u_rms_above_50hz']:.3g} | {i['u_rms_above_50hz']:.2g} | "
+                 f"{e['iae_x1']:.2f} | {i['iae_x1']:.2f} |")
+    L.append("")
+    exp, imp = (_row(table, "nominal", m, STUDY_TS) for m in VARIANTS)
+    iae = (imp["iae_x1"] - exp["iae_x1"]) / exp["iae_x1"] * 100
+    slow = {sc: _settle_text(found[sc, "astdtsmc-implicit", SAMPLE_PERIODS[-1]][0])
+            for sc in SCENARIOS if (sc, "astdtsmc-implicit", SAMPLE_PERIODS[-1]) in found}
+    L.append(f"- IAE of x1 within 5 % of the explicit law's: "
+             f"{'met' if abs(iae) <= 5 else 'not met'} ({iae:+.2f} % at "
+             f"{STUDY_TS * 1e3:g} ms). At {SAMPLE_PERIODS[-1] * 1e3:g} ms, "
+             + "; ".join(f"{sc}: the implicit law {text}" for sc, text in slow.items()) + ".")
+    boundary = [m for m in ("dsmc", "dtsmc", "adtsmc")
+                if any(r["scenario"] == "nominal" and r["method"] == m for r in table)]
+    if boundary:
+        smooth = min((_row(table, "nominal", m, STUDY_TS) for m in boundary),
+                     key=lambda r: r["u_tv_per_s"])
+        name, ratio = smooth["method"].upper(), imp["u_tv_per_s"] / smooth["u_tv_per_s"]
+        rms = imp["u_rms_above_50hz"] / smooth["u_rms_above_50hz"]
+        alike = 0.5 <= rms <= 2
+        text = (f"- TV of u at most 2x the smoothest boundary-layer law's: "
+                f"{'met' if ratio <= 2 else '**not met**'} by TV, {imp['u_tv_per_s']:.3g} N/s "
+                f"against {name}'s {smooth['u_tv_per_s']:.2g} N/s ({ratio:.2f}x). Above 50 Hz "
+                f"the two are {'alike' if alike else 'not alike'} "
+                f"({imp['u_rms_above_50hz']:.2g} N against {smooth['u_rms_above_50hz']:.2g} N "
+                f"RMS)")
+        resting = tail(found["nominal", "astdtsmc-implicit", STUDY_TS][0], TAIL_S)["at_rest"]
+        if alike and resting and imp["s1_band"] < smooth["s1_band"]:
+            text += (f": the TV left is the slow force that follows the scenario's "
+                     f"perturbation, which the implicit law rejects more tightly (`S1` band "
+                     f"{imp['s1_band']:.1g} against {smooth['s1_band']:.1g} rad/s)")
+        early = imp["u_total_variation"] - imp["u_tv_per_s"] * (t_end - start)
+        dsmc = [r for r in table if r["scenario"] == "nominal" and r["method"] == "dsmc"]
+        text += (f". Over the whole run the total variation is {imp['u_total_variation']:.0f} N "
+                 f"against {exp['u_total_variation']:.0f} N explicit"
+                 + (f" and {dsmc[0]['u_total_variation']:.0f} N for DSMC" if dsmc else "")
+                 + (f"; {early / imp['u_total_variation']:.0%} of it before t = {start:g} s"
+                    + (", in the first swing" if resting else "")
+                    if early > 0.5 * imp["u_total_variation"] else "")
+                 + ".")
+        L.append(text)
+    rig = [(RIG_SCENARIO, m, STUDY_TS) for m in VARIANTS]
+    if all(k in found for k in rig):
+        e, i = (_row(table, *k) for k in rig)
+        zone = _linear_zone(STUDY_TS)
+        removed = i["u_tv_per_s"] < 0.1 * e["u_tv_per_s"]
+        text = (f"- On the rig preset (HIL on the sim rig) the implicit law "
+                f"{'removes' if removed else 'does **not** remove'} the chattering (TV "
+                f"{i['u_tv_per_s']:.4g} against {e['u_tv_per_s']:.4g} N/s at "
+                f"{STUDY_TS * 1e3:g} ms)")
+        nominal_removed = imp["u_tv_per_s"] < 0.1 * exp["u_tv_per_s"]
+        if not removed and nominal_removed and i["s1_band"] > 100 * zone:
+            text += (f": `S1` there comes from quantized encoder counts and filtered "
+                     f"differences, and its sampled band ({i['s1_band']:.2g} rad/s) lies far "
+                     f"outside the implicit law's linear zone (`Ts^2 L2` = {zone:.0e} rad/s at "
+                     f"{STUDY_TS * 1e3:g} ms), so it switches like the explicit law. An implicit "
+                     f"discretization removes the chattering the sampling makes, not the one "
+                     f"measurement noise makes")
+        L.append(text + ".")
+    L.append("")
+    return L
+
+
 def report_lines(found: dict, table: list[dict], smoothest: tuple) -> list[str]:
-    """The report's section: the table, the targets checked, the figure.
+    """The report's section: every row of the study, the targets checked, the figure.
 
     ``table``: rows of ``indices.csv`` holding at least those of ``found``;
-    ``smoothest``: ``(method, TV per s, RMS above 50 Hz, S1 band)`` of the smoothest
-    boundary-layer law on the nominal scenario.
+    ``smoothest``: ``(method, row)`` of the smoothest boundary-layer law on the nominal
+    scenario at the study's ``Ts``.
     """
-    by = {(r["scenario"], r["method"], r["Ts"]): r for r in table}
+    from .reproduce import STUDY_TS
+
+    t_end = next(iter(found.values()))[0]["t"][-1]
+    start = after(t_end)
     L = ["## Chattering: explicit against implicit super-twisting\n",
          "ASTDTSMC with the paper's explicit (forward Euler) super-twisting term and with the "
          "implicit one (`discretization = 2`: backward Euler in closed form, the perturbation "
          "over the last sample in the prediction, conditioned on a force limit; see "
-         "`controller.ASTDTSMC`). Measured past the first swing (t >= 1 s): total variation "
-         "of u per second, RMS of the held force above 50 Hz, and the band of S1 (max |S1| "
-         "over the last half). The rig rows run the HIL master on the sim rig (virtual "
+         f"`controller.ASTDTSMC`). Measured past t = {start:g} s (the first swing): total "
+         "variation of u per second, RMS of the held force above 50 Hz, the fraction of "
+         "steps of u that change direction, and the band of S1 (max |S1| over the last half). "
+         "The rig rows run the HIL master on the sim rig (virtual "
          f"clock, preset `catch`, force limit {rig_force_limit():.2f} N given to the "
          "controller); their S1 is recomputed from the logged estimates.\n",
-         "| scenario | Ts [ms] | method | TV u [N/s] | RMS u > 50 Hz [N] | S1 band [rad/s] | "
-         "IAE x1 | IAE x3 | note |",
-         "|---|---:|---|---:|---:|---:|---:|---:|---|"]
+         "| scenario | Ts [ms] | method | TV u [N/s] | RMS u > 50 Hz [N] | reversals | "
+         "S1 band [rad/s] | IAE x1 [deg s] | IAE x3 [m s] | note |",
+         "|---|---:|---|---:|---:|---:|---:|---:|---:|---|"]
     for (sc, m, Ts), (_, note) in found.items():
-        r = by[sc, m, Ts]
+        r = _row(table, sc, m, Ts)
         L.append(f"| {sc} | {Ts * 1e3:g} | {m} | {r['u_tv_per_s']:.4g} | "
-                 f"{r['u_rms_above_50hz']:.3g} | {r['s1_band']:.3g} | {r['iae_x1']:.4g} | "
-                 f"{r['iae_x3']:.4g} | {note} |")
+                 f"{r['u_rms_above_50hz']:.3g} | {r['u_reversals']:.2f} | {r['s1_band']:.3g} | "
+                 f"{r['iae_x1']:.4g} | {r['iae_x3']:.4g} | {note} |")
     L.append("")
-    key = ("nominal", "astdtsmc-implicit", 1e-3)
-    if key in by and ("nominal", "astdtsmc", 1e-3) in by:
-        imp, exp = by[key], by["nominal", "astdtsmc", 1e-3]
-        name, tv_smooth, rms_smooth, band_smooth = smoothest
-        ratio = imp["u_tv_per_s"] / tv_smooth
+    key = ("nominal", "astdtsmc-implicit", STUDY_TS)
+    if key in found and ("nominal", "astdtsmc", STUDY_TS) in found:
+        imp, exp = _row(table, *key), _row(table, "nominal", "astdtsmc", STUDY_TS)
+        name, smooth = smoothest
+        ratio = imp["u_tv_per_s"] / smooth["u_tv_per_s"]
         iae = (imp["iae_x1"] - exp["iae_x1"]) / exp["iae_x1"] * 100
-        L.append(f"- Targets at Ts = 1 ms, nominal: the implicit law's TV of u is "
-                 f"{imp['u_tv_per_s']:.3g} N/s against the explicit law's "
+        L.append(f"- Targets at Ts = {STUDY_TS * 1e3:g} ms, nominal: the implicit law's TV of u "
+                 f"is {imp['u_tv_per_s']:.3g} N/s against the explicit law's "
                  f"{exp['u_tv_per_s']:.3g} N/s, and {ratio:.2f} times that of {name.upper()}, "
-                 f"the smoothest boundary-layer law ({tv_smooth:.3g} N/s, same measure; target "
-                 f"<= 2: {'met' if ratio <= 2 else 'not met'}). Above 50 Hz the implicit "
-                 f"force has an RMS of {imp['u_rms_above_50hz']:.3g} N against "
-                 f"{rms_smooth:.3g} N for {name.upper()}: what TV still counts is the "
-                 f"slow force that follows the scenario's perturbation, which the implicit "
-                 f"law rejects more tightly (S1 band {imp['s1_band']:.2g} rad/s against "
-                 f"{band_smooth:.2g}), not a limit cycle. Its IAE of x1 is {iae:+.2f} % of the "
-                 f"explicit law's (target within 5 %: {'met' if abs(iae) <= 5 else 'not met'}).")
-        L.append("- Over the whole run, first swing included, the total variation is "
-                 f"{imp['u_total_variation']:.0f} N (explicit {exp['u_total_variation']:.0f} N): "
-                 "the swing from -60 degrees needs a large force either way, and ASTDTSMC's "
-                 "gains make it larger than the boundary-layer laws'; that part is not "
-                 "chattering.")
+                 f"the smoothest boundary-layer law ({smooth['u_tv_per_s']:.3g} N/s, same "
+                 f"measure; target <= 2: {'met' if ratio <= 2 else 'not met'}). Its force "
+                 f"changes direction at {imp['u_reversals']:.0%} of the steps (explicit: "
+                 f"{exp['u_reversals']:.0%}; {name.upper()}: {smooth['u_reversals']:.0%}); above "
+                 f"50 Hz its RMS is {imp['u_rms_above_50hz']:.3g} N against "
+                 f"{smooth['u_rms_above_50hz']:.3g} N for {name.upper()}; S1 band "
+                 f"{imp['s1_band']:.2g} rad/s against {smooth['s1_band']:.2g}. Its IAE of x1 is "
+                 f"{iae:+.2f} % of the explicit law's (target within 5 %: "
+                 f"{'met' if abs(iae) <= 5 else 'not met'}).")
+        early = imp["u_total_variation"] - imp["u_tv_per_s"] * (t_end - start)
+        L.append(f"- Over the whole run the total variation is {imp['u_total_variation']:.0f} N "
+                 f"(explicit {exp['u_total_variation']:.0f} N), {early:.0f} N of it before "
+                 f"t = {start:g} s.")
+    slow = SAMPLE_PERIODS[-1]
     for sc in (*SCENARIOS, RIG_SCENARIO):
-        if (sc, "astdtsmc-implicit", 1e-2) not in found:
+        if (sc, "astdtsmc-implicit", slow) not in found:
             continue
-        res, note = found[sc, "astdtsmc-implicit", 1e-2]
-        ref = found[sc, "astdtsmc", 1e-3][0]
-        tail = res["t"] >= res["t"][-1] - 2.0
-        worst = float(np.degrees(np.abs(res["theta"][tail]).max()))
-        L.append(f"- At Ts = 10 ms, {sc}: the implicit law keeps |theta| <= {worst:.2f} deg "
-                 f"over the last 2 s and ends at {np.degrees(res['theta'][-1]):.2f} deg "
-                 f"(explicit at 1 ms: {np.degrees(ref['theta'][-1]):.2f} deg"
-                 f"{'; the offset is the perturbed equilibrium' if sc in SCENARIOS else ''})"
-                 f"{f', {note}' if note else ''}.")
-    rig = [(by[RIG_SCENARIO, m, 1e-3]) for m in VARIANTS if (RIG_SCENARIO, m, 1e-3) in by]
+        res, note = found[sc, "astdtsmc-implicit", slow]
+        L.append(f"- At Ts = {slow * 1e3:g} ms, {sc}: the implicit law {_settle_text(res)}; it "
+                 f"ends at {np.degrees(res['theta'][-1]):.2f} deg"
+                 f"{f' ({note})' if note else ''}.")
+    rig = [_row(table, RIG_SCENARIO, m, STUDY_TS) for m in VARIANTS
+           if (RIG_SCENARIO, m, STUDY_TS) in found]
     if len(rig) == 2:
-        L.append(f"- On the rig preset the implicit law does not remove the chattering (TV "
-                 f"{rig[1]['u_tv_per_s']:.4g} against {rig[0]['u_tv_per_s']:.4g} N/s at 1 ms): "
-                 f"there S1 is built from quantized encoder counts and filtered differences, "
-                 f"its sampled band ({rig[1]['s1_band']:.2g} rad/s) lies far outside the "
-                 f"implicit law's linear zone (|S1 + Ts v| <= Ts^2 k2, about 1e-6 at 1 ms), so "
-                 f"it switches like the explicit one. An implicit discretization removes the "
-                 f"chattering the sampling makes, not the one the measurement noise makes.")
+        L.append(f"- Rig preset at {STUDY_TS * 1e3:g} ms: TV {rig[1]['u_tv_per_s']:.4g} N/s "
+                 f"implicit against {rig[0]['u_tv_per_s']:.4g} explicit, reversals "
+                 f"{rig[1]['u_reversals']:.0%} against {rig[0]['u_reversals']:.0%}, S1 band "
+                 f"{rig[1]['s1_band']:.2g} rad/s against the implicit law's linear zone of "
+                 f"{_linear_zone(STUDY_TS):.0e} rad/s.")
     L.append("\n![chattering](chattering.png)\n")
     return L
 
 
 def plot(found: dict, table: list[dict], out: Path) -> Path:
-    """``chattering.png``; ``table``: rows of ``indices.csv`` holding those of ``found``."""
+    """``chattering.png``; ``table``: rows of ``indices.csv`` holding those of ``found``.
+
+    Left: TV of u past the first swing against ``Ts``; middle and right: 100 ms of the
+    nominal force at the fastest and slowest ``Ts``, late in the run. One legend, below.
+    """
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    by = {(r["scenario"], r["method"], r["Ts"]): r for r in table}
-    fig, axes = plt.subplots(1, 3, figsize=(13, 3.8))
+    t_end = next(iter(found.values()))[0]["t"][-1]
+    fig, axes = plt.subplots(1, 3, figsize=(13, 4.6), layout="constrained")
     ax = axes[0]
+    colors = dict(zip(VARIANTS, ("tab:red", "tab:blue")))
     for sc, style in zip((*SCENARIOS, RIG_SCENARIO), ("-", "--", ":")):
-        for m, color in zip(VARIANTS, ("tab:red", "tab:blue")):
-            tv = [by[sc, m, Ts]["u_tv_per_s"] for Ts in SAMPLE_PERIODS]
-            ax.semilogy([Ts * 1e3 for Ts in SAMPLE_PERIODS], tv, style, marker="o", color=color,
-                        label=f"{sc}, {m}")
+        for m in VARIANTS:
+            tv = [_row(table, sc, m, Ts)["u_tv_per_s"] for Ts in SAMPLE_PERIODS]
+            ax.semilogy([Ts * 1e3 for Ts in SAMPLE_PERIODS], tv, style, marker="o",
+                        color=colors[m], label=f"{sc}, {m}")
+    ax.set_title(f"TV of u past t = {after(t_end):g} s", fontsize=9)
     ax.set_xlabel("Ts [ms]")
-    ax.set_ylabel("TV of u, t >= 1 s [N/s]")
-    ax.legend(fontsize=6)
+    ax.set_ylabel("TV of u per second [N/s]")
     ax.grid(True, alpha=0.3)
-    for ax, Ts in zip(axes[1:], (1e-3, 1e-2)):
-        for m, color in zip(VARIANTS, ("tab:red", "tab:blue")):
+    t0 = round(0.6 * t_end, 3)
+    for ax, Ts in zip(axes[1:], (SAMPLE_PERIODS[0], SAMPLE_PERIODS[-1])):
+        for m in VARIANTS:
             r = found["nominal", m, Ts][0]
-            win = (r["t"] >= 6.0) & (r["t"] <= 6.1)
-            ax.step(r["t"][win], r["u"][win], where="post", color=color, lw=0.9, label=m)
-        ax.set_title(f"nominal, Ts = {Ts * 1e3:g} ms: u over 100 ms", fontsize=9)
+            win = (r["t"] >= t0) & (r["t"] <= t0 + 0.1)
+            ax.step(r["t"][win], r["u"][win], where="post", color=colors[m], lw=0.9)
+        ax.set_title(f"nominal, Ts = {Ts * 1e3:g} ms: u over 100 ms from t = {t0:g} s",
+                     fontsize=9)
         ax.set_xlabel("t [s]")
         ax.set_ylabel("u [N]")
-        ax.legend(fontsize=7)
         ax.grid(True, alpha=0.3)
-    fig.tight_layout()
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="outside lower center", ncols=3, fontsize=8)
     path = out / "chattering.png"
     fig.savefig(path, dpi=110)
     plt.close(fig)

@@ -1,11 +1,16 @@
 """Re-run the paper's simulation study (Section 4) through the two FMUs.
 
-Writes ``indices.csv``, one CSV per run under ``runs/``, the figures of the
-paper's Figs 2-5 (nominal) and 6-9 (robust), and ``report.md``.
+Writes ``indices.csv``, one CSV per run under ``runs/`` (with ``csv-metadata.json``
+giving every column's unit), the figures of the paper's Figs 2-5 (nominal) and 6-9
+(robust), and ``report.md``. Every number and every claim of the report is computed
+from the rows it names (scenario, method and ``Ts``); its section "Summary" is what
+the README quotes in "What the study finds" and "Beyond the paper".
 """
 from __future__ import annotations
 
 import csv
+import dataclasses
+import math
 import sys
 import time
 from pathlib import Path
@@ -16,21 +21,35 @@ from . import paper
 from .case import Case
 from .master import cosimulate
 from . import chattering as chatter
-from .results import CHATTERING_COLUMNS, INDEX_COLUMNS, chattering, indices, write_csv
+from .results import (CHATTERING_COLUMNS, INDEX_COLUMNS, chattering, indices, tail,
+                      write_csv)
+
+__all__ = ["METHODS", "SCENARIOS", "COLUMNS", "STUDY_TS", "PAPER_HORIZON", "TAIL_S",
+           "run_study", "study_rows", "write_indices", "row_of", "plot_figures",
+           "run_diagnostic", "summary_study", "write_report", "reproduce"]
 
 METHODS = ("dsmc", "dtsmc", "adtsmc", "astdtsmc")
 SCENARIOS = ("nominal", "robust")
 COLUMNS = ("scenario", "method", "Ts") + INDEX_COLUMNS + CHATTERING_COLUMNS
-FIGURES = (("pole_angle", "Pole angle x1 [deg]"), ("cart_position", "Cart position x3 [m]"),
-           ("sliding_surfaces", "Sliding surfaces"), ("control_input", "Control input u [N]"))
+FIGURES = (("pole_angle", "pole angle x1", "x1 [deg]"),
+           ("cart_position", "cart position x3", "x3 [m]"),
+           ("sliding_surfaces", "sliding surfaces", None),
+           ("control_input", "control input u", "u [N]"))
 PAPER_FIGS = {"nominal": (2, 3, 4, 5), "robust": (6, 7, 8, 9)}
+# The study's sample period: the default communication step of a Case.
+STUDY_TS = {f.name: f.default for f in dataclasses.fields(Case)}["step"]
+# The horizon the project reads for Table 2 (the paper prints none: erratum E5).
+PAPER_HORIZON = 10.0
+TAIL_S = 2.0                 # "settled": what the last 2 s of a run show
+READING = "docs/reading.md"  # the project's reading of the paper, relative to the repo
 
 
 def run_study(out: Path, stop_time: float = 10.0, controller_fmu="dist/CartPoleController.fmu",
               plant_fmu="dist/CartPolePlant.fmu", progress=True) -> dict:
-    """Run every method on both paper scenarios; returns ``{(scenario, method): result}``.
+    """Run every method on both paper scenarios at ``STUDY_TS``.
 
-    ``progress``: True prints a line per run to stderr; a file prints there; False is quiet.
+    Returns ``{(scenario, method): result}``. ``progress``: True prints a line per run to
+    stderr; a file prints there; False is quiet.
     """
     if progress is True:
         progress = sys.stderr
@@ -40,7 +59,8 @@ def run_study(out: Path, stop_time: float = 10.0, controller_fmu="dist/CartPoleC
     cases = [(sc, m) for sc in SCENARIOS for m in METHODS]
     for i, (sc, m) in enumerate(cases, 1):
         t0 = time.perf_counter()
-        res = cosimulate(Case(m, sc, stop_time=stop_time), controller_fmu, plant_fmu)
+        res = cosimulate(Case(m, sc, stop_time=stop_time, step=STUDY_TS), controller_fmu,
+                         plant_fmu)
         write_csv(res, out / "runs" / f"{sc}_{m}.csv")
         results[sc, m] = res
         if progress:
@@ -49,12 +69,16 @@ def run_study(out: Path, stop_time: float = 10.0, controller_fmu="dist/CartPoleC
     return results
 
 
+def study_rows(results: dict) -> list[dict]:
+    """The rows of the main study: ``Ts = STUDY_TS``, indices and chattering measures."""
+    return [{"scenario": sc, "method": m, "Ts": STUDY_TS, **indices(res), **chattering(res)}
+            for (sc, m), res in results.items()]
+
+
 def write_indices(results: dict, path: Path, extra=()) -> list[dict]:
-    """``indices.csv``: the study's rows (``Ts`` = 1 ms), then the ``extra`` rows."""
-    rows = []
-    for (sc, m), res in results.items():
-        rows.append({"scenario": sc, "method": m, "Ts": float(res["t"][1] - res["t"][0]),
-                     **indices(res), **chattering(res)})
+    """``indices.csv``: the study's rows (``Ts = STUDY_TS``), then the ``extra`` rows
+    that are not already among them; returns the rows written."""
+    rows = study_rows(results)
     seen = {(r["scenario"], r["method"], r["Ts"]) for r in rows}
     rows += [r for r in extra if (r["scenario"], r["method"], r["Ts"]) not in seen]
     with open(path, "w", newline="") as f:
@@ -65,59 +89,92 @@ def write_indices(results: dict, path: Path, extra=()) -> list[dict]:
     return rows
 
 
+def row_of(rows: list[dict], scenario: str, method: str, Ts: float = STUDY_TS) -> dict:
+    """The one row of ``rows`` for ``scenario``, ``method`` and sample period ``Ts``."""
+    found = [r for r in rows if r["scenario"] == scenario and r["method"] == method
+             and math.isclose(float(r["Ts"]), Ts, rel_tol=1e-9)]
+    if len(found) != 1:
+        raise KeyError(f"{len(found)} rows for scenario={scenario!r}, method={method!r}, "
+                       f"Ts={Ts!r}: expected exactly one")
+    return found[0]
+
+
+def _has(rows, scenario, method, Ts=STUDY_TS) -> bool:
+    try:
+        row_of(rows, scenario, method, Ts)
+    except KeyError:
+        return False
+    return True
+
+
+def _legend_outside(fig, axes):
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="outside right upper", fontsize=8)
+
+
 def plot_figures(results: dict, out: Path) -> list[Path]:
+    """The paper's Figs 2-9 from ``results``; returns the PNGs' paths.
+
+    Every panel has a title and labelled axes; the legend sits outside the axes. The
+    control input is shown over its full range, then at the range that holds 99 % of
+    its samples (the clipping is said in that panel's title), then over 50 ms.
+    """
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     paths = []
     for sc in SCENARIOS:
-        for (name, ylabel), fig_no in zip(FIGURES, PAPER_FIGS[sc]):
-            if name == "sliding_surfaces":
-                fig, axes = plt.subplots(2, 1, figsize=(7, 5.5), sharex=True)
-            elif name == "control_input":
-                fig, axes = plt.subplots(2, 1, figsize=(7, 5.5))
-            else:
-                fig, ax = plt.subplots(figsize=(7, 3.6))
+        runs = [(m, results[sc, m]) for m in METHODS if (sc, m) in results]
+        if not runs:
+            continue
+        for (name, what, ylabel), fig_no in zip(FIGURES, PAPER_FIGS[sc]):
+            title = f"{sc}: {what} (paper Fig. {fig_no})"
+            if name in ("pole_angle", "cart_position"):
+                fig, ax = plt.subplots(figsize=(8, 3.8), layout="constrained")
                 axes = [ax]
-            for m in METHODS:
-                r = results.get((sc, m))
-                if r is None:
-                    continue
-                if name == "pole_angle":
-                    axes[0].plot(r["t"], np.degrees(r["theta"]), label=m.upper())
-                elif name == "cart_position":
-                    axes[0].plot(r["t"], r["x"], label=m.upper())
-                elif name == "sliding_surfaces":
+                for m, r in runs:
+                    y = np.degrees(r["theta"]) if name == "pole_angle" else r["x"]
+                    ax.plot(r["t"], y, label=m.upper())
+                ax.set_title(title)
+                ax.set_ylabel(ylabel)
+            elif name == "sliding_surfaces":
+                fig, axes = plt.subplots(2, 1, figsize=(8, 6), layout="constrained")
+                for m, r in runs:
                     axes[0].plot(r["t"], r["S1"], label=m.upper(), lw=0.8)
                     axes[1].plot(r["t"], r["S2"], label=m.upper(), lw=0.8)
-                else:
-                    axes[0].plot(r["t"], r["u"], label=m.upper(), lw=0.6)
-                    # A 50 ms window late in the run shows the sampled limit cycle.
-                    t_zoom = 0.6 * r["t"][-1]
-                    win = (r["t"] >= t_zoom) & (r["t"] <= t_zoom + 0.05)
-                    axes[1].step(r["t"][win], r["u"][win], where="post", lw=0.8,
-                                 label=m.upper())
-            if name == "sliding_surfaces":
+                axes[0].set_title(f"{title}: pole surface S1")
                 axes[0].set_ylabel("S1 [rad/s]")
+                axes[1].set_title("cart surface S2")
                 axes[1].set_ylabel("S2 [m/s]")
             else:
-                axes[0].set_ylabel(ylabel)
-            if name == "control_input":
-                # The first swing needs tens of newtons; show the rest at a readable scale.
-                u_all = np.concatenate([results[sc, m]["u"] for m in METHODS
-                                        if (sc, m) in results])
+                fig, axes = plt.subplots(3, 1, figsize=(8, 8.5), layout="constrained")
+                u_all = np.concatenate([r["u"] for _, r in runs])
                 lo, hi = np.percentile(u_all, [0.5, 99.5])
                 pad = 0.1 * (hi - lo)
-                axes[0].set_ylim(lo - pad, hi + pad)
-                axes[1].set_ylabel("u [N], 50 ms zoom")
-            for ax in axes[1:] if name == "control_input" else axes[-1:]:
-                ax.set_xlabel("t [s]")
-            axes[0].set_title(f"{sc}: {ylabel.split(' [')[0].lower()} (paper Fig. {fig_no})")
+                t_end = runs[0][1]["t"][-1]
+                t_zoom = 0.6 * t_end
+                for m, r in runs:
+                    axes[0].plot(r["t"], r["u"], label=m.upper(), lw=0.6)
+                    axes[1].plot(r["t"], r["u"], label=m.upper(), lw=0.6)
+                    # A 50 ms window late in the run shows the sampled limit cycle.
+                    win = (r["t"] >= t_zoom) & (r["t"] <= t_zoom + 0.05)
+                    axes[2].step(r["t"][win], r["u"][win], where="post", lw=0.8,
+                                 label=m.upper())
+                axes[0].set_title(f"{title}: full range, {u_all.min():.0f} to "
+                                  f"{u_all.max():.0f} N")
+                axes[1].set_ylim(lo - pad, hi + pad)
+                axes[1].set_title(f"y axis clipped to {lo - pad:.2f} ... {hi + pad:.2f} N "
+                                  f"(99 % of the samples); the first swing leaves the axis",
+                                  fontsize=9)
+                axes[2].set_title(f"50 ms from t = {t_zoom:.3g} s: the held force of each "
+                                  f"sample", fontsize=9)
+                for ax in axes:
+                    ax.set_ylabel(ylabel)
             for ax in axes:
+                ax.set_xlabel("t [s]")
                 ax.grid(True, alpha=0.3)
-            axes[0].legend(loc="best", fontsize=8)
-            fig.tight_layout()
+            _legend_outside(fig, axes)
             path = out / f"{sc}_{name}.png"
             fig.savefig(path, dpi=110)
             plt.close(fig)
@@ -125,20 +182,11 @@ def plot_figures(results: dict, out: Path) -> list[Path]:
     return paths
 
 
-def _rel(ours, theirs):
-    return f"{(ours - theirs) / theirs * 100:+.0f}%"
-
-
-def _settled(res, field, last=2.0):
-    tail = res["t"] >= res["t"][-1] - last
-    return float(np.mean(res[field][tail]))
-
-
 DIAGNOSTIC_SHORT_HORIZON = 3.0
 
 
 def run_diagnostic(stop_time: float) -> dict:
-    """READING.md's unphysical diagnostic: the nominal study with ``b2 u`` removed, in-process.
+    """The reading's unphysical diagnostic: the nominal study with ``b2 u`` removed, in-process.
 
     Returns ``{method: {"short": indices over the first 3 s, "full": over the run,
     "x3_end": final cart position}}``.
@@ -153,97 +201,242 @@ def run_diagnostic(stop_time: float) -> dict:
     return out
 
 
+def _rel(ours, theirs):
+    return f"{(ours - theirs) / theirs * 100:+.0f}%"
+
+
+def _span(values, fmt):
+    lo, hi = min(values), max(values)
+    return f"{lo:{fmt}}" if f"{lo:{fmt}}" == f"{hi:{fmt}}" else f"{lo:{fmt}} to {hi:{fmt}}"
+
+
+def _ranking(key, value):
+    return sorted(METHODS, key=lambda m: value(m, key))
+
+
+def _nominal(rows):
+    return [m for m in METHODS if _has(rows, "nominal", m)]
+
+
+def _horizon_note(stop_time):
+    if stop_time == PAPER_HORIZON:
+        return []
+    return [f"**This run's horizon is {stop_time:g} s, not the {PAPER_HORIZON:g} s the project "
+            f"reads for Table 2**: its indices integrate over a different span and are not "
+            f"comparable with the printed ones; the remarks below say only what this run "
+            f"shows.\n"]
+
+
+def summary_study(results: dict, rows: list[dict], stop_time: float,
+                  diagnostic: dict | None = None) -> list[str]:
+    """The README's "What the study finds": the table and its findings, from ``rows``."""
+    ms = f"{STUDY_TS * 1e3:g} ms"
+    nominal = _nominal(rows)
+    if not nominal:
+        return []
+    L = [f"Measured by `cartpole reproduce` ({stop_time:g} s, {ms}, through the FMUs); the "
+         f"paper's Table 2 in brackets.\n",
+         f"| nominal | IAE x1 [deg s] | IAE x3 [m s] | ITAE x1 [deg s^2] | ITAE x3 [m s^2] | "
+         f"beta_hat({stop_time:g} s) | TV of u [N] | max \\|x3\\| [m] |",
+         "|---|" + "---:|" * 7]
+    for m in nominal:
+        r, p = row_of(rows, "nominal", m), paper.TABLE2[m]
+        beta = (f"{r['beta_hat_end']:.4g} ({paper.BETA_HAT_END[m]})"
+                if m in paper.BETA_HAT_END else "-")
+        L.append(f"| {m.upper()} | " + " | ".join(
+            f"{r[k]:.4g} ({p[k]:.4g})" for k in ("iae_x1", "iae_x3", "itae_x1", "itae_x3")) +
+            f" | {beta} | {r['u_total_variation']:.4g} | {r['x3_peak']:.3g} |")
+    L.append("")
+    L += _horizon_note(stop_time)
+
+    ratio = {k: [row_of(rows, "nominal", m)[k] / paper.TABLE2[m][k] for m in nominal]
+             for k in ("iae_x1", "iae_x3")}
+    close = all(abs(row_of(rows, "nominal", m)[k] / paper.TABLE2[m][k] - 1) <= 0.1
+                for m in nominal for k in paper.TABLE2[m])
+    peaks = [row_of(rows, "nominal", m)["x3_peak"] for m in nominal]
+    theta0 = np.degrees(results["nominal", nominal[0]]["theta"][0])
+    best = {k: _ranking(k, lambda m, k: row_of(rows, "nominal", m)[k])[0]
+            for k in ("iae_x1", "iae_x3", "itae_x1", "itae_x3") if len(nominal) == len(METHODS)}
+    paper_best = {k: _ranking(k, lambda m, k: paper.TABLE2[m][k])[0] for k in best}
+    if close:
+        L.append("- **Table 2 is reproduced** within 10 % on every index.")
+    else:
+        text = (f"- **Table 2 is not reproduced**, and by the project's reading of eq. (29) "
+                f"(`{READING}`) it cannot be: the force that swings the pole up from "
+                f"{theta0:.0f} degrees also drives the cart, here {_span(peaks, '.1f')} m "
+                f"(max |x3|), so the x3 indices are {_span(ratio['iae_x3'], '.0f')} times the "
+                f"printed ones (IAE); x1 indices are {_span(ratio['iae_x1'], '.1f')} times.")
+        if best and set(best.values()) != set(paper_best.values()):
+            ours = sorted(set(best.values()))
+            text += (f" The ranking differs too: {' and '.join(m.upper() for m in ours)}, not "
+                     f"{' and '.join(sorted({m.upper() for m in paper_best.values()}))}, "
+                     f"{'has' if len(ours) == 1 else 'have'} the smallest indices.")
+        text += " We never bend the model to match the table."
+        L.append(text)
+    if diagnostic:
+        short = min(DIAGNOSTIC_SHORT_HORIZON, stop_time)
+        a = [diagnostic[m]["short"] for m in METHODS]
+        order = [d[k] / paper.TABLE2[m][k] for m, d in zip(METHODS, a)
+                 for k in ("iae_x1", "iae_x3")]
+        printed = all(0.1 <= q <= 10 for q in order)
+        drift = [abs(diagnostic[m]["x3_end"]) for m in METHODS]
+        L.append(f"  The report's labelled, unphysical diagnostic (the cart equation without "
+                 f"`b2 u`, in-process) gives indices {'of' if printed else 'not of'} the printed "
+                 f"order over the first {short:g} s (IAE x1 "
+                 f"{_span([d['iae_x1'] for d in a], '.0f')}, IAE x3 "
+                 f"{_span([d['iae_x3'] for d in a], '.2f')}); at {stop_time:g} s its undriven "
+                 f"cart is {_span(drift, '.1f')} m away.")
+    if "adtsmc" in nominal:
+        import controller
+
+        r = row_of(rows, "nominal", "adtsmc")
+        L.append(f"- **ADTSMC's adaptive gain** reaches {r['beta_hat_end']:.4g} at "
+                 f"{stop_time:g} s with `kappa1 = {controller.preset('adtsmc').kappa1:g}` "
+                 f"(paper: {paper.BETA_HAT_END['adtsmc']}).")
+    if "astdtsmc" in nominal and "dsmc" in nominal:
+        r, d = row_of(rows, "nominal", "astdtsmc"), row_of(rows, "nominal", "dsmc")
+        after = chatter.after(stop_time)
+        tv = r["u_total_variation"] / d["u_total_variation"]
+        if r["u_reversals"] > 0.5:
+            L.append(f"- **The super-twisting law chatters when sampled**: at {ms} its explicit "
+                     f"discretization makes u change direction at {r['u_reversals']:.0%} of "
+                     f"the samples past {after:g} s ("
+                     f"{'a limit cycle of two samples, ' if r['u_reversals'] >= 0.9 else ''}"
+                     f"median step {r['u_step_p50']:.2g} N); its total variation over the run is "
+                     f"{tv:.0f} times DSMC's.")
+        else:
+            L.append(f"- **The super-twisting law does not chatter here**: at {ms} u changes "
+                     f"direction at {r['u_reversals']:.0%} of the samples past {after:g} s; "
+                     f"its total variation over the run is {tv:.1f} times DSMC's.")
+    tails = {(sc, m): tail(res, TAIL_S) for (sc, m), res in results.items()}
+    moving = [(k, v) for k, v in tails.items() if not v["at_rest"]]
+    if not moving:
+        L.append(f"- **The states do not converge to the origin**: the unmatched perturbations "
+                 f"`df2`, `d2` (erratum E8) leave the runs at rest over their last "
+                 f"{TAIL_S:g} s with x3 at {_span([abs(v['x_mean']) for v in tails.values()], '.1f')} m "
+                 f"and x1 at {_span([abs(v['theta_mean_deg']) for v in tails.values()], '.1f')} "
+                 f"degrees (means; table 'All indices' of the report).")
+    else:
+        (sc, m), worst = max(moving, key=lambda kv: kv[1]["omega_max_deg"])
+        L.append(f"- **Where the states settle cannot be told from this run**: over its last "
+                 f"{worst['window']:g} s, {len(moving)} of {len(tails)} runs are still moving "
+                 f"(up to {worst['omega_max_deg']:.0f} deg/s, {sc} {m.upper()}).")
+    L.append("")
+    return L
+
+
 def write_report(results: dict, rows: list[dict], out: Path, stop_time: float,
                  diagnostic: dict | None = None, chatter_runs: dict | None = None) -> Path:
-    by = {(r["scenario"], r["method"]): r for r in rows if (r["scenario"], r["method"]) in
-          results}
-    L = []
-    L.append("# The paper's simulation study, re-run through the two FMUs\n")
-    L.append(f"All runs: `dist/CartPoleController.fmu` and `dist/CartPolePlant.fmu` co-simulated "
-             f"by the project's fmpy master, communication step 1 ms, plant RK4 with 4 substeps, "
-             f"horizon {stop_time:g} s, the paper presets of `shared/paper/READING.md`. x1 indices "
-             f"in degrees, x3 in metres, trapezoidal rule. Every number below is measured by "
-             f"this run; the paper's are quoted from its Table 2.\n")
-    if "nominal" in {sc for sc, _ in by}:
-        L.append("## Table 2 (nominal scenario): ours beside the paper's\n")
+    """``report.md`` from the study's results and the rows of ``indices.csv``."""
+    nominal = _nominal(rows)
+    L = ["# The paper's simulation study, re-run through the two FMUs\n",
+         f"All runs: `dist/CartPoleController.fmu` and `dist/CartPolePlant.fmu` co-simulated by "
+         f"the project's fmpy master, communication step {STUDY_TS * 1e3:g} ms (the rows of "
+         f"`indices.csv` with `Ts = {STUDY_TS!r}`; the chattering study adds others), plant "
+         f"RK4 with 4 substeps, horizon {stop_time:g} s, the paper presets of the project's "
+         f"reading of the paper (`{READING}` in the repository). x1 indices in "
+         f"degrees, x3 in metres, trapezoidal rule; every column's unit is in "
+         f"`csv-metadata.json` and in `docs/data.md` of the repository. Every number below is "
+         f"measured by this run; the paper's are quoted from its Table 2.\n"]
+    summary = summary_study(results, rows, stop_time, diagnostic)
+    chat_summary = chatter.summary(chatter_runs, rows) if chatter_runs else []
+    if summary or chat_summary:
+        L.append("## Summary\n")
+        L.append("(The README's sections \"What the study finds\" and \"Beyond the paper\" "
+                 "quote these lines.)\n")
+        L += summary + chat_summary
+    if nominal:
+        L.append(f"## Table 2 (nominal scenario, Ts = {STUDY_TS * 1e3:g} ms): ours beside the "
+                 f"paper's\n")
         L.append("| method | IAE x1 ours | paper | diff | IAE x3 ours | paper | diff | "
                  "ITAE x1 ours | paper | diff | ITAE x3 ours | paper | diff |")
         L.append("|---|" + "---:|" * 12)
-        for m in METHODS:
-            r = by.get(("nominal", m))
-            if r is None:
-                continue
-            p = paper.TABLE2[m]
+        for m in nominal:
+            r, p = row_of(rows, "nominal", m), paper.TABLE2[m]
             cells = []
             for k in ("iae_x1", "iae_x3", "itae_x1", "itae_x3"):
                 cells += [f"{r[k]:.4f}", f"{p[k]:.4f}", _rel(r[k], p[k])]
             L.append(f"| {m.upper()} | " + " | ".join(cells) + " |")
         L.append("")
-        rank = lambda key, src: " < ".join(m.upper() for m in sorted(METHODS, key=src(key)))
         for key in ("iae_x1", "iae_x3", "itae_x1", "itae_x3"):
-            ours = rank(key, lambda k: (lambda m: by[("nominal", m)][k]))
-            theirs = rank(key, lambda k: (lambda m: paper.TABLE2[m][k]))
-            L.append(f"- ranking by {key}: ours {ours}; paper {theirs}")
+            ours = " < ".join(m.upper() for m in sorted(
+                nominal, key=lambda m: row_of(rows, "nominal", m)[key]))
+            theirs = " < ".join(m.upper() for m in sorted(
+                nominal, key=lambda m: paper.TABLE2[m][key]))
+            L.append(f"- ranking by {key}: ours {ours}; paper {theirs}"
+                     f"{' (the same)' if ours == theirs else ''}")
         L.append("")
-    L.append("## All indices\n")
+    L.append(f"## All indices (Ts = {STUDY_TS * 1e3:g} ms)\n")
     L.append("| scenario | method | " + " | ".join(INDEX_COLUMNS) +
-             " | x1 settled [deg] | x3 settled [m] |")
-    L.append("|---|---|" + "---:|" * (len(INDEX_COLUMNS) + 2))
-    for (sc, m), r in by.items():
-        res = results[sc, m]
+             f" | x1 mean, last {TAIL_S:g} s [deg] | x3 mean [m] | max \\|omega\\| [deg/s] | "
+             f"max \\|v\\| [m/s] | at rest |")
+    L.append("|---|---|" + "---:|" * (len(INDEX_COLUMNS) + 4) + "---|")
+    for sc, m in results:
+        r, tl = row_of(rows, sc, m), tail(results[sc, m], TAIL_S)
         L.append(f"| {sc} | {m} | " + " | ".join(f"{r[k]:.4g}" for k in INDEX_COLUMNS) +
-                 f" | {np.degrees(_settled(res, 'theta')):.3f} | {_settled(res, 'x'):.3f} |")
-    L.append("\n(settled: mean over the last 2 s)\n")
+                 f" | {tl['theta_mean_deg']:.3f} | {tl['x_mean']:.3f} | "
+                 f"{tl['omega_max_deg']:.3g} | {tl['v_max']:.3g} | "
+                 f"{'yes' if tl['at_rest'] else 'no'} |")
+    from .results import REST_OMEGA_DEG_S, REST_V
+    L.append(f"\n(last {TAIL_S:g} s of each run, or the whole run if it is shorter; at rest: "
+             f"the window excludes the start and stays within {REST_OMEGA_DEG_S:g} deg/s and "
+             f"{REST_V:g} m/s)\n")
 
     L.append("## Where and why the paper's numbers differ\n")
-    nominal = [by[("nominal", m)] for m in METHODS if ("nominal", m) in by]
     if nominal:
-        x3_ratio = [r["iae_x3"] / paper.TABLE2[r["method"]]["iae_x3"] for r in nominal]
-        x1_ratio = [r["iae_x1"] / paper.TABLE2[r["method"]]["iae_x1"] for r in nominal]
-        peaks = [r["x3_peak"] for r in nominal]
-        L.append(f"- **The printed Table 2 is not reproduced.** Our IAE of x3 is "
-                 f"{min(x3_ratio):.0f} to {max(x3_ratio):.0f} times the printed one, our IAE of "
-                 f"x1 {min(x1_ratio):.1f} to {max(x1_ratio):.1f} times. READING.md explains why "
-                 f"no choice of the missing constants can match it: swinging the pole up from "
-                 f"-60 degrees within a fraction of a second forces the cart to move several "
-                 f"metres (here x3 peaks at {min(peaks):.1f} to {max(peaks):.1f} m; see "
-                 f"`nominal_cart_position.png`), so the x3 indices come out one to three orders "
-                 f"of magnitude above the printed ones. Table 2's x3 values describe a cart "
-                 f"that hardly moves; under eq. (29) the one force that rights the pole also "
-                 f"drives the cart. We do not bend the model to match the table.")
-        L.append("- **The ranking differs**: see the rankings above; the paper has ASTDTSMC "
-                 "best on every index.")
+        x3_ratio = [row_of(rows, "nominal", m)["iae_x3"] / paper.TABLE2[m]["iae_x3"]
+                    for m in nominal]
+        decades = [math.log10(q) for q in x3_ratio]
+        peaks = [row_of(rows, "nominal", m)["x3_peak"] for m in nominal]
+        L.append(f"- **Table 2 against this run.** Our IAE of x3 is {_span(x3_ratio, '.0f')} "
+                 f"times the printed one ({_span(decades, '.1f')} orders of magnitude), while x3 "
+                 f"peaks at {_span(peaks, '.1f')} m (see `nominal_cart_position.png`). The "
+                 f"project's reading (`{READING}`) explains why no choice of the "
+                 f"missing constants can match the table under eq. (29): the one force that "
+                 f"rights the pole also drives the cart, and Table 2's x3 values describe a "
+                 f"cart that hardly moves. We do not bend the model to match the table.")
+        if len(nominal) == len(METHODS):
+            firsts = {k: _ranking(k, lambda m, k: row_of(rows, "nominal", m)[k])[0]
+                      for k in ("iae_x1", "iae_x3", "itae_x1", "itae_x3")}
+            pfirsts = {k: _ranking(k, lambda m, k: paper.TABLE2[m][k])[0] for k in firsts}
+            same = sum(firsts[k] == pfirsts[k] for k in firsts)
+            L.append(f"- **Rankings**: the paper has "
+                     f"{', '.join(sorted({m.upper() for m in pfirsts.values()}))} best on every "
+                     f"index; this run's best agrees on {same} of 4 indices (rankings above).")
     for m, printed in paper.BETA_HAT_END.items():
-        r = by.get(("nominal", m))
-        if r is not None:
+        if m in nominal:
             L.append(f"- **Adaptive gain of {m.upper()}** at {stop_time:g} s: "
-                     f"{r['beta_hat_end']:.4f} (paper: {printed}).")
-    if ("nominal", "astdtsmc") in by:
-        tv = {m: by[("nominal", m)]["u_total_variation"] for m in METHODS
-              if ("nominal", m) in by}
+                     f"{row_of(rows, 'nominal', m)['beta_hat_end']:.4f} (paper: {printed}).")
+    if "astdtsmc" in nominal and len(nominal) > 1:
+        tv = {m: row_of(rows, "nominal", m)["u_total_variation"] for m in nominal}
         smooth = min((v, m) for m, v in tv.items() if m != "astdtsmc")
-        L.append(f"- **Chattering**: sampled at 1 ms, the super-twisting law is not "
-                 f"chattering-free. The total variation of u over the run is "
-                 f"{tv['astdtsmc']:.0f} N for ASTDTSMC against {smooth[0]:.0f} N for "
-                 f"{smooth[1].upper()}, the smoothest boundary-layer law: the explicit "
-                 f"discretization of the super-twisting term leaves a limit cycle in u (see "
-                 f"`nominal_control_input.png`).")
-    settled = [(sc, m, np.degrees(_settled(results[sc, m], "theta")), _settled(results[sc, m], "x"))
-               for sc, m in results]
-    if settled:
-        worst = max(settled, key=lambda s: abs(s[3]))
+        rev = row_of(rows, "nominal", "astdtsmc")["u_reversals"]
+        L.append(f"- **Total variation of u** over the run: {tv['astdtsmc']:.0f} N for ASTDTSMC "
+                 f"against {smooth[0]:.0f} N for {smooth[1].upper()}, the smoothest "
+                 f"boundary-layer law. Past the first swing, ASTDTSMC's force changes direction "
+                 f"at {rev:.0%} of the samples"
+                 f"{': the explicit super-twisting term leaves a limit cycle in u' if rev > 0.5 else ''}"
+                 f" (see `nominal_control_input.png`).")
+    tails = {k: tail(res, TAIL_S) for k, res in results.items()}
+    if tails and all(v["at_rest"] for v in tails.values()):
+        (sc, m), worst = max(tails.items(), key=lambda kv: abs(kv[1]["x_mean"]))
         L.append(f"- **No convergence to the origin** (erratum E8): with the unmatched "
                  f"perturbations `df2 = a sin(x3)` and `d2`, the origin is not an equilibrium. "
-                 f"Over the last 2 s of the runs, x3 averages up to {worst[3]:.2f} m "
-                 f"({worst[0]}, {worst[1].upper()}) with x1 near {worst[2]:.2f} degrees "
-                 f"(table above, columns 'settled').")
+                 f"Every run is at rest over its last {TAIL_S:g} s, off the origin: x3 averages "
+                 f"up to {worst['x_mean']:.2f} m ({sc}, {m.upper()}) with x1 near "
+                 f"{worst['theta_mean_deg']:.2f} degrees (table above).")
+    elif tails:
+        still = sum(not v["at_rest"] for v in tails.values())
+        L.append(f"- **Convergence**: {still} of {len(tails)} runs are not at rest over their "
+                 f"last {min(v['window'] for v in tails.values()):g} s, so this run cannot show "
+                 f"where the states settle (table above).")
     if diagnostic:
         short = min(DIAGNOSTIC_SHORT_HORIZON, stop_time)
         L.append("")
         L.append("### Diagnostic, unphysical: the cart equation without `b2 u`\n")
-        L.append("READING.md notes that removing the force from the cart equation reaches the "
-                 "printed order of magnitude, but that plant is not a cart pole: the force no "
-                 "longer moves the cart, which then drifts away under the unmatched "
+        L.append("The project's reading notes that removing the force from the cart equation "
+                 "reaches the printed order of magnitude, but that plant is not a cart pole: the "
+                 "force no longer moves the cart, which then drifts under the unmatched "
                  "perturbation. Measured here in-process (same laws, presets and nominal "
                  "scenario), only to locate the gap; it is never a default. Table 2 does not "
                  f"state its horizon (E5), so the indices are given over the first {short:g} s "
@@ -259,19 +452,20 @@ def write_report(results: dict, rows: list[dict], out: Path, stop_time: float,
                      f"{b['iae_x3']:.2f} | {d['x3_end']:.2f} | "
                      f"{p['iae_x1']:.4f} / {p['iae_x3']:.4f} |")
         L.append("")
-        L.append(f"Over the first {short:g} s this unphysical plant gives indices of the printed "
-                 "order; over the whole run its undriven cart drifts metres away. Neither "
-                 "reading matches the printed table entry for entry.")
+        drift = [abs(d["x3_end"]) for d in diagnostic.values()]
+        L.append(f"At {stop_time:g} s this unphysical plant's undriven cart is "
+                 f"{_span(drift, '.1f')} m from the origin. Neither horizon matches the printed "
+                 f"table entry for entry.")
     if chatter_runs:
         L.append("")
-        boundary = [(m, by["nominal", m]["u_tv_per_s"], by["nominal", m]["u_rms_above_50hz"],
-                     by["nominal", m]["s1_band"]) for m in ("dsmc", "dtsmc", "adtsmc")
-                    if ("nominal", m) in by]
-        L += chatter.report_lines(chatter_runs, rows, min(boundary, key=lambda b: b[1]))
+        boundary = [(m, row_of(rows, "nominal", m)) for m in ("dsmc", "dtsmc", "adtsmc")
+                    if m in nominal]
+        L += chatter.report_lines(chatter_runs, rows, min(boundary,
+                                                          key=lambda b: b[1]["u_tv_per_s"]))
     L.append("")
     L.append("## Figures\n")
     for sc in SCENARIOS:
-        for (name, _), fig_no in zip(FIGURES, PAPER_FIGS[sc]):
+        for (name, _, _), fig_no in zip(FIGURES, PAPER_FIGS[sc]):
             if (out / f"{sc}_{name}.png").exists():
                 L.append(f"- paper Fig. {fig_no}: ![{sc} {name}]({sc}_{name}.png)")
     L.append("")
@@ -283,12 +477,18 @@ def write_report(results: dict, rows: list[dict], out: Path, stop_time: float,
 def reproduce(out="results", stop_time: float = 10.0, controller_fmu="dist/CartPoleController.fmu",
               plant_fmu="dist/CartPolePlant.fmu", progress=True) -> Path:
     """Run the study and write every output into ``out``; returns the report's path."""
+    from .columns import write_metadata
+
     out = Path(out)
     results = run_study(out, stop_time, controller_fmu, plant_fmu, progress)
     chatter_runs = chatter.run_chattering(
         out, stop_time, controller_fmu, plant_fmu, sys.stderr if progress is True else progress,
         reuse={(sc, m): r for (sc, m), r in results.items() if m == "astdtsmc"})
     rows = write_indices(results, out / "indices.csv", chatter.rows(chatter_runs))
+    write_metadata(out, {"indices.csv": "indices"})
+    names = [f"{sc}_{m}.csv" for sc, m in results] + [chatter.run_file(*k) for k in chatter_runs]
+    write_metadata(out / "runs", {n: "hil_log" if n.startswith(chatter.RIG_SCENARIO) else "run"
+                                  for n in names if (out / "runs" / n).exists()})
     plot_figures(results, out)
     chatter.plot(chatter_runs, rows, out)
     return write_report(results, rows, out, stop_time, run_diagnostic(stop_time), chatter_runs)

@@ -1,10 +1,20 @@
-"""Closed-loop results: one record layout, CSV and the performance indices."""
+"""Closed-loop results: one record layout, CSV and the performance indices.
+
+The column names and units of every CSV the project writes are listed in
+:mod:`cartpole.columns` and ``docs/data.md``; the units of this module's columns
+are defined here (``UNITS``, ``INDEX_UNITS``, ``CHATTERING_UNITS``).
+"""
 from __future__ import annotations
 
 import csv
 import math
 
 import numpy as np
+
+__all__ = ["FIELDS", "UNITS", "RESULT_DTYPE", "INDEX_COLUMNS", "INDEX_UNITS",
+           "CHATTERING_COLUMNS", "CHATTERING_UNITS", "REST_OMEGA_DEG_S", "REST_V",
+           "as_result", "write_csv", "write_csv_header", "append_csv_rows", "read_csv",
+           "indices", "RunningIndices", "late_start", "chattering", "tail"]
 
 # Row k: plant outputs at t_k and the controller outputs of the sample taken at
 # t_k (the force held over [t_k, t_k+1)). The last row repeats the last force.
@@ -14,7 +24,14 @@ RESULT_DTYPE = np.dtype([(name, "f8") for name in FIELDS])
 
 INDEX_COLUMNS = ("iae_x1", "iae_x3", "itae_x1", "itae_x3", "beta_hat_end",
                  "u_total_variation", "x3_peak")
-CHATTERING_COLUMNS = ("u_tv_per_s", "u_rms_above_50hz", "s1_band")
+INDEX_UNITS = ("deg s", "m s", "deg s^2", "m s^2", "rad/s2", "N", "m")
+CHATTERING_COLUMNS = ("u_tv_per_s", "u_rms_above_50hz", "s1_band", "u_reversals",
+                      "u_step_p50")
+CHATTERING_UNITS = ("N/s", "N", "rad/s", "1", "N")
+
+# At rest over the tail of a run: the pole's rate and the cart's speed stay below these.
+REST_OMEGA_DEG_S = 5.0
+REST_V = 1.0
 
 
 def as_result(rows) -> np.ndarray:
@@ -31,6 +48,7 @@ def write_csv(result: np.ndarray, path) -> None:
 
 
 def write_csv_header(f) -> None:
+    """Write the header row: the bare names of ``FIELDS`` (their units: ``UNITS``)."""
     csv.writer(f).writerow(FIELDS)
 
 
@@ -42,12 +60,13 @@ def append_csv_rows(f, result: np.ndarray) -> None:
 
 
 def read_csv(path) -> np.ndarray:
+    """Read a CSV written by :func:`write_csv` back as a ``RESULT_DTYPE`` array."""
     data = np.genfromtxt(path, delimiter=",", names=True)
     return data.astype(RESULT_DTYPE)
 
 
 def indices(result: np.ndarray) -> dict:
-    """The indices of READING.md over the whole result.
+    """The indices of ``docs/reading.md`` over the whole result.
 
     ``IAE = int |x| dt`` and ``ITAE = int t |x| dt`` by the trapezoidal rule,
     ``x1`` in degrees and ``x3`` in metres; ``beta_hat_end`` the adaptive gain
@@ -98,6 +117,11 @@ class RunningIndices:
         self.values["beta_hat_end"] = part["beta_hat_end"]
 
 
+def late_start(t_end: float, after: float = 1.0) -> float:
+    """Where :func:`chattering` starts measuring: ``after``, or half of a shorter run."""
+    return min(after, t_end / 2)
+
+
 def chattering(result: np.ndarray, after: float = 1.0, cutoff_hz: float = 50.0,
                resolution: float = 1e-3) -> dict:
     """Chattering of a run past its first swing (``t >= after``, or the second half of a
@@ -107,10 +131,13 @@ def chattering(result: np.ndarray, after: float = 1.0, cutoff_hz: float = 50.0,
     ``u_rms_above_50hz``: RMS of the force's content above ``cutoff_hz`` [N], from
     the zero-order-hold force resampled every ``resolution`` s (so a 10 ms
     controller's staircase counts, as the cart feels it); ``s1_band``: ``max |S1|``
-    over the last half of the run [rad/s].
+    over the last half of the run [rad/s]; ``u_reversals``: the fraction of
+    consecutive non-zero steps of ``u`` (past ``after``) that change direction (1
+    for a limit cycle of two samples, near 0 for a smooth force); ``u_step_p50``:
+    the median ``|u_k - u_(k-1)|`` there [N].
     """
     t, u = result["t"], result["u"]
-    after = min(after, t[-1] / 2)                  # a short run: its second half
+    after = late_start(t[-1], after)
     late = t >= after
     duration = t[-1] - after
     tv = float(np.abs(np.diff(u[late])).sum() / duration) if duration > 0 else math.nan
@@ -122,5 +149,33 @@ def chattering(result: np.ndarray, after: float = 1.0, cutoff_hz: float = 50.0,
     # Parseval: the RMS of the part of the signal above the cut-off.
     rms = float(np.sqrt(2.0 * np.sum(np.abs(high) ** 2)) / len(held)) if len(held) else math.nan
     half = t >= t[-1] / 2
+    steps = np.diff(u[late])
+    moving = np.sign(steps[steps != 0])
+    reversals = float(np.mean(moving[1:] != moving[:-1])) if len(moving) > 1 else math.nan
     return {"u_tv_per_s": tv, "u_rms_above_50hz": rms,
-            "s1_band": float(np.abs(result["S1"][half]).max())}
+            "s1_band": float(np.abs(result["S1"][half]).max()),
+            "u_reversals": reversals,
+            "u_step_p50": float(np.median(np.abs(steps))) if len(steps) else math.nan}
+
+
+def tail(result: np.ndarray, window: float = 2.0) -> dict:
+    """What the last ``window`` seconds of a run show (the whole run if it is shorter).
+
+    Returns ``window`` (the span used [s]), ``whole_run`` (True when the run is no
+    longer than ``window``, so the "tail" includes the start), the mean and the
+    largest magnitude of ``theta`` [deg] and the mean of ``x`` [m] there, the
+    largest ``|omega|`` [deg/s] and ``|v|`` [m/s], and ``at_rest``: the tail
+    excludes the start and stays within ``REST_OMEGA_DEG_S`` and ``REST_V``.
+    """
+    t = result["t"]
+    start = t[-1] - window
+    whole = start <= t[0]
+    part = result[t >= start]
+    omega = float(np.degrees(np.abs(part["omega"]).max()))
+    v = float(np.abs(part["v"]).max())
+    return {"window": float(min(window, t[-1] - t[0])), "whole_run": bool(whole),
+            "theta_mean_deg": float(np.degrees(part["theta"].mean())),
+            "theta_max_deg": float(np.degrees(np.abs(part["theta"]).max())),
+            "theta_end_deg": float(np.degrees(part["theta"][-1])),
+            "x_mean": float(part["x"].mean()), "omega_max_deg": omega, "v_max": v,
+            "at_rest": bool(not whole and omega <= REST_OMEGA_DEG_S and v <= REST_V)}

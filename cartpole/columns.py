@@ -1,0 +1,200 @@
+"""The columns and units of every CSV the project writes, in one place.
+
+The CSV headers carry bare column names, so that ``numpy.genfromtxt(names=True)``,
+``csv.DictReader``, pandas and :func:`cartpole.results.read_csv` read them as they
+are; the units travel beside them:
+
+- in ``docs/data.md``, rendered from this module (``python -m cartpole.columns``;
+  a test keeps the two equal);
+- in a W3C CSV-on-the-Web metadata file ``csv-metadata.json`` in each folder
+  ``cartpole reproduce`` writes (:func:`write_metadata`), which CSVW tools find
+  by themselves: each column's ``name``, ``dc:description`` and, where it has
+  one, its unit as ``schema:unitText``.
+
+The column lists themselves are the writers' own: ``results.FIELDS`` (with
+``results.UNITS``), ``reproduce.COLUMNS``, ``hil.master.LOG_FIELDS`` and
+``sweep.RESULT_FIELDS``. The units of the last two are kept here, keyed by
+name; a test checks that every table here has exactly the writer's columns.
+"""
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+__all__ = ["Column", "Table", "tables", "markdown", "document", "csvw_table",
+           "write_metadata"]
+
+
+@dataclass(frozen=True)
+class Column:
+    """One CSV column: its header name, unit ("" for text, flags, booleans) and meaning."""
+
+    name: str
+    unit: str
+    description: str
+
+
+@dataclass(frozen=True)
+class Table:
+    """One kind of CSV file: who writes it, where, and its columns in file order."""
+
+    key: str
+    title: str
+    written_by: str
+    columns: tuple
+    notes: str = ""
+
+
+_RUN = {
+    "t": "time of the row; row k holds the plant at t_k and the controller's sample at t_k",
+    "theta": "pole angle from upright (x1)",
+    "omega": "pole angular rate (x2)",
+    "x": "cart position (x3)",
+    "v": "cart velocity (x4)",
+    "u": "force on the cart, held over [t_k, t_k+1); the last row repeats the last force",
+    "S1": "pole sliding surface",
+    "S2": "cart sliding surface",
+    "z": "intermediate variable coupling the surfaces",
+    "beta_hat": "adaptive gain (ADTSMC, ASTDTSMC; 0 otherwise)",
+    "w": "super-twisting integral term (ASTDTSMC; 0 otherwise)",
+}
+
+_INDEX = {
+    "scenario": "nominal, robust (the paper's Section 4) or rig-catch (HIL on the sim rig)",
+    "method": "dsmc, dtsmc, adtsmc, astdtsmc, or astdtsmc-implicit (discretization = 2)",
+    "Ts": "controller sample period (and communication step)",
+    "iae_x1": "integral of |x1| over the run, x1 in degrees, trapezoidal rule",
+    "iae_x3": "integral of |x3| over the run",
+    "itae_x1": "integral of t |x1| over the run, x1 in degrees",
+    "itae_x3": "integral of t |x3| over the run",
+    "beta_hat_end": "adaptive gain at the end of the run (empty/nan on the rig rows)",
+    "u_total_variation": "sum of |u_k - u_(k-1)| over the run",
+    "x3_peak": "largest |x3| over the run",
+    "u_tv_per_s": "total variation of u past the first swing (t >= 1 s), per second",
+    "u_rms_above_50hz": "RMS of the held force's content above 50 Hz, past t = 1 s",
+    "s1_band": "largest |S1| over the last half of the run",
+    "u_reversals": "fraction of consecutive steps of u past t = 1 s that change direction",
+    "u_step_p50": "median |u_k - u_(k-1)| past t = 1 s",
+}
+
+_HIL_LOG = {
+    "k": ("1", "period index"),
+    "t": ("s", "the period's deadline on the loop's clock"),
+    "t_sample": ("s", "the rig's sampling instant"),
+    "lateness_us": ("us", "how late the period started after its deadline"),
+    "read_us": ("us", "time to read the rig"),
+    "compute_us": ("us", "time to compute the force (FMU step or swing-up law)"),
+    "write_us": ("us", "time to write the force"),
+    "mode": ("", "swingup or balance (the FMU's law)"),
+    "theta": ("rad", "estimated pole angle from upright"),
+    "omega": ("rad/s", "estimated pole rate (filtered difference)"),
+    "x": ("m", "estimated cart position"),
+    "v": ("m/s", "estimated cart velocity (filtered difference)"),
+    "u": ("N", "force asked by the law"),
+    "u_applied": ("N", "force applied after the DAC's quantization and saturation"),
+    "pole_counts": ("1", "pole encoder counts"),
+    "cart_counts": ("1", "cart encoder counts"),
+    "flags": ("", "bits: 1 left limit, 2 right limit, 4 e-stop, 8 armed"),
+}
+
+_SWEEP = {
+    "run": ("1", "run number within the study"),
+    "method": ("", "control law"),
+    "theta0_deg": ("deg", "initial pole angle"),
+    "m_p_err_pct": ("%", "pole mass of the plant above the controller's model"),
+    "m_c_err_pct": ("%", "cart mass of the plant above the controller's model"),
+    "L_err_pct": ("%", "pole half length of the plant above the controller's model"),
+    "dist_amp": ("m/s2", "amplitude of the disturbances d1 [rad/s2] and d2 [m/s2]"),
+    "dist_freq": ("Hz", "frequency of the disturbances"),
+    "ok": ("", "True when the run finished (no FMU error, no dead worker)"),
+    "success": ("", "True when |theta| and |x| stayed within the study's limits at the end"),
+    "iae_x1": ("deg s", "integral of |x1| over the run, x1 in degrees"),
+    "iae_x3": ("m s", "integral of |x3| over the run"),
+    "max_abs_theta_deg": ("deg", "largest |theta| over the run"),
+    "max_abs_x_m": ("m", "largest |x| over the run"),
+    "final_theta_deg": ("deg", "theta at the end of the run"),
+    "final_x_m": ("m", "x at the end of the run"),
+    "reason": ("", "why a run failed (empty when ok)"),
+}
+
+
+def tables() -> dict:
+    """Every CSV the project writes, ``{key: Table}``, built from the writers' column lists."""
+    from .hil.master import LOG_FIELDS
+    from .reproduce import COLUMNS
+    from .results import (CHATTERING_COLUMNS, CHATTERING_UNITS, FIELDS, INDEX_COLUMNS,
+                          INDEX_UNITS, UNITS)
+    from .sweep import RESULT_FIELDS
+
+    index_units = {"scenario": "", "method": "", "Ts": "s",
+                   **dict(zip(INDEX_COLUMNS + CHATTERING_COLUMNS, INDEX_UNITS + CHATTERING_UNITS))}
+    return {
+        "run": Table(
+            "run", "One closed-loop run",
+            "`cartpole simulate --out FILE`; `cartpole reproduce`: `results/runs/SCENARIO_METHOD"
+            ".csv` and `results/runs/SCENARIO_METHOD_TSms.csv`",
+            tuple(Column(n, u, _RUN[n]) for n, u in zip(FIELDS, UNITS))),
+        "indices": Table(
+            "indices", "Indices of the study",
+            "`cartpole reproduce`: `results/indices.csv`, one row per scenario, method and Ts",
+            tuple(Column(n, index_units[n], _INDEX[n]) for n in COLUMNS)),
+        "hil_log": Table(
+            "hil_log", "HIL log, one row per control period",
+            "`cartpole hil --log FILE`; `cartpole reproduce`: `results/runs/rig-catch_METHOD_"
+            "TSms.csv`",
+            tuple(Column(n, *_HIL_LOG[n]) for n in LOG_FIELDS),
+            "The last line is `#,stop: REASON`: read with `comment=\"#\"` (pandas) or "
+            "`comments=\"#\"` (numpy, the default); `csv.DictReader` returns it as a row whose "
+            "`k` is `#`."),
+        "sweep": Table(
+            "sweep", "Robustness study, one row per run",
+            "`cartpole sweep --out DIR`: `DIR/results.csv`, in the order the runs finish",
+            tuple(Column(n, *_SWEEP[n]) for n in RESULT_FIELDS)),
+    }
+
+
+def markdown(table: Table) -> str:
+    """The table's section of ``docs/data.md``."""
+    lines = [f"### {table.title} (`{table.key}`)", "", f"Written by {table.written_by}.", "",
+             "| column | unit | meaning |", "|---|---|---|"]
+    lines += [f"| `{c.name}` | {c.unit or '-'} | {c.description} |" for c in table.columns]
+    if table.notes:
+        lines += ["", table.notes]
+    return "\n".join(lines) + "\n"
+
+
+def document() -> str:
+    """Every table's section, in the order of :func:`tables`."""
+    return "\n".join(markdown(t) for t in tables().values())
+
+
+def csvw_table(url: str, table: Table) -> dict:
+    """A CSVW table description of the file ``url`` (relative to the metadata file)."""
+    columns = []
+    for c in table.columns:
+        col = {"name": c.name, "titles": c.name, "dc:description": c.description}
+        if c.unit:
+            col["schema:unitText"] = c.unit
+        columns.append(col)
+    out = {"url": url, "dc:title": table.title, "tableSchema": {"columns": columns}}
+    if table.notes:
+        out["notes"] = [table.notes]
+    return out
+
+
+def write_metadata(folder, files: dict) -> Path:
+    """Write ``folder/csv-metadata.json`` describing ``files`` (``{file name: table key}``)."""
+    folder = Path(folder)
+    known = tables()
+    doc = {"@context": "http://www.w3.org/ns/csvw",
+           "dc:description": "Columns and units of the CSV files in this folder; see "
+                             "docs/data.md of cartpole-smc.",
+           "tables": [csvw_table(name, known[key]) for name, key in sorted(files.items())]}
+    path = folder / "csv-metadata.json"
+    path.write_text(json.dumps(doc, indent=1) + "\n")
+    return path
+
+
+if __name__ == "__main__":
+    print(document(), end="")
