@@ -39,3 +39,38 @@ def test_cli_help_lists_every_subcommand():
                          text=True, cwd=ROOT, check=True).stdout
     for cmd in ("simulate", "reproduce", "describe", "bench"):
         assert re.search(rf"\b{cmd}\b", out)
+
+
+def test_data_document_is_the_code_column_lists():
+    """docs/data.md is rendered from cartpole.columns, whose tables are the writers' lists."""
+    from cartpole import columns, reproduce, results, sweep
+    from cartpole.hil import master
+
+    t = columns.tables()
+    assert [c.name for c in t["run"].columns] == list(results.FIELDS)
+    assert [c.unit for c in t["run"].columns] == list(results.UNITS)
+    assert [c.name for c in t["indices"].columns] == list(reproduce.COLUMNS)
+    assert [c.name for c in t["hil_log"].columns] == list(master.LOG_FIELDS)
+    assert [c.name for c in t["sweep"].columns] == list(sweep.RESULT_FIELDS)
+    doc = (ROOT / "docs" / "data.md").read_text()
+    assert columns.document() in doc, "docs/data.md is stale: python -m cartpole.columns"
+
+
+def test_no_tracked_file_sends_the_reader_to_shared():
+    files = subprocess.run(["git", "ls-files"], capture_output=True, text=True, cwd=ROOT,
+                           check=True).stdout.split()
+    for name in files:
+        path = ROOT / name
+        if path.suffix in (".png", ".fmu", ".ssp") or not path.is_file():
+            continue
+        text = path.read_text(errors="replace")
+        assert not re.search(r"\bshared/(paper|READING)", text), f"{name} points to shared/"
+
+
+def test_reading_is_in_the_repository_and_cites_the_paper():
+    text = (ROOT / "docs" / "reading.md").read_text()
+    for ref in ("eq. (29)", "eq. (5)", "eq. (16)", "Table 1", "Table 2"):
+        assert ref in text
+    for erratum in range(1, 9):
+        assert f"| E{erratum} |" in text
+    assert "docs/reading.md" in README

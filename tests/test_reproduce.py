@@ -6,14 +6,15 @@ import pytest
 from cartpole import read_csv
 from cartpole.cli import main
 from cartpole.reproduce import reproduce
+from cartpole.results import tail
 
 COLUMNS = ("scenario,method,Ts,iae_x1,iae_x3,itae_x1,itae_x3,beta_hat_end,u_total_variation,"
-           "x3_peak,u_tv_per_s,u_rms_above_50hz,s1_band")
+           "x3_peak,u_tv_per_s,u_rms_above_50hz,s1_band,u_reversals,u_step_p50")
 
 
 def test_reproduce_on_a_short_horizon_writes_every_file(fmus, tmp_path, capsys):
     out = tmp_path / "res"
-    report = reproduce(out, stop_time=0.5, controller_fmu=fmus[0], plant_fmu=fmus[1])
+    report = reproduce(out, stop_time=1.0, controller_fmu=fmus[0], plant_fmu=fmus[1])
     assert "[8/8] robust" in capsys.readouterr().err
     with open(out / "indices.csv") as f:
         assert f.readline().strip() == COLUMNS
@@ -34,10 +35,11 @@ def test_reproduce_on_a_short_horizon_writes_every_file(fmus, tmp_path, capsys):
             png = out / f"{sc}_{name}.png"
             assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
         for m in ("dsmc", "astdtsmc"):
-            assert len(read_csv(out / "runs" / f"{sc}_{m}.csv")) == 501
+            assert len(read_csv(out / "runs" / f"{sc}_{m}.csv")) == 1001
     text = report.read_text()
     assert "not reproduced" in text and "Table 2" in text and "35.9506" in text
     assert "Diagnostic, unphysical" in text
+    _prose_holds_for_a_short_run(text, out)
     assert "## Chattering: explicit against implicit super-twisting" in text
     assert (out / "chattering.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     # The implicit law at 1 ms varies u far less than the explicit one, even over 0.5 s.
@@ -67,3 +69,26 @@ def test_simulate_command_reports_bad_input(fmus, tmp_path, capsys, args, messag
             "--controller-fmu", str(fmus[0]), "--plant-fmu", str(fmus[1])]
     assert main(base + args) == 2
     assert message in capsys.readouterr().err
+
+
+def _prose_holds_for_a_short_run(text, out):
+    """Nothing the 1 s report says about settling, balance or equilibria is false for it."""
+    runs = {p.stem: read_csv(p) for p in (out / "runs").glob("*.csv")
+            if not p.name.startswith("rig")}
+    # No run of 1 s has come to rest: the pole still swings after the -60 / -40 deg start.
+    assert not any(tail(r)["at_rest"] for r in runs.values())
+    for claim in ("at rest near", "runs at rest", "Every run is at rest", "off the origin",
+                  "perturbed equilibrium", "do not converge", "balances", "in the first swing",
+                  "limit cycle of two samples"):
+        assert claim not in text, claim
+    table = text[text.index("## All indices"):].split("\n\n")[1].splitlines()[2:]
+    assert len(table) == 8 and all(line.endswith("| no |") for line in table)
+    assert "This run's horizon is 1 s, not the 10 s" in text
+    assert "Where the states settle cannot be told from this run" in text
+    assert "8 of 8 runs are not at rest" in text
+    # Each "keeps |theta| <= X deg over the last W s" is the run's own maximum.
+    for sc in ("nominal", "robust"):
+        r = runs[f"{sc}_astdtsmc-implicit_10ms"]
+        tl = tail(r)
+        assert (f"{sc}: the implicit law keeps |theta| <= {tl['theta_max_deg']:.1f} deg over "
+                f"the last {tl['window']:g} s, which is the whole run") in text
