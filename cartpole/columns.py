@@ -13,8 +13,9 @@ are; the units travel beside them:
 
 The column lists themselves are the writers' own: ``results.FIELDS`` (with
 ``results.UNITS``), ``reproduce.COLUMNS``, ``hil.master.LOG_FIELDS`` and
-``sweep.RESULT_FIELDS``. The units of the last two are kept here, keyed by
-name; a test checks that every table here has exactly the writer's columns.
+``sweep.RESULT_FIELDS`` (with ``sweep.AXIS_UNITS``). The other units of the last
+two are kept here, keyed by name; a test checks that every table here has exactly
+the writer's columns.
 """
 from __future__ import annotations
 
@@ -101,14 +102,16 @@ _HIL_LOG = {
 _SWEEP = {
     "run": ("1", "run number within the study"),
     "method": ("", "control law"),
-    "theta0_deg": ("deg", "initial pole angle"),
-    "m_p_err_pct": ("%", "pole mass of the plant above the controller's model"),
-    "m_c_err_pct": ("%", "cart mass of the plant above the controller's model"),
-    "L_err_pct": ("%", "pole half length of the plant above the controller's model"),
-    "dist_amp": ("m/s2", "amplitude of the disturbances d1 [rad/s2] and d2 [m/s2]"),
-    "dist_freq": ("Hz", "frequency of the disturbances"),
-    "ok": ("", "True when the run finished (no FMU error, no dead worker)"),
-    "success": ("", "True when |theta| and |x| stayed within the study's limits at the end"),
+    "theta0_deg": "initial pole angle",
+    "m_p_err_pct": "pole mass of the plant above the controller's model",
+    "m_c_err_pct": "cart mass of the plant above the controller's model",
+    "L_err_pct": "pole half length of the plant above the controller's model",
+    "dist_amp": "amplitude of the disturbances d1 [rad/s2] and d2 [m/s2]",
+    "dist_freq": "angular frequency of the disturbances, sin(dist_freq t)",
+    "ok": ("", "True when the run finished (no invalid parameter, FMU error, non-finite "
+               "result or dead worker)"),
+    "balanced": ("", "True when the run finished and |theta| and |x| stayed within the "
+                     "study's limits over its last settle_s seconds (table.md says which)"),
     "iae_x1": ("deg s", "integral of |x1| over the run, x1 in degrees"),
     "iae_x3": ("m s", "integral of |x3| over the run"),
     "max_abs_theta_deg": ("deg", "largest |theta| over the run"),
@@ -125,7 +128,7 @@ def tables() -> dict:
     from .reproduce import COLUMNS
     from .results import (CHATTERING_COLUMNS, CHATTERING_UNITS, FIELDS, INDEX_COLUMNS,
                           INDEX_UNITS, UNITS)
-    from .sweep import RESULT_FIELDS
+    from .sweep import AXIS_UNITS, RESULT_FIELDS
 
     index_units = {"scenario": "", "method": "", "Ts": "s",
                    **dict(zip(INDEX_COLUMNS + CHATTERING_COLUMNS, INDEX_UNITS + CHATTERING_UNITS))}
@@ -150,7 +153,10 @@ def tables() -> dict:
         "sweep": Table(
             "sweep", "Robustness study, one row per run",
             "`cartpole sweep --out DIR`: `DIR/results.csv`, in the order the runs finish",
-            tuple(Column(n, *_SWEEP[n]) for n in RESULT_FIELDS)),
+            tuple(Column(n, AXIS_UNITS[n], _SWEEP[n]) if n in AXIS_UNITS
+                  else Column(n, *_SWEEP[n]) for n in RESULT_FIELDS),
+            "The axis values are what the FMUs ran, checked against their read-back "
+            "parameters."),
     }
 
 

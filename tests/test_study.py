@@ -124,7 +124,7 @@ def test_readme_quotes_the_numbers_the_rows_give(study):
 
 
 def test_csv_files_read_with_common_readers_and_carry_units(study):
-    pandas = pytest.importorskip("pandas")
+    import pandas
     known = tables()
     for folder in (study, study / "runs"):
         meta = json.loads((folder / "csv-metadata.json").read_text())
