@@ -1,12 +1,90 @@
-"""The `cartpole` command."""
+"""The `cartpole` command.
+
+Rules every subcommand keeps:
+
+- the same flag for the same thing: ``--controller-fmu``, ``--plant-fmu``, ``--method``
+  (a name or its FMU code), ``--out`` for outputs, ``--stop-time`` for horizons;
+- every help line states its default; default outputs go under ``results/``;
+- every argument is checked before anything is created; an output's parent folders
+  are created only once the run is about to start, so a refused run writes nothing;
+- a user's mistake ends with exit status 2 and one line on stderr naming the bad value,
+  never a traceback.
+"""
 from __future__ import annotations
 
 import argparse
+import contextlib
+import math
+import os
 import sys
+import tempfile
 from pathlib import Path
+
+__all__ = ["main", "build_parser", "UsageError", "method_argument", "scenario_argument",
+           "discretization_argument", "check_set_names", "settable_parameters",
+           "check_output_file", "check_output_folder", "check_fmu", "make_parents",
+           "published"]
 
 METHOD_CHOICES = ("dsmc", "dtsmc", "adtsmc", "astdtsmc")
 SCENARIO_CHOICES = ("nominal", "robust", "none")
+DISCRETIZATION_CHOICES = {"explicit": 1, "implicit": 2}
+RESULTS = Path("results")                 # every default output lies under it (git-ignored)
+USAGE_STATUS = 2                          # argparse's status for a usage error; ours too
+
+
+class UsageError(ValueError):
+    """A refused argument; the message names the bad value and what is allowed."""
+
+
+def _one_line(text) -> str:
+    return " ".join(str(text).split())
+
+
+class _Parser(argparse.ArgumentParser):
+    """An argument parser whose usage errors are one line on stderr (no usage dump)."""
+
+    def error(self, message):
+        self.exit(USAGE_STATUS, f"{self.prog}: error: {_one_line(message)} "
+                                f"(see {self.prog} --help)\n")
+
+
+class _HelpFormatter(argparse.HelpFormatter):
+    """Appends ``(default: X)`` to every help line that does not state its default."""
+
+    def __init__(self, prog):
+        super().__init__(prog, max_help_position=30)
+
+    def _get_help_string(self, action):
+        text = action.help or ""
+        if ("default" in text or action.default in (None, False, argparse.SUPPRESS)
+                or action.default == []):
+            return text
+        return text + " (default: %(default)s)"
+
+
+# ---- argument types: each refuses a bad value with a message naming it ----------------
+
+def _number(low: float | None = None, strict: bool = False, integer: bool = False):
+    kind = "a whole number" if integer else "a finite number"
+    bound = "" if low is None else f" {'>' if strict else '>='} {low:g}"
+
+    def parse(text: str):
+        try:
+            value = int(text) if integer else float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not {kind}") from None
+        if not math.isfinite(value) or (low is not None and (value < low or strict
+                                                             and value == low)):
+            raise argparse.ArgumentTypeError(f"{text!r} is not allowed: give {kind}{bound}")
+        return value
+    return parse
+
+
+finite = _number()
+positive = _number(0, strict=True)
+non_negative = _number(0)
+count = _number(1, integer=True)
+non_negative_count = _number(0, integer=True)
 
 
 def method_argument(text: str) -> str:
@@ -23,10 +101,38 @@ def method_argument(text: str) -> str:
         + ", ".join(f"{n} ({c})" for c, n in METHOD_CODES.items()))
 
 
-def _add_method_option(p, default, help_default=None):
-    p.add_argument("--method", type=method_argument, default=default, metavar="METHOD",
-                   help="control law: dsmc, dtsmc, adtsmc, astdtsmc, or its FMU code 1-4 "
-                   f"(default {help_default or '%(default)s'})")
+def scenario_argument(text: str) -> str:
+    """A plant scenario by name (nominal, robust, none) or by its FMU code (0 ... 2)."""
+    from plant import SCENARIO_CODES
+
+    name = text.strip().lower()
+    if name.isdigit() and int(name) in SCENARIO_CODES:
+        return SCENARIO_CODES[int(name)]
+    if name in SCENARIO_CHOICES:
+        return name
+    raise argparse.ArgumentTypeError(
+        f"scenario {text!r} is not allowed: choose one of "
+        + ", ".join(f"{n} ({c})" for c, n in SCENARIO_CODES.items()))
+
+
+def discretization_argument(text: str) -> str:
+    """ASTDTSMC's super-twisting discretization by name or by its FMU code (1, 2)."""
+    name = text.strip().lower()
+    by_code = {str(c): n for n, c in DISCRETIZATION_CHOICES.items()}
+    if name in by_code:
+        return by_code[name]
+    if name in DISCRETIZATION_CHOICES:
+        return name
+    raise argparse.ArgumentTypeError(
+        f"discretization {text!r} is not allowed: choose one of "
+        + ", ".join(f"{n} ({c})" for n, c in DISCRETIZATION_CHOICES.items()))
+
+
+def _methods_argument(text: str) -> list:
+    names = [method_argument(part) for part in text.split(",")]
+    if len(set(names)) < len(names):
+        raise argparse.ArgumentTypeError(f"{text!r} names a method twice")
+    return names
 
 
 def _assignment(text: str):
@@ -34,36 +140,201 @@ def _assignment(text: str):
     if not sep or not name:
         raise argparse.ArgumentTypeError(f"{text!r} is not NAME=VALUE")
     try:
-        return name, float(value)
+        number = float(value)
     except ValueError:
         raise argparse.ArgumentTypeError(f"{text!r}: VALUE must be a number") from None
+    if not math.isfinite(number):
+        raise argparse.ArgumentTypeError(f"{text!r} is not allowed: VALUE must be a finite "
+                                         "number")
+    return name, number
 
 
-DISCRETIZATION_CHOICES = {"explicit": 1, "implicit": 2}
+def _axis_values(text: str):
+    axis, sep, values = text.partition("=")
+    if not sep:
+        raise argparse.ArgumentTypeError(f"{text!r} is not AXIS=V1,V2,...")
+    try:
+        numbers = [float(v) for v in values.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: the values must be numbers") from None
+    if not all(map(math.isfinite, numbers)):
+        raise argparse.ArgumentTypeError(f"{text!r} is not allowed: the values must be "
+                                         "finite numbers")
+    return axis, numbers
 
 
-def _add_super_twisting_options(p):
-    p.add_argument("--discretization", choices=tuple(DISCRETIZATION_CHOICES),
-                   default="explicit", help="of ASTDTSMC's super-twisting term (default "
-                   "%(default)s, the paper's forward Euler)")
-    p.add_argument("--u-max", type=float, default=0.0, help="force limit of the controller "
-                   "[N], conditioned on by the implicit law (default 0: none)")
+def _map_axes(text: str) -> list:
+    from .sweep import AXES
+
+    axes = text.split(",")
+    if len(axes) != 2 or axes[0] == axes[1] or not set(axes) <= set(AXES):
+        raise argparse.ArgumentTypeError(f"{text!r} is not allowed: give two different axes "
+                                         f"of {', '.join(AXES)}, e.g. theta0_deg,dist_amp")
+    return axes
 
 
-def _add_fmu_options(p):
-    p.add_argument("--controller-fmu", default="dist/CartPoleController.fmu",
-                   help="controller FMU (default %(default)s)")
-    p.add_argument("--plant-fmu", default="dist/CartPolePlant.fmu",
-                   help="plant FMU (default %(default)s)")
+# ---- checks run before anything is created ---------------------------------------------
 
+def settable_parameters() -> dict:
+    """``--set`` names: ``{'controller': [...], 'plant': [...]}``.
+
+    The plant's physical constants share their names with the controller's nominal
+    model; ``--set`` gives them to the plant. Parameters with a flag of their own
+    (``method``, ``Ts``, ``discretization``, ``u_max``, ``scenario``, ``substeps``) are
+    not settable here.
+    """
+    import dataclasses
+
+    import controller
+    import plant
+
+    from .case import PHYSICAL_PARAMETERS
+
+    plant_names = list(PHYSICAL_PARAMETERS + plant.INITIAL_STATE_PARAMETERS
+                       + plant.PERTURBATION_PARAMETERS)
+    gains = [f.name for f in dataclasses.fields(controller.ControllerParams)
+             if f.name not in OWN_FLAG and f.name not in plant_names]
+    return {"controller": gains, "plant": plant_names}
+
+
+# Parameters set by their own flag: --set of them is refused, so one value has one place.
+OWN_FLAG = {"method": "--method", "Ts": "--step", "discretization": "--discretization",
+            "u_max": "--u-max", "scenario": "--scenario", "substeps": "--substeps"}
+
+
+def check_set_names(assignments) -> None:
+    """Refuse a ``--set`` name that no FMU takes (listing those they take), or given twice.
+
+    Parameters
+    ----------
+    assignments : list of (str, float)
+
+    Raises
+    ------
+    UsageError
+    """
+    allowed = settable_parameters()
+    seen = set()
+    for name, _ in assignments:
+        if name in OWN_FLAG:
+            raise UsageError(f"--set {name}=...: {name!r} has its own flag, use "
+                             f"{OWN_FLAG[name]}")
+        if not any(name in names for names in allowed.values()):
+            raise UsageError(f"--set {name}=...: parameter {name!r} is not allowed: choose "
+                             + "; ".join(f"{fmu}: {', '.join(names)}"
+                                         for fmu, names in allowed.items()))
+        if name in seen:
+            raise UsageError(f"--set {name}=... is given twice: give each parameter once")
+        seen.add(name)
+
+
+def _writable_ancestor(folder: Path, option: str, path) -> None:
+    """The nearest existing ancestor of ``folder`` must be a folder we can create files in."""
+    ancestor = Path(os.path.abspath(folder))
+    while not ancestor.exists():
+        ancestor = ancestor.parent
+    if not ancestor.is_dir():
+        raise UsageError(f"{option} {str(path)!r} cannot be created: {str(ancestor)!r} is a "
+                         "file, not a folder")
+    try:                      # the real test (root passes os.access everywhere)
+        with tempfile.TemporaryFile(dir=ancestor):
+            pass
+    except OSError as exc:
+        raise UsageError(f"{option} {str(path)!r} cannot be written: folder {str(ancestor)!r} "
+                         "is not writable") from None
+
+
+def check_output_file(path, option: str = "--out") -> Path:
+    """Refuse an output file that is a folder or cannot be created; creates nothing.
+
+    Raises
+    ------
+    UsageError
+    """
+    path = Path(path)
+    if path.is_dir():
+        raise UsageError(f"{option} {str(path)!r} is a folder: give a file name")
+    if path.exists() and not os.access(path, os.W_OK):
+        raise UsageError(f"{option} {str(path)!r} is not writable")
+    _writable_ancestor(path.parent, option, path)
+    return path
+
+
+def check_output_folder(path, option: str = "--out") -> Path:
+    """Refuse an output folder that is a file or cannot be created; creates nothing.
+
+    Raises
+    ------
+    UsageError
+    """
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise UsageError(f"{option} {str(path)!r} is a file: give a folder")
+    _writable_ancestor(path, option, path)
+    return path
+
+
+def check_fmu(path, label: str) -> None:
+    """Refuse a controller or plant FMU that is missing, not an FMU, or the other one.
+
+    Raises
+    ------
+    UsageError
+    """
+    from .describe import FmuFileError, model_description
+    from .master import CONTROLLER_INPUTS, CONTROLLER_OUTPUTS, PLANT_INPUTS, PLANT_OUTPUTS
+
+    inputs, outputs = {"controller": (CONTROLLER_INPUTS, CONTROLLER_OUTPUTS),
+                       "plant": (PLANT_INPUTS, PLANT_OUTPUTS)}[label]
+    try:
+        model_description(path, label, inputs, outputs, co_simulation=True)
+    except FmuFileError as exc:
+        raise UsageError(f"--{label}-fmu: {exc}") from None
+
+
+def _check_fmus(args) -> None:
+    check_fmu(args.controller_fmu, "controller")
+    check_fmu(args.plant_fmu, "plant")
+
+
+def make_parents(path) -> Path:
+    """Create the parent folders of an output file (call once the run starts)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    return path
+
+
+@contextlib.contextmanager
+def published(path):
+    """Write an output file under a temporary name, renamed to ``path`` only on success.
+
+    Yields the temporary path (``.NAME.part`` beside ``path``); on an exception it is
+    removed, so ``path`` only ever holds a finished output (an earlier one is kept).
+    """
+    path = make_parents(path)
+    part = path.with_name(f".{path.name}.part")
+    try:
+        yield part
+    except BaseException:
+        part.unlink(missing_ok=True)
+        raise
+    os.replace(part, path)
+
+
+# ---- subcommands -------------------------------------------------------------------------
 
 def cmd_simulate(args) -> int:
     from .case import Case, PHYSICAL_PARAMETERS
     from .inprocess import simulate_inprocess
-    from .master import STREAM_BUFFER_STEPS, CoSimulation
+    from .master import STREAM_BUFFER_STEPS, CoSimulation, CoSimulationError
     from .results import indices, write_csv
     import plant
+    from controller import ControllerFault
 
+    check_set_names(args.set)
+    out = check_output_file(args.out)
+    if not args.inprocess:
+        _check_fmus(args)
     gains, plant_values = {}, {}
     plant_names = set(PHYSICAL_PARAMETERS + plant.INITIAL_STATE_PARAMETERS
                       + plant.PERTURBATION_PARAMETERS)
@@ -72,31 +343,68 @@ def cmd_simulate(args) -> int:
         (plant_values if name in plant_names else gains)[name] = value
     case = Case(args.method, args.scenario, stop_time=args.stop_time, step=args.step,
                 substeps=args.substeps, gains=gains, plant=plant_values)
+    # A run that faults writes no file: --out only ever holds a finished run.
     if args.inprocess:
-        result = simulate_inprocess(case)
-        write_csv(result, args.out)
+        try:
+            result = simulate_inprocess(case)
+        except ControllerFault as exc:
+            raise ControllerFault(f"{exc}; {out} was not written") from None
+        with published(out) as part:
+            write_csv(result, part)
         values = indices(result)
     else:                                # streamed: memory does not grow with the horizon
         with CoSimulation(case, args.controller_fmu, args.plant_fmu,
                           buffer_steps=STREAM_BUFFER_STEPS) as sim:
-            values = sim.stream(args.out)
+            try:
+                with published(out) as part:
+                    values = sim.stream(part)
+            except CoSimulationError as exc:
+                rerun = (f"; the same command with --stop-time {sim.time:.10g} writes the rows "
+                         "before it") if sim.time > 0 else ""
+                raise CoSimulationError(f"{exc}; {out} was not written{rerun}") from None
     for key, value in values.items():
         print(f"{key:18s} {value:.6g}")
-    print(f"wrote {args.out} ({case.n_steps + 1} rows)")
+    print(f"wrote {out} ({case.n_steps + 1} rows)")
     return 0
 
 
 def cmd_reproduce(args) -> int:
+    from .case import Case
+    from .chattering import SAMPLE_PERIODS
     from .reproduce import reproduce
 
-    report = reproduce(args.out, args.stop_time, args.controller_fmu, args.plant_fmu)
+    out = check_output_folder(args.out)
+    _check_fmus(args)
+    slowest = max(SAMPLE_PERIODS)
+    if args.stop_time < 2 * slowest:     # the rig run needs two samples for its spectrum
+        raise UsageError(f"--stop-time {args.stop_time:g} is not allowed: the study's slowest "
+                         f"sample period is {slowest:g} s and it needs two samples: give >= "
+                         f"{2 * slowest:g}")
+    for Ts in SAMPLE_PERIODS:            # refused now, not after the first runs are written
+        Case(stop_time=args.stop_time, step=Ts)
+    report = reproduce(out, args.stop_time, args.controller_fmu, args.plant_fmu)
     print(f"wrote {report.parent}/indices.csv, figures and {report}")
     return 0
 
 
 def cmd_bench(args) -> int:
-    from .bench import main as bench_main
+    import importlib.util
 
+    from .bench import main as bench_main
+    from .case import Case
+
+    _check_fmus(args)
+    ssp = Path(args.controller_fmu).parent / "CartPole.ssp"
+    if not ssp.is_file():
+        raise UsageError(f"--controller-fmu: bench runs {str(ssp)!r} beside it, which is not "
+                         "there: build it with `python build.py`")
+    if importlib.util.find_spec("libcosimpy") is None:
+        raise UsageError("bench runs libcosim, which is not installed: "
+                         "pip install -e '.[engines]'")
+    Case(stop_time=args.stop_time)
+    Case(stop_time=args.rss_stop_time)
+    if args.json:
+        make_parents(check_output_file(args.json, "--json"))
     return bench_main(args)
 
 
@@ -159,73 +467,201 @@ def cmd_rig_emulator(args) -> int:
     return 0
 
 
-def _axis_values(text: str):
-    axis, sep, values = text.partition("=")
-    if not sep:
-        raise argparse.ArgumentTypeError(f"{text!r} is not AXIS=V1,V2,...")
+# The sweep options that define a study, as (flag, field of cartpole.sweep.Study).
+STUDY_OPTIONS = (("--methods", "methods"), ("--grid", "grid"), ("--range", "ranges"),
+                 ("--samples", "samples"), ("--stop-time", "horizon"),
+                 ("--theta-tol-deg", "theta_tol_deg"), ("--x-limit", "x_limit"),
+                 ("--settle-s", "settle_s"))
+
+
+def _study_defaults() -> dict:
+    import dataclasses
+
+    from .sweep import Study
+
+    return {f.name: f.default if f.default is not dataclasses.MISSING else f.default_factory()
+            for f in dataclasses.fields(Study)}
+
+
+def _load_study(path) -> dict:
+    """The fields of a study TOML file, each of the type of its :class:`Study` field."""
+    import tomllib
+
+    path = Path(path)
+    if not path.is_file():
+        raise UsageError(f"--study {str(path)!r} "
+                         + ("is a folder: give the TOML file" if path.is_dir() else "not found"))
     try:
-        return axis, [float(v) for v in values.split(",")]
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r}: the values must be numbers") from None
+        data = tomllib.loads(path.read_text())
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise UsageError(f"--study {str(path)!r} is not valid TOML: {exc}") from None
+    defaults = _study_defaults()
+    for key, value in data.items():
+        if key not in defaults:
+            raise UsageError(f"--study {str(path)!r}: key {key!r} is not allowed: choose from "
+                             f"{', '.join(defaults)}")
+        kind = type(defaults[key])
+        ok = isinstance(value, kind) or (kind is float and isinstance(value, int))
+        if not ok or isinstance(value, bool):
+            expected = {list: "a list", dict: "a table", int: "an integer",
+                        float: "a number"}.get(kind, kind.__name__)
+            raise UsageError(f"--study {str(path)!r}: {key}={value!r} is not allowed: give "
+                             f"{expected}")
+    return data
+
+
+def _check_study(study, where: str) -> None:
+    """What :class:`cartpole.sweep.Study` lets through but no run could use."""
+    from .case import Case
+
+    def numbers(values):
+        return (isinstance(values, list) and values and all(
+            isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+            for v in values))
+
+    for axis, values in study.grid.items():
+        if not numbers(values):
+            raise UsageError(f"{where}: grid {axis}={values!r} is not allowed: give a list of "
+                             "finite numbers")
+    for axis, values in study.ranges.items():
+        if not numbers(values):
+            raise UsageError(f"{where}: range {axis}={values!r} is not allowed: give [low, "
+                             "high], finite numbers")
+    if study.ranges and not study.samples:
+        raise UsageError(f"{where}: ranges need samples > 0 (random points per method)")
+    if study.samples and not study.ranges:
+        raise UsageError(f"{where}: samples={study.samples} needs at least one range to draw "
+                         "from")
+    if not study.methods or len(set(study.methods)) < len(study.methods):
+        raise UsageError(f"{where}: methods={study.methods!r} is not allowed: give each "
+                         "method once")
+    for name in ("theta_tol_deg", "x_limit"):
+        value = getattr(study, name)
+        if not (math.isfinite(value) and value > 0):
+            raise UsageError(f"{where}: {name}={value!r} is not allowed: give a finite "
+                             "number > 0")
+    if not (isinstance(study.seed, int) and study.seed >= 0):
+        raise UsageError(f"{where}: seed={study.seed!r} is not allowed: give a whole number "
+                         ">= 0")
+    try:
+        Case(stop_time=study.horizon)    # each run's stop time, in whole steps
+    except ValueError as exc:
+        raise UsageError(f"{where}: horizon: {exc}") from None
+
+
+def _study_from_args(args):
+    """The study of ``--study`` or of the options, checked; refuses mixing the two."""
+    from .sweep import Study
+
+    given = [flag for flag, name in STUDY_OPTIONS if getattr(args, name) is not None]
+    if args.study:
+        if given:
+            raise UsageError(f"{given[0]} is not allowed with --study: set it in the study "
+                             "file (only --seed overrides the file's)")
+        where = f"--study {args.study!r}"
+        fields = _load_study(args.study)
+    else:
+        where = "the study"
+        fields = {name: getattr(args, name) for _, name in STUDY_OPTIONS
+                  if getattr(args, name) is not None}
+        for flag, name in (("--grid", "grid"), ("--range", "ranges")):
+            if name in fields:
+                axes = [axis for axis, _ in fields[name]]
+                twice = {a for a in axes if axes.count(a) > 1}
+                if twice:
+                    raise UsageError(f"{flag} {sorted(twice)[0]} is given twice: give each "
+                                     "axis once")
+                fields[name] = dict(fields[name])
+    if args.seed is not None:
+        fields["seed"] = args.seed
+    try:
+        study = Study(**fields)
+    except ValueError as exc:
+        raise UsageError(f"{where}: {exc}") from None
+    _check_study(study, where)
+    return study
 
 
 def cmd_sweep(args) -> int:
-    from .sweep import Study, run_study
+    from .sweep import run_study
 
-    if args.study:
-        study = Study.from_file(args.study)
-    else:
-        fields = {"methods": args.methods.split(","), "grid": dict(args.grid),
-                  "ranges": dict(args.range), "samples": args.samples, "horizon": args.horizon,
-                  "theta_tol_deg": args.theta_tol_deg, "x_limit": args.x_limit,
-                  "settle_s": args.settle_s}
-        study = Study(**fields)
-    if args.seed is not None:
-        study.seed = args.seed
+    if args.old_horizon is not None:
+        raise UsageError("--horizon is now --stop-time, as in every other subcommand")
+    study = _study_from_args(args)
+    out = check_output_folder(args.out)
+    _check_fmus(args)
     try:
-        run_study(study, args.out, workers=args.workers, scheduler=args.scheduler,
+        run_study(study, out, workers=args.workers, scheduler=args.scheduler,
                   resume=args.resume, controller_fmu=args.controller_fmu,
-                  plant_fmu=args.plant_fmu,
-                  map_axes=args.map_axes.split(",") if args.map_axes else None)
+                  plant_fmu=args.plant_fmu, map_axes=args.map_axes)
     except KeyboardInterrupt:
-        print(f"interrupted: the finished runs are in {args.out}/results.csv; the same command "
+        print(f"interrupted: the finished runs are in {out}/results.csv; the same command "
               "with --resume runs the rest", file=sys.stderr)
         return 130
-    print((Path(args.out) / "table.md").read_text())
-    print(f"wrote {args.out}/results.csv, table.md, success_map.png, iae_distribution.png")
+    print((out / "table.md").read_text())
+    print(f"wrote {out}/results.csv, table.md, success_map.png, iae_distribution.png")
     return 0
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="cartpole", description="Sliding-mode control of the "
-                                     "cart pole through FMUs (Mobayen et al., ISA Trans. 2018).")
-    sub = parser.add_subparsers(dest="command", required=True)
+# ---- the parser ----------------------------------------------------------------------------
 
-    p = sub.add_parser("simulate", help="run one case through the FMUs")
+def _add_method_option(p, default, help_default=None):
+    p.add_argument("--method", type=method_argument, default=default, metavar="METHOD",
+                   help="control law: dsmc, dtsmc, adtsmc, astdtsmc, or its FMU code 1-4 "
+                   f"(default: {help_default or '%(default)s'})")
+
+
+def _add_super_twisting_options(p):
+    p.add_argument("--discretization", type=discretization_argument, default="explicit",
+                   metavar="{explicit,implicit}", help="of ASTDTSMC's super-twisting term, or "
+                   "its FMU code 1-2 (default: %(default)s, the paper's forward Euler)")
+    p.add_argument("--u-max", type=non_negative, default=0.0, metavar="N", help="force limit of the "
+                   "controller [N], conditioned on by the implicit law (default: 0, none)")
+
+
+def _add_fmu_options(p):
+    p.add_argument("--controller-fmu", default="dist/CartPoleController.fmu", metavar="FMU",
+                   help="controller FMU")
+    p.add_argument("--plant-fmu", default="dist/CartPolePlant.fmu", metavar="FMU",
+                   help="plant FMU")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="cartpole", formatter_class=_HelpFormatter,
+                     description="Sliding-mode control of the cart pole through FMUs (Mobayen "
+                     "et al., ISA Trans. 2018). Default outputs go under results/.")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    fmt = {"formatter_class": _HelpFormatter}
+
+    p = sub.add_parser("simulate", help="run one case through the FMUs", **fmt)
     _add_method_option(p, "astdtsmc")
-    p.add_argument("--scenario", choices=SCENARIO_CHOICES, default="nominal")
-    p.add_argument("--stop-time", type=float, default=10.0, help="horizon [s]")
-    p.add_argument("--step", type=float, default=1e-3,
+    p.add_argument("--scenario", type=scenario_argument, default="nominal",
+                   metavar="{nominal,robust,none}", help="plant scenario, or its FMU code 0-2 "
+                   "0 none, 1 nominal, 2 robust")
+    p.add_argument("--stop-time", type=positive, default=10.0, metavar="S", help="horizon [s]")
+    p.add_argument("--step", type=positive, default=1e-3, metavar="S",
                    help="communication step and sample period [s]")
-    p.add_argument("--substeps", type=int, default=4, help="plant RK4 steps per step")
+    p.add_argument("--substeps", type=count, default=4, metavar="N", help="plant RK4 steps per step")
     p.add_argument("--set", type=_assignment, action="append", default=[], metavar="NAME=VALUE",
                    help="an FMU parameter (controller gain or plant parameter); repeatable")
     p.add_argument("--inprocess", action="store_true",
                    help="run the same loop in-process, without FMUs")
-    p.add_argument("--out", default="run.csv", help="result CSV (default %(default)s)")
+    p.add_argument("--out", default=str(RESULTS / "run.csv"), metavar="FILE",
+                   help="result CSV, written only if the run finishes")
     _add_fmu_options(p)
     _add_super_twisting_options(p)
     p.set_defaults(func=cmd_simulate)
 
-    p = sub.add_parser("reproduce", help="the paper's simulation study through the FMUs")
-    p.add_argument("--out", default="results", help="output folder (default %(default)s)")
-    p.add_argument("--stop-time", type=float, default=10.0, help="horizon [s]")
+    p = sub.add_parser("reproduce", help="the paper's simulation study through the FMUs", **fmt)
+    p.add_argument("--out", default=str(RESULTS), metavar="DIR", help="output folder")
+    p.add_argument("--stop-time", type=positive, default=10.0, metavar="S", help="horizon [s]")
     _add_fmu_options(p)
     p.set_defaults(func=cmd_reproduce)
 
     from .hil.presets import PRESETS
 
-    p = sub.add_parser("hil", help="the controller FMU against a rig (sim or a UDP DAQ node)")
+    p = sub.add_parser("hil", help="the controller FMU against a rig (sim or a UDP DAQ node)",
+                       **fmt)
     p.add_argument("--rig", default="sim", help="sim or udp://HOST:PORT (default %(default)s)")
     p.add_argument("--controller-fmu", default="dist/CartPoleController.fmu",
                    help="controller FMU (default %(default)s)")
@@ -249,7 +685,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     p.set_defaults(func=cmd_hil)
 
-    p = sub.add_parser("rig-emulator", help="the rig physics behind a UDP DAQ node, real time")
+    p = sub.add_parser("rig-emulator", help="the rig physics behind a UDP DAQ node, real time",
+                       **fmt)
     p.add_argument("--port", type=int, default=9000, help="UDP port (0: any free one)")
     p.add_argument("--host", default="127.0.0.1", help="address to bind (default %(default)s)")
     p.add_argument("--place-deg", type=float,
@@ -266,51 +703,84 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument(f"--{name}", type=float, help=help_)
     p.set_defaults(func=cmd_rig_emulator)
 
-    p = sub.add_parser("sweep", help="a robustness study: many co-simulations on Dask")
-    p.add_argument("--study", help="the study as a TOML file (fields of cartpole.sweep.Study)")
-    p.add_argument("--methods", default="dsmc,dtsmc,adtsmc,astdtsmc")
-    p.add_argument("--grid", type=_axis_values, action="append", default=[],
+    d = _study_defaults()
+    p = sub.add_parser("sweep", help="a robustness study: many co-simulations on Dask", **fmt)
+    p.add_argument("--study", metavar="FILE", help="the study as a TOML file (fields of cartpole.sweep.Study); "
+                   "the options below up to --settle-s define one instead")
+    p.add_argument("--methods", type=_methods_argument, metavar="M1,M2,...",
+                   help=f"control laws, names or codes 1-4 (default: {','.join(d['methods'])})")
+    p.add_argument("--grid", type=_axis_values, action="append", dest="grid",
                    metavar="AXIS=V1,V2,...", help="grid values of an axis (theta0_deg, "
-                   "m_p_err_pct, m_c_err_pct, L_err_pct, dist_amp, dist_freq); repeatable")
-    p.add_argument("--range", type=_axis_values, action="append", default=[],
-                   metavar="AXIS=LOW,HIGH", help="sampling range of an axis (with --samples)")
-    p.add_argument("--samples", type=int, default=0, help="random points per method")
-    p.add_argument("--seed", type=int, help="seed of the random points")
-    p.add_argument("--horizon", type=float, default=10.0, help="stop time of each run [s]")
-    p.add_argument("--theta-tol-deg", type=float, default=2.0)
-    p.add_argument("--x-limit", type=float, default=10.0)
-    p.add_argument("--settle-s", type=float, default=2.0)
-    p.add_argument("--out", default="sweep", help="output folder (default %(default)s)")
-    p.add_argument("--workers", type=int, help="LocalCluster workers (default: one per core)")
-    p.add_argument("--scheduler", help="address of a running dask scheduler, e.g. tcp://HOST:8786")
+                   "m_p_err_pct, m_c_err_pct, L_err_pct, dist_amp, dist_freq); repeatable "
+                   "(default: none, every axis at its nominal value)")
+    p.add_argument("--range", type=_axis_values, action="append", dest="ranges",
+                   metavar="AXIS=LOW,HIGH", help="sampling range of an axis, with --samples; "
+                   "repeatable (default: none)")
+    p.add_argument("--samples", type=non_negative_count, metavar="N",
+                   help=f"random points per method (default: {d['samples']}, use the grid)")
+    p.add_argument("--seed", type=non_negative_count, metavar="N",
+                   help=f"seed of the random points (default: {d['seed']}, or the study "
+                   "file's)")
+    p.add_argument("--stop-time", type=positive, dest="horizon", metavar="S",
+                   help=f"horizon of each run [s] (default: {d['horizon']:g})")
+    p.add_argument("--horizon", dest="old_horizon", help=argparse.SUPPRESS)
+    p.add_argument("--theta-tol-deg", type=positive, dest="theta_tol_deg", metavar="DEG",
+                   help=f"success: |theta| below this over the last --settle-s [deg] "
+                   f"(default: {d['theta_tol_deg']:g})")
+    p.add_argument("--x-limit", type=positive, dest="x_limit", metavar="M",
+                   help=f"success: |x| below this over the last --settle-s [m] "
+                   f"(default: {d['x_limit']:g})")
+    p.add_argument("--settle-s", type=positive, dest="settle_s", metavar="S",
+                   help=f"the final stretch judged for success [s] "
+                   f"(default: {d['settle_s']:g})")
+    p.add_argument("--out", default=str(RESULTS / "sweep"), metavar="DIR", help="output folder")
+    p.add_argument("--workers", type=count, metavar="N", help="LocalCluster workers (default: one per core)")
+    p.add_argument("--scheduler", metavar="ADDRESS", help="address of a running dask scheduler, e.g. "
+                   "tcp://HOST:8786 (default: start a LocalCluster)")
     p.add_argument("--resume", action="store_true", help="skip the runs already in results.csv")
-    p.add_argument("--map-axes", help="the two axes of the success map, e.g. theta0_deg,dist_amp")
+    p.add_argument("--map-axes", type=_map_axes, metavar="AXIS1,AXIS2",
+                   help="the two axes of the success map, e.g. theta0_deg,dist_amp (default: "
+                   "the first two varied)")
     _add_fmu_options(p)
     p.set_defaults(func=cmd_sweep)
 
-    p = sub.add_parser("describe", help="print an FMU's variables as a Markdown table")
+    p = sub.add_parser("describe", help="print an FMU's variables as a Markdown table", **fmt)
     p.add_argument("fmu", help="path of the .fmu file")
     p.set_defaults(func=cmd_describe)
 
     p = sub.add_parser("bench", help="cost per step: in-process, our master, simulate_ssp, "
-                       "libcosim; peak memory of a long run")
-    p.add_argument("--stop-time", type=float, default=10.0, help="horizon of one run [s]")
-    p.add_argument("--repeat", type=int, default=5, help="runs per row (median)")
-    p.add_argument("--rss-stop-time", type=float, default=600.0,
-                   help="horizon of the peak-memory run [s] (default %(default)s)")
-    p.add_argument("--json", help="also write the figures as JSON")
+                       "libcosim; peak memory of a long run", **fmt)
+    p.add_argument("--stop-time", type=positive, default=10.0, metavar="S",
+                   help="horizon of one run [s]")
+    p.add_argument("--repeat", type=count, default=5, metavar="N", help="runs per row (median)")
+    p.add_argument("--rss-stop-time", type=positive, default=600.0, metavar="S",
+                   help="horizon of the peak-memory run [s]")
+    p.add_argument("--json", metavar="FILE", help="also write the figures to this JSON file (default: none)")
     _add_fmu_options(p)
     p.set_defaults(func=cmd_bench)
     return parser
 
 
 def main(argv=None) -> int:
-    args = build_parser().parse_args(argv)
+    """Run the ``cartpole`` command; returns its exit status (2: a refused argument).
+
+    A user's mistake (a refused argument, a missing or broken file, an FMU's refusal of a
+    parameter, a run that faults) prints one line on stderr; it never shows a traceback.
+    """
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:            # --help (0) or a usage error (2), already printed
+        return exc.code if isinstance(exc.code, int) else USAGE_STATUS
+    prog = f"cartpole {args.command}"
     try:
         return args.func(args)
-    except (ValueError, FileNotFoundError, RuntimeError) as exc:
-        print(f"cartpole {args.command}: error: {exc}", file=sys.stderr)
-        return 2
+    except KeyboardInterrupt:
+        print(f"{prog}: interrupted", file=sys.stderr)
+        return 130
+    except (ValueError, OSError, RuntimeError) as exc:
+        print(f"{prog}: error: {_one_line(exc)}", file=sys.stderr)
+        return USAGE_STATUS
 
 
 if __name__ == "__main__":

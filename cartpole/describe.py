@@ -1,12 +1,77 @@
 """A Markdown table of an FMU's variables, read from its modelDescription."""
 from __future__ import annotations
 
-from fmpy import read_model_description
+import zipfile
+from pathlib import Path
+
+__all__ = ["FmuFileError", "model_description", "variable_table", "update_readme"]
+
+
+class FmuFileError(ValueError):
+    """A path that is not a readable FMU; the message names the path and what is wrong."""
+
+
+def model_description(fmu_path, label: str = "", inputs=(), outputs=(),
+                      co_simulation: bool = False):
+    """The parsed modelDescription of ``fmu_path``, or a one-line :class:`FmuFileError`.
+
+    Parameters
+    ----------
+    fmu_path : str or Path
+    label : str
+        What the file should be (``'controller'``, ``'plant'``), for the messages.
+    inputs, outputs : sequence of str
+        Variables the FMU must have with that causality (the ones a master exchanges).
+    co_simulation : bool
+        Require an FMI 2.0 co-simulation FMU (what our masters load).
+
+    Returns
+    -------
+    fmpy.model_description.ModelDescription
+
+    Raises
+    ------
+    FmuFileError
+        If the path is missing, a folder, not a zip archive, holds no valid
+        modelDescription.xml, or lacks what ``inputs``, ``outputs`` and
+        ``co_simulation`` ask for.
+    """
+    from fmpy import read_model_description
+
+    path = Path(fmu_path)
+    what = f"{label} FMU {str(path)!r}" if label else f"FMU {str(path)!r}"
+    if not path.exists():
+        raise FmuFileError(f"{what} not found"
+                           + (": build it with `python build.py`" if label else ""))
+    if path.is_dir():
+        raise FmuFileError(f"{what} is a folder: give the .fmu file")
+    if not zipfile.is_zipfile(path):
+        raise FmuFileError(f"{what} is not an FMU: not a zip archive")
+    try:
+        md = read_model_description(str(path))
+    except Exception as exc:      # fmpy raises KeyError, lxml or its own errors: all mean "not an FMU"
+        raise FmuFileError(f"{what} is not an FMU: {' '.join(str(exc).split())}") from None
+    if co_simulation and (md.fmiVersion != "2.0" or md.coSimulation is None):
+        raise FmuFileError(f"{what} is not an FMI 2.0 co-simulation FMU (FMI {md.fmiVersion}"
+                           f"{'' if md.coSimulation else ', no co-simulation'})")
+    causality = {v.name: v.causality for v in md.modelVariables}
+    for names, kind in ((inputs, "input"), (outputs, "output")):
+        for name in names:
+            if causality.get(name) != kind:
+                raise FmuFileError(f"{what} is not a {label or 'suitable'} FMU: it has no "
+                                   f"{kind} {name!r}")
+    return md
 
 
 def variable_table(fmu_path) -> str:
-    """One row per variable: name, causality, type, unit, start, min, max, description."""
-    md = read_model_description(str(fmu_path))
+    """One row per variable: name, causality, type, unit, start, min, max, description.
+
+    Raises
+    ------
+    FmuFileError
+        If ``fmu_path`` is not a readable FMU.
+    """
+    md = model_description(fmu_path)
     lines = ["| name | causality | type | unit | start | min | max | description |",
              "|---|---|---|---|---|---|---|---|"]
     for v in md.modelVariables:
@@ -19,7 +84,6 @@ def variable_table(fmu_path) -> str:
 def update_readme(readme, fmu_paths) -> None:
     """Replace the table under each README heading "### `NAME.fmu`" by the FMU's own."""
     import re
-    from pathlib import Path
 
     text = Path(readme).read_text()
     for path in map(Path, fmu_paths):

@@ -1,4 +1,4 @@
-"""The `cartpole` command as a process: its exit statuses and output."""
+"""The `cartpole` command as a process: its exit statuses, output and default paths."""
 import subprocess
 import sys
 from pathlib import Path
@@ -6,9 +6,9 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def cartpole(*args):
-    return subprocess.run([sys.executable, "-m", "cartpole.cli", *args], capture_output=True,
-                          text=True, cwd=ROOT, timeout=120)
+def cartpole(*args, cwd=ROOT):
+    return subprocess.run([sys.executable, "-m", "cartpole", *args], capture_output=True,
+                          text=True, cwd=cwd, timeout=120)
 
 
 def test_output_and_status_of_a_good_command(fmus, tmp_path):
@@ -20,8 +20,31 @@ def test_output_and_status_of_a_good_command(fmus, tmp_path):
     assert len(out.read_text().splitlines()) == 102
 
 
-def test_status_of_bad_input_and_of_help():
-    p = cartpole("simulate", "--method", "nope")
-    assert p.returncode == 2 and "invalid choice: 'nope'" in p.stderr
+def test_default_output_goes_under_results(fmus, tmp_path):
+    p = cartpole("simulate", "--stop-time", "0.01", "--controller-fmu", str(fmus[0]),
+                 "--plant-fmu", str(fmus[1]), cwd=tmp_path)
+    assert p.returncode == 0, p.stderr
+    assert sorted(q.relative_to(tmp_path).as_posix() for q in tmp_path.rglob("*")) == [
+        "results", "results/run.csv"]
+    assert "wrote results/run.csv (11 rows)" in p.stdout
+
+
+def test_a_user_mistake_is_one_line_and_status_2(tmp_path):
+    not_an_fmu = tmp_path / "README.md"
+    not_an_fmu.write_text("# not an FMU\n")
+    for args, needle in ((["simulate", "--method", "nope"], "'nope'"),
+                         (["describe", str(not_an_fmu)], f"'{not_an_fmu}' is not an FMU")):
+        p = cartpole(*args, cwd=tmp_path)
+        assert p.returncode == 2, p.stderr
+        assert len(p.stderr.splitlines()) == 1 and needle in p.stderr, p.stderr
+        assert "Traceback" not in p.stderr and p.stdout == ""
+    assert [q.name for q in tmp_path.iterdir()] == ["README.md"]
+
+
+def test_help_of_the_command_and_of_each_subcommand():
     p = cartpole("--help")
-    assert p.returncode == 0 and "sweep" in p.stdout
+    assert p.returncode == 0 and "sweep" in p.stdout and p.stderr == ""
+    for command in ("simulate", "reproduce", "sweep", "describe", "bench", "hil",
+                    "rig-emulator"):
+        p = cartpole(command, "--help")
+        assert p.returncode == 0 and p.stdout.startswith(f"usage: cartpole {command}"), p.stderr
