@@ -616,7 +616,7 @@ def _add_super_twisting_options(p):
                    metavar="{explicit,implicit}", help="of ASTDTSMC's super-twisting term, or "
                    "its FMU code 1-2 (default: %(default)s, the paper's forward Euler)")
     p.add_argument("--u-max", type=non_negative, default=0.0, metavar="N", help="force limit of the "
-                   "controller [N], conditioned on by the implicit law (default: 0, none)")
+                   "controller [N], conditioned on by the implicit law (default: %(default)s, none)")
 
 
 def _add_fmu_options(p):
@@ -643,7 +643,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="communication step and sample period [s]")
     p.add_argument("--substeps", type=count, default=4, metavar="N", help="plant RK4 steps per step")
     p.add_argument("--set", type=_assignment, action="append", default=[], metavar="NAME=VALUE",
-                   help="an FMU parameter (controller gain or plant parameter); repeatable")
+                   help="an FMU parameter (controller gain or plant parameter); repeatable "
+                   "(default: none, the presets)")
     p.add_argument("--inprocess", action="store_true",
                    help="run the same loop in-process, without FMUs")
     p.add_argument("--out", default=str(RESULTS / "run.csv"), metavar="FILE",
@@ -705,8 +706,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     d = _study_defaults()
     p = sub.add_parser("sweep", help="a robustness study: many co-simulations on Dask", **fmt)
-    p.add_argument("--study", metavar="FILE", help="the study as a TOML file (fields of cartpole.sweep.Study); "
-                   "the options below up to --settle-s define one instead")
+    p.add_argument("--study", metavar="FILE", help="the study as a TOML file (fields of cartpole.sweep.Study) "
+                   "(default: none, the options below up to --settle-s define it)")
     p.add_argument("--methods", type=_methods_argument, metavar="M1,M2,...",
                    help=f"control laws, names or codes 1-4 (default: {','.join(d['methods'])})")
     p.add_argument("--grid", type=_axis_values, action="append", dest="grid",
