@@ -234,3 +234,15 @@ def test_the_same_flags_name_the_same_things():
         assert {"--controller-fmu", "--plant-fmu", "--out" if name != "bench" else "--json",
                 "--stop-time"} <= flags[name], name
     assert "--horizon" not in subs["sweep"].format_help()
+
+
+def test_a_small_sweep_through_the_command(fmus, workdir, capsys):
+    argv = ["sweep", "--methods", "dsmc,4", "--grid", "theta0_deg=-10", "--stop-time", "2.5",
+            "--settle-s", "2", "--workers", "1", "--controller-fmu", str(fmus[0]),
+            "--plant-fmu", str(fmus[1])]
+    assert cli.main(argv) == 0
+    out = capsys.readouterr().out
+    lines = (workdir / "results" / "sweep" / "results.csv").read_text().splitlines()
+    assert len(lines) == 3 and lines[1].split(",")[1] == "dsmc"
+    assert lines[2].split(",")[1] == "astdtsmc"
+    assert "| dsmc | 1 |" in out and "| astdtsmc | 1 |" in out
