@@ -59,7 +59,7 @@ def test_simulate_command_writes_one_case(fmus, tmp_path, capsys):
 @pytest.mark.parametrize("args, message", [
     (["--set", "gamma1=2"], "gamma1=2.0 is not allowed: it must lie in (0, 1]"),
     (["--set", "nonsense=1"], "'nonsense'"),
-    (["--stop-time", "-1"], "stop_time=-1.0 is not allowed"),
+    (["--stop-time", "-1"], "--stop-time: '-1' is not allowed"),
     (["--controller-fmu", "missing.fmu"], "not found: build it"),
 ])
 def test_simulate_command_reports_bad_input(fmus, tmp_path, capsys, args, message):
