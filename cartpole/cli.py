@@ -80,7 +80,6 @@ def _number(low: float | None = None, strict: bool = False, integer: bool = Fals
     return parse
 
 
-finite = _number()
 positive = _number(0, strict=True)
 non_negative = _number(0)
 count = _number(1, integer=True)
