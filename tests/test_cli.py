@@ -6,6 +6,8 @@ folder, so default outputs (``results/...``) would land there and be seen.
 import argparse
 import math
 import re
+import subprocess
+import sys
 import zipfile
 
 import pytest
@@ -236,13 +238,16 @@ def test_the_same_flags_name_the_same_things():
     assert "--horizon" not in subs["sweep"].format_help()
 
 
-def test_a_small_sweep_through_the_command(fmus, workdir, capsys):
+def test_a_small_sweep_through_the_command(fmus, tmp_path):
+    # A process of its own: cartpole.sweep's progress bar binds sys.stderr at import,
+    # which pytest's capture swaps and closes between in-process tests.
     argv = ["sweep", "--methods", "dsmc,4", "--grid", "theta0_deg=-10", "--stop-time", "2.5",
             "--settle-s", "2", "--workers", "1", "--controller-fmu", str(fmus[0]),
             "--plant-fmu", str(fmus[1])]
-    assert cli.main(argv) == 0
-    out = capsys.readouterr().out
-    lines = (workdir / "results" / "sweep" / "results.csv").read_text().splitlines()
+    p = subprocess.run([sys.executable, "-m", "cartpole", *argv], capture_output=True,
+                       text=True, cwd=tmp_path, timeout=300)
+    assert p.returncode == 0, p.stderr
+    lines = (tmp_path / "results" / "sweep" / "results.csv").read_text().splitlines()
     assert len(lines) == 3 and lines[1].split(",")[1] == "dsmc"
     assert lines[2].split(",")[1] == "astdtsmc"
-    assert "| dsmc | 1 |" in out and "| astdtsmc | 1 |" in out
+    assert "| dsmc | 1 |" in p.stdout and "| astdtsmc | 1 |" in p.stdout
