@@ -24,7 +24,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 __all__ = ["Column", "Table", "tables", "markdown", "document", "csvw_table",
-           "write_metadata"]
+           "write_metadata", "write_file_metadata"]
 
 
 @dataclass(frozen=True)
@@ -186,6 +186,21 @@ def csvw_table(url: str, table: Table) -> dict:
     out = {"url": url, "dc:title": table.title, "tableSchema": {"columns": columns}}
     if table.notes:
         out["notes"] = [table.notes]
+    return out
+
+
+def write_file_metadata(path, key: str, notes: dict | None = None) -> Path:
+    """Write ``PATH-metadata.json`` (CSVW's metadata of one file) for the CSV ``path``.
+
+    ``notes``: what else the file's reader should know, e.g. the parameters that ran.
+    """
+    path = Path(path)
+    table = csvw_table(path.name, tables()[key])
+    if notes:
+        table.setdefault("notes", []).append(notes)
+    doc = {"@context": "http://www.w3.org/ns/csvw", **table}
+    out = path.with_name(path.name + "-metadata.json")
+    out.write_text(json.dumps(doc, indent=1) + "\n")
     return out
 
 

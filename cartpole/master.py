@@ -109,7 +109,7 @@ class FmuInstance:
             what = f"status {STATUS[status]}"
         else:
             what = str(exc)
-        errors = [m for m in self.log if m.startswith(("[error]", "[fatal]"))]
+        errors = [m for m in self.log if m.startswith(("[error]", "[fatal]", "[discard]"))]
         log = "; ".join(errors or self.log) or "no message"
         return CoSimulationError(f"{self.label} FMU ({self.path.name}): {call} failed with "
                                  f"{what} at t={t:.6g} s; FMU log: {log}")

@@ -463,6 +463,9 @@ def summarize(out, study: Study, map_axes=None) -> dict:
                      f"{t['balanced']} | {t['balanced_rate']:.3f} | {t['iae_x1_p10']:.3f} | "
                      f"{t['iae_x1_p50']:.3f} | {t['iae_x1_p90']:.3f} |")
     (out / "table.md").write_text("\n".join(lines) + "\n")
+    from .columns import write_metadata
+
+    write_metadata(out, {"results.csv": "sweep"})    # the columns' units, CSVW
     plot_study(rows, study, out, map_axes)
     return table
 
