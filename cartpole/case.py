@@ -123,6 +123,6 @@ class Case:
         return controller.make_controller(self.controller_params())
 
     def make_plant(self, cart_driven: bool = True) -> plant.CartPole:
-        """The plant; ``cart_driven=False`` is READING.md's unphysical diagnostic."""
+        """The plant; ``cart_driven=False`` is docs/reading.md's unphysical diagnostic."""
         params, sc = self.plant_model()
         return plant.CartPole(params, sc, substeps=self.substeps, cart_driven=cart_driven)

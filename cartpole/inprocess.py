@@ -16,7 +16,7 @@ def simulate_inprocess(case: Case, cart_driven: bool = True) -> np.ndarray:
     """Run ``case`` in one Python loop; returns a ``RESULT_DTYPE`` array.
 
     ``cart_driven=False`` removes ``b2 u`` from the cart equation: an
-    unphysical diagnostic (READING.md), not a model of the cart pole.
+    unphysical diagnostic (docs/reading.md), not a model of the cart pole.
     """
     law = case.make_controller()
     cart_pole = case.make_plant(cart_driven)

@@ -9,7 +9,7 @@ Default coupling (Gauss-Seidel, controller first), for ``k = 0 .. N-1`` at
 4. ``doStep(t_k, h)`` on the plant integrates to ``t_k+1``.
 
 So the force applied over a step comes from the state at its start, with no
-extra delay: the sampled-data loop of READING.md, the same as
+extra delay: the sampled-data loop of docs/reading.md, the same as
 :func:`cartpole.inprocess.simulate_inprocess`. Values move through prebuilt
 value-reference arrays, one ``fmi2SetReal`` and one ``fmi2GetReal`` per FMU
 per step.

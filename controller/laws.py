@@ -1,4 +1,4 @@
-"""The four sampled sliding-mode control laws (READING.md, "Control laws").
+"""The four sampled sliding-mode control laws (docs/reading.md, "Control laws").
 
 All share the equivalent-control part
 

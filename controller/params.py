@@ -1,4 +1,4 @@
-"""Controller constants: the paper presets (Table 1 plus READING.md) and their validation."""
+"""Controller constants: the paper presets (Table 1 plus docs/reading.md) and their validation."""
 from __future__ import annotations
 
 import math
@@ -87,7 +87,7 @@ class ControllerParams:
         return asdict(self)
 
 
-# Table 1 plus READING.md's choices for what Table 1 leaves out.
+# Table 1 plus docs/reading.md's choices for what Table 1 leaves out.
 PRESETS = {
     "dsmc": dict(lambda1=5.0, lambda2=0.5, gamma1=1.0, gamma2=1.0, K=10.0, phi1=5.0),
     "dtsmc": dict(lambda1=6.0, lambda2=0.7, K=64.0, phi1=5.0),        # lambda: E5

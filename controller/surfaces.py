@@ -1,4 +1,4 @@
-"""Decoupled terminal sliding surfaces (READING.md, "Surfaces")."""
+"""Decoupled terminal sliding surfaces (docs/reading.md, "Sliding surfaces")."""
 from __future__ import annotations
 
 import math

@@ -110,7 +110,7 @@ def accelerations(t: float, x1: float, x2: float, x3: float, u: float,
                   params: CartPoleParams, perturbation: Perturbation, cart_force: float = 1.0):
     """Pole and cart accelerations ``(x2dot, x4dot)`` of eq. (29) with perturbations.
 
-    ``cart_force = 0`` removes ``b2 u`` from the cart equation: READING.md's
+    ``cart_force = 0`` removes ``b2 u`` from the cart equation: docs/reading.md's
     unphysical diagnostic (the cart then drifts away), never a default.
     """
     f01, b1, f02, b2 = drift_and_gain(x1, x2, params)

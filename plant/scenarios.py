@@ -1,4 +1,4 @@
-"""The paper's simulation scenarios (READING.md, "Plant")."""
+"""The paper's simulation scenarios (docs/reading.md, "The plant")."""
 from __future__ import annotations
 
 import math

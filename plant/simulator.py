@@ -22,7 +22,7 @@ class CartPole:
         RK4 steps per call to :meth:`advance` (4 keeps the step at 0.25 ms
         for a 1 ms communication step).
     cart_driven : bool
-        False removes ``b2 u`` from the cart equation: READING.md's
+        False removes ``b2 u`` from the cart equation: docs/reading.md's
         unphysical diagnostic, labelled as such wherever it is used.
     """
 

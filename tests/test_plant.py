@@ -55,7 +55,7 @@ def test_linearization_matches_finite_differences():
 
 
 def test_cart_pole_kinematics_of_eq29():
-    # (4/3) L x2dot = g sin x1 + cos x1 x4dot: the masses cancel (READING.md).
+    # (4/3) L x2dot = g sin x1 + cos x1 x4dot: the masses cancel (docs/reading.md).
     x = (0.7, -1.3, 0.2, 0.4)
     _, a1, _, a2 = rhs(0.3, x, 2.5, P)
     assert 4 / 3 * P.L * a1 == pytest.approx(P.g * math.sin(0.7) + math.cos(0.7) * a2)
