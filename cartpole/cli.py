@@ -108,13 +108,16 @@ def cmd_describe(args) -> int:
 
 
 def _fault(text: str):
+    """``NAME=SECONDS`` of ``--fault``; the name is checked by HilConfig (one list of faults)."""
     name, sep, value = text.partition("=")
-    if not sep:
-        raise argparse.ArgumentTypeError(f"{text!r} is not NAME=SECONDS")
+    if not sep or not name:
+        raise argparse.ArgumentTypeError(f"{text!r} is not allowed: write NAME=SECONDS, "
+                                         "e.g. estop_at=2")
     try:
         return name, float(value)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r}: the value must be a number") from None
+        raise argparse.ArgumentTypeError(f"{text!r} is not allowed: the value after = must be "
+                                         "a number") from None
 
 
 def cmd_hil(args) -> int:
@@ -122,12 +125,12 @@ def cmd_hil(args) -> int:
     import json
 
     faulthandler.enable()                # a crash in native code still says where it was
-    from .hil.master import HilConfig, run_hil
+    from .hil.master import HilConfig, progress_line, run_hil
     from controller import METHOD_CODES
 
     method_code = None if args.method is None else {
         n: c for c, n in METHOD_CODES.items()}[args.method]
-
+    # Every value is checked here, before anything is created on disk.
     cfg = HilConfig(rig=args.rig, controller=args.controller_fmu, preset=args.preset,
                     method=method_code, rate=args.rate, duration=args.duration, log=args.log,
                     summary=args.summary, clock=args.clock, plots=not args.no_plots,
@@ -135,12 +138,14 @@ def cmd_hil(args) -> int:
                     seed=args.seed, faults=dict(args.fault),
                     discretization=DISCRETIZATION_CHOICES[args.discretization], u_max=args.u_max)
 
-    def progress(k, n, mode, theta, x):
-        print(f"[{k / cfg.rate:6.1f} s] {mode:8s} theta={theta:+.3f} rad x={x:+.3f} m",
-              file=sys.stderr, flush=True)
+    def progress(p):
+        print(progress_line(p), file=sys.stderr, flush=True)
 
     summary = run_hil(cfg, progress=progress)
     print(json.dumps(summary, indent=2))
+    files = summary["files"]
+    print(f"hil: stop: {summary['stop_reason']}; wrote {files['log']}, {files['summary']}"
+          + "".join(f", {png}" for png in files.get("plots", [])), file=sys.stderr)
     return 0 if summary["stop_reason"] == "duration reached" else 3
 
 
@@ -153,7 +158,8 @@ def cmd_rig_emulator(args) -> int:
                                 ("duplicate_every", args.duplicate_every),
                                 ("glitch_at", args.glitch_at), ("estop_at", args.estop_at))
               if v is not None}
-    node = RigNode(args.host, args.port, place_deg=args.place_deg, faults=faults)
+    node = RigNode(args.host, args.port, place_deg=args.place_deg, faults=faults,
+                   duration=args.duration)
     print(f"rig-emulator listening on udp://{args.host}:{node.port}", flush=True)
     node.serve(args.duration)
     return 0
@@ -226,43 +232,71 @@ def build_parser() -> argparse.ArgumentParser:
     from .hil.presets import PRESETS
 
     p = sub.add_parser("hil", help="the controller FMU against a rig (sim or a UDP DAQ node)")
-    p.add_argument("--rig", default="sim", help="sim or udp://HOST:PORT (default %(default)s)")
+
+    def one_line_errors(parser):
+        # A bad option is one line naming it, as the errors the run itself finds.
+        def error(message):
+            parser.exit(2, f"{parser.prog}: error: {message}\n")
+        parser.error = error
+
+    from .hil import RESULTS_DIR
+    from .hil.rigs.sim import FAULTS
+
+    one_line_errors(p)
+    p.add_argument("--rig", default="sim", help="sim (the rig physics in-process) or "
+                   "udp://HOST:PORT (a DAQ node, e.g. cartpole rig-emulator) "
+                   "(default %(default)s)")
     p.add_argument("--controller-fmu", default="dist/CartPoleController.fmu",
                    help="controller FMU (default %(default)s)")
-    p.add_argument("--preset", choices=sorted(PRESETS), default="catch")
+    p.add_argument("--preset", choices=sorted(PRESETS), default="catch",
+                   help="; ".join(f"{k}: {v.description}" for k, v in sorted(PRESETS.items()))
+                   + " (default %(default)s)")
     _add_method_option(p, None, "the preset's, astdtsmc")
-    p.add_argument("--rate", type=float, default=1000.0, help="loop rate [Hz]")
-    p.add_argument("--duration", type=float, default=10.0, help="[s]")
-    p.add_argument("--log", default="hil_log.csv", help="streamed per-period log (CSV)")
-    p.add_argument("--summary", help="summary JSON file")
+    p.add_argument("--rate", type=float, default=1000.0, help="loop rate [Hz] "
+                   "(default %(default)s)")
+    p.add_argument("--duration", type=float, default=10.0, help="run time [s] "
+                   "(default %(default)s)")
+    p.add_argument("--log", default=str(RESULTS_DIR / "hil.csv"),
+                   help="streamed per-period log (CSV); the PNGs go beside it, "
+                   "<log>_angle.png etc. (default %(default)s)")
+    p.add_argument("--summary", help="summary JSON file (default: beside the log, "
+                   "<log>_summary.json)")
     p.add_argument("--clock", choices=("real", "virtual"), default="real",
-                   help="virtual: as fast as it computes (sim rig only)")
+                   help="virtual: as fast as it computes (sim rig only) (default %(default)s)")
     p.add_argument("--max-overruns", type=int, default=10,
-                   help="consecutive missed periods that stop the run")
+                   help="consecutive missed periods that stop the run (default %(default)s)")
     p.add_argument("--watchdog-periods", type=int, default=2,
-                   help="periods without a fresh sensor sample that stop the run")
-    p.add_argument("--seed", type=int, default=0, help="seed of the sim rig's jitter")
+                   help="periods without a fresh sensor sample that stop the run "
+                   "(default %(default)s)")
+    p.add_argument("--seed", type=int, default=0,
+                   help="seed of the sim rig's jitter (default %(default)s)")
     _add_super_twisting_options(p)
     p.add_argument("--fault", type=_fault, action="append", default=[], metavar="NAME=SECONDS",
-                   help="sim rig fault injection: estop_at, glitch_at, silent_at, raise_at, "
-                        "push_at with push (m/s)")
-    p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+                   help="sim rig fault injection, repeatable: "
+                   + ", ".join(f"{k} ({v})" for k, v in FAULTS.items()) + " (default: none)")
+    p.add_argument("--no-plots", action="store_true",
+                   help="skip the PNG plots (default: plots are written)")
     p.set_defaults(func=cmd_hil)
 
-    p = sub.add_parser("rig-emulator", help="the rig physics behind a UDP DAQ node, real time")
-    p.add_argument("--port", type=int, default=9000, help="UDP port (0: any free one)")
+    p = sub.add_parser("rig-emulator", help="the rig physics behind a UDP DAQ node, real time; "
+                       "serves one master after another")
+    one_line_errors(p)
+    p.add_argument("--port", type=int, default=9000,
+                   help="UDP port, 0: any free one (default %(default)s)")
     p.add_argument("--host", default="127.0.0.1", help="address to bind (default %(default)s)")
     p.add_argument("--place-deg", type=float,
-                   help="put the pole this far from upright after homing (a catch); "
-                        "default: it stays hanging")
-    p.add_argument("--duration", type=float, help="stop after this many seconds")
-    for name, help_ in (("silent-after", "stop answering after S s"),
-                        ("corrupt-after", "corrupt every reply after S s"),
-                        ("delay-after", "delay every reply after S s"),
-                        ("delay-ms", "the delay [ms] (default 5)"),
-                        ("duplicate-every", "send every N-th reply twice"),
-                        ("glitch-at", "make the pole counter jump at S s"),
-                        ("estop-at", "press the emergency stop at S s")):
+                   help="the operator holds the pole this far from upright after homing and "
+                        "lets go at arming, a catch (default: it stays hanging)")
+    p.add_argument("--duration", type=float,
+                   help="stop after this many seconds (default: run until Ctrl-C)")
+    for name, help_ in (("silent-after", "stop answering S s after a session's first read "
+                         "(default: never)"),
+                        ("corrupt-after", "corrupt every reply after S s (default: never)"),
+                        ("delay-after", "delay every reply after S s (default: never)"),
+                        ("delay-ms", "the delay of --delay-after [ms] (default 5)"),
+                        ("duplicate-every", "send every N-th reply twice (default: never)"),
+                        ("glitch-at", "make the pole counter jump at S s (default: never)"),
+                        ("estop-at", "press the emergency stop at S s (default: never)")):
         p.add_argument(f"--{name}", type=float, help=help_)
     p.set_defaults(func=cmd_rig_emulator)
 

@@ -70,12 +70,46 @@ def test_swingup_from_hanging_balances_within_the_track(fmus, tmp_path):
     assert s["balanced"] and s["max_abs_x_m"] < 0.3 and s["balanced_s"] > 5.0
 
 
+@pytest.mark.parametrize("start_up_s", [0.0, 0.3, 2.0])
+def test_the_catch_does_not_depend_on_start_up_time(fmus, tmp_path, start_up_s):
+    # Before: the placed pole fell from construction on; 0.19 s of start-up ran the
+    # cart into the soft limit, 0.31 s the pole past the angle limit.
+    clock = VirtualClock()
+    clock.t = start_up_s                  # time spent loading, homing, ... before arming
+    rig = SimRig(clock, placed=PRESETS["catch"].placed)
+    s = run_hil(config(fmus, tmp_path, preset="catch", duration=3.0), rig=rig)
+    assert s["stop_reason"] == "duration reached" and s["balanced"], s["stop_reason"]
+    cols = log_is_complete(tmp_path, s)
+    # The first sample sees the pole where the operator let go of it, one count at most off.
+    assert abs(cols["theta"][0] - PRESETS["catch"].placed[0]) <= rig.params.pole_rad_per_count
+    assert cols["t_sample"][0] == pytest.approx(start_up_s, abs=2e-4)
+
+
+def test_progress_once_per_second_from_the_run(fmus, tmp_path):
+    from cartpole.hil.master import progress_line
+
+    seen = []
+    s = run_hil(config(fmus, tmp_path, preset="catch", duration=3.5), progress=seen.append)
+    cols = log_is_complete(tmp_path, s)
+    assert [p["t"] for p in seen] == pytest.approx([1.0, 2.0, 3.0])
+    for p in seen:
+        k = int(round(p["t"] * 1000)) - 1           # the period that ended at p["t"]
+        assert p["theta_deg"] == pytest.approx(math.degrees(cols["theta"][k]), abs=1e-4)
+        assert p["x"] == pytest.approx(cols["x"][k], abs=1e-6)
+        assert p["mode"] == cols["mode"][k] and p["overruns"] == 0
+        assert p["lateness_max_us"] == max(cols["lateness_us"][k - 999:k + 1])
+        line = progress_line(p)
+        assert f"{p['t']:.1f} s" in line and f"{p['theta_deg']:+7.2f} deg" in line
+        assert "overruns 0" in line and "lateness max" in line
+
+
 def sim_rig(**faults):
     return SimRig(VirtualClock(), placed=PRESETS["catch"].placed, faults=faults)
 
 
 @pytest.mark.parametrize("faults, reason", [
-    ({"glitch_at": 2.0}, "encoder glitch: the pole counter jumped 500 counts in "),
+    # 500 counts of glitch plus the pole's own motion over that period
+    ({"glitch_at": 2.0}, "encoder glitch: the pole counter jumped "),
     ({"push_at": 2.0, "push": 3.0}, "soft limit: cart at x="),
     ({"estop_at": 2.0}, "emergency stop at t=2.00"),
     ({"silent_at": 2.0}, "watchdog: no fresh sensor sample for 2 periods"),
@@ -85,6 +119,9 @@ def test_each_fault_ends_in_a_safe_stop(fmus, tmp_path, faults, reason):
     rig = sim_rig(**faults)
     s = run_hil(config(fmus, tmp_path, preset="catch", duration=5.0), rig=rig)
     assert s["stop_reason"].startswith(reason), s["stop_reason"]
+    if "glitch_at" in faults:
+        jump = int(s["stop_reason"][len(reason):].split()[0])
+        assert abs(jump - 500) <= 2, s["stop_reason"]
     cols = log_is_complete(tmp_path, s)
     # stopped within one period of the event (the push needs the cart to travel first)
     if "push_at" not in faults:
@@ -251,6 +288,35 @@ def test_rig_write_converts_quantizes_saturates_and_zeroes():
     rig.zero_output()
     rig.zero_output()                                     # idempotent
     assert dac_volts(dac_code(0.0, p), p) == pytest.approx(0.0, abs=2.5e-3)
+
+
+@pytest.mark.parametrize("kw, message", [
+    ({"rig": "foo"}, "rig='foo' is not allowed: no backend 'foo'"),
+    ({"rig": "udp://127.0.0.1"}, "rig='udp://127.0.0.1' is not allowed: write udp://HOST:PORT"),
+    ({"rig": "udp://h:99999"}, "rig='udp://h:99999' is not allowed"),
+    ({"faults": {"bogus": 1.0}}, "fault 'bogus' is not allowed: choose one of estop_at, "),
+    ({"faults": {"push_at": 0.5}}, "fault push_at=0.5 needs push too"),
+    ({"faults": {"push": 2.0}}, "fault push=2 needs push_at too"),
+    ({"faults": {"estop_at": -1.0}}, "fault estop_at=-1.0 is not allowed: it must be a time"),
+    ({"faults": {"glitch_at": math.nan}}, "fault glitch_at=nan is not allowed"),
+    ({"rig": "udp://127.0.0.1:9", "faults": {"estop_at": 1.0}},
+     "faults estop_at are not allowed with rig='udp://127.0.0.1:9'"),
+    ({"u_max": -1.0}, "u_max=-1.0 is not allowed: it must be a finite number >= 0"),
+    ({"discretization": 3}, "discretization=3 is not allowed: use 1 (explicit) or 2"),
+    ({"seed": -1}, "seed=-1 is not allowed: it must be an integer >= 0"),
+    ({"duration": math.inf}, "duration=inf is not allowed"),
+    ({"watchdog_periods": 0}, "watchdog_periods=0 is not allowed"),
+    ({"preset": "hop"}, "preset='hop' is not allowed: choose one of catch, swingup"),
+])
+def test_hil_config_refuses_bad_values_naming_them(kw, message):
+    with pytest.raises(ValueError) as err:
+        HilConfig(**kw)
+    assert str(err.value).startswith(message), str(err.value)
+
+
+def test_hil_config_refuses_a_folder_as_log(tmp_path):
+    with pytest.raises(ValueError, match="log=.* is not allowed: it must be a file path"):
+        HilConfig(log=str(tmp_path))
 
 
 def test_open_rig_names_what_is_allowed():

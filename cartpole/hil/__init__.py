@@ -5,3 +5,9 @@
 - :mod:`.protocol`: the UDP protocol of the network DAQ node and ``cartpole rig-emulator``;
 - :mod:`.master`: ``cartpole hil``: pacing, estimation, safety, logging, summary.
 """
+from pathlib import Path
+
+# Where ``cartpole hil`` writes by default (created when a run starts; git-ignored).
+RESULTS_DIR = Path("results") / "hil"
+
+__all__ = ["RESULTS_DIR"]

@@ -28,9 +28,11 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from . import RESULTS_DIR
 from ..master import CONTROLLER_INPUTS, CONTROLLER_OUTPUTS, CoSimulationError, FmuInstance
 from .presets import PRESETS, Preset
-from .rig import RealClock, Rig, VirtualClock, open_rig
+from .rig import RealClock, Rig, VirtualClock, check_rig, open_rig
+from .rigs.sim import check_faults
 
 LOG_FIELDS = ("k", "t", "t_sample", "lateness_us", "read_us", "compute_us", "write_us", "mode",
               "theta", "omega", "x", "v", "u", "u_applied", "pole_counts", "cart_counts",
@@ -44,7 +46,14 @@ class SafeStop(Exception):
 
 @dataclass
 class HilConfig:
-    """One HIL run; see ``cartpole hil --help``."""
+    """One HIL run; see ``cartpole hil --help``.
+
+    Every field is checked on construction: a bad value raises ValueError
+    naming it and what is allowed. Outputs: the log at ``log``, the summary at
+    ``summary`` (default: beside the log, ``<log>_summary.json``) and the PNGs
+    ``<log>_angle.png``, ``_position.png``, ``_control.png``, ``_lateness.png``;
+    their folders are created when the run starts.
+    """
 
     rig: str = "sim"
     controller: str = "dist/CartPoleController.fmu"
@@ -52,8 +61,8 @@ class HilConfig:
     method: int | None = None          # default: the preset's
     rate: float = 1000.0
     duration: float = 10.0
-    log: str = "hil_log.csv"
-    summary: str | None = None
+    log: str = str(RESULTS_DIR / "hil.csv")
+    summary: str | None = None         # default: beside the log
     clock: str = "real"
     plots: bool = True
     max_overruns: int = 10             # consecutive missed periods that stop the run
@@ -64,7 +73,7 @@ class HilConfig:
     cutoff_pole_hz: float = 40.0
     cutoff_cart_hz: float = 40.0
     seed: int = 0
-    faults: dict = field(default_factory=dict)   # sim only: see SimRig
+    faults: dict = field(default_factory=dict)   # sim only: cartpole.hil.rigs.sim.FAULTS
     discretization: int = 1            # the FMU's: 1 explicit, 2 implicit super-twisting
     u_max: float = 0.0                 # the FMU's force limit [N]; 0: none
 
@@ -72,23 +81,54 @@ class HilConfig:
         if self.preset not in PRESETS:
             raise ValueError(f"preset={self.preset!r} is not allowed: choose one of "
                              f"{', '.join(PRESETS)}")
+        check_rig(self.rig)
         if self.clock not in ("real", "virtual"):
             raise ValueError(f"clock={self.clock!r} is not allowed: choose real or virtual")
         if self.clock == "virtual" and self.rig != "sim":
             raise ValueError("clock='virtual' is allowed with the sim rig only: real hardware "
                              "and the emulator run in real time")
+        if not isinstance(self.faults, dict):
+            raise ValueError(f"faults={self.faults!r} is not allowed: give a dict NAME: SECONDS")
+        if self.faults and self.rig != "sim":
+            raise ValueError(f"faults {', '.join(self.faults)} are not allowed with "
+                             f"rig={self.rig!r}: they are injected into the sim rig only; the "
+                             "emulator has its own options (cartpole rig-emulator --help)")
+        self.faults = check_faults(self.faults)
         for name in ("rate", "duration", "soft_limit_x", "angle_limit_deg", "max_rate",
                      "cutoff_pole_hz", "cutoff_cart_hz"):
             v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+            if isinstance(v, bool) or not (isinstance(v, (int, float)) and math.isfinite(v)
+                                           and v > 0):
                 raise ValueError(f"{name}={v!r} is not allowed: it must be a finite number > 0")
-        for name in ("max_overruns", "watchdog_periods"):
+        if not (isinstance(self.u_max, (int, float)) and not isinstance(self.u_max, bool)
+                and math.isfinite(self.u_max) and self.u_max >= 0):
+            raise ValueError(f"u_max={self.u_max!r} is not allowed: it must be a finite number "
+                             ">= 0 (0: no limit)")
+        for name, low in (("max_overruns", 1), ("watchdog_periods", 1), ("seed", 0)):
             v = getattr(self, name)
-            if isinstance(v, bool) or not (isinstance(v, int) and v >= 1):
-                raise ValueError(f"{name}={v!r} is not allowed: it must be an integer >= 1")
+            if isinstance(v, bool) or not (isinstance(v, int) and v >= low):
+                raise ValueError(f"{name}={v!r} is not allowed: it must be an integer >= {low}")
         if self.method is not None and self.method not in (1, 2, 3, 4):
             raise ValueError(f"method={self.method!r} is not allowed: use 1 (DSMC), 2 (DTSMC), "
                              "3 (ADTSMC) or 4 (ASTDTSMC)")
+        if self.discretization not in (1, 2):
+            raise ValueError(f"discretization={self.discretization!r} is not allowed: use 1 "
+                             "(explicit) or 2 (implicit)")
+        for name in ("log", "summary"):
+            v = getattr(self, name)
+            if v is None and name == "summary":
+                continue
+            if not isinstance(v, (str, os.PathLike)) or not str(v) or Path(v).is_dir():
+                raise ValueError(f"{name}={v!r} is not allowed: it must be a file path "
+                                 "(not a folder)")
+
+    @property
+    def summary_path(self) -> Path:
+        """Where the summary goes: ``summary``, or beside the log."""
+        if self.summary is not None:
+            return Path(self.summary)
+        log = Path(self.log)
+        return log.with_name(log.stem + "_summary.json")
 
 
 class FilteredDifference:
@@ -183,10 +223,34 @@ def _safe(rig: Rig | None):
             pass
 
 
-def run_hil(cfg: HilConfig, progress=None, rig: Rig | None = None) -> dict:
-    """Run one HIL experiment; returns the summary (also written to ``cfg.summary``).
+def _writable(path: Path, what: str) -> None:
+    """Create the parent folders of an output file; a clear error when that fails."""
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ValueError(f"{what}={str(path)!r} is not allowed: its folder cannot be created "
+                         f"({exc.strerror}); choose a writable path") from None
 
-    ``rig``: an unopened Rig to use instead of opening ``cfg.rig`` (tests).
+
+def progress_line(p: dict) -> str:
+    """One progress line from the dict ``run_hil`` passes to ``progress``."""
+    return (f"hil {p['t']:7.1f} s  {p['mode']:8s}  theta {p['theta_deg']:+7.2f} deg  "
+            f"x {p['x']:+.3f} m  lateness max {p['lateness_max_us']:7.0f} us (last second)  "
+            f"overruns {p['overruns']}")
+
+
+def run_hil(cfg: HilConfig, progress=None, rig: Rig | None = None) -> dict:
+    """Run one HIL experiment; returns the summary (also written to ``cfg.summary_path``).
+
+    Parameters
+    ----------
+    cfg : HilConfig
+    progress : callable, optional
+        Called once per second of run time with a dict: ``t`` [s], ``mode``,
+        ``theta_deg``, ``x`` [m], ``lateness_max_us`` (over that second),
+        ``overruns`` (so far), ``samples``; :func:`progress_line` formats it.
+    rig : Rig, optional
+        An unopened Rig to use instead of opening ``cfg.rig`` (tests).
     """
     preset = PRESETS[cfg.preset]
     method = cfg.method or preset.method
@@ -196,16 +260,21 @@ def run_hil(cfg: HilConfig, progress=None, rig: Rig | None = None) -> dict:
     options = {"clock": clock}
     if cfg.rig == "sim":
         options.update(placed=preset.placed, seed=cfg.seed, faults=cfg.faults)
-    elif cfg.faults:
-        raise ValueError("faults are injected into the sim rig only; the emulator has its own "
-                         "options (cartpole rig-emulator --help)")
     else:
         options["timeout"] = 0.8 * period
     ctrl = FmuInstance(cfg.controller, "controller", CONTROLLER_INPUTS, CONTROLLER_OUTPUTS,
                        logging_on=False)
     stats = _Stats(cfg, method, period)
     log_path = Path(cfg.log)
-    log_path.parent.mkdir(parents=True, exist_ok=True)
+    summary_path = cfg.summary_path
+    try:
+        # Everything is validated: the run starts, its folders may be created now.
+        _writable(log_path, "log")
+        _writable(summary_path, "summary")
+        log_file = open(log_path, "w", newline="", buffering=1 << 16)
+    except BaseException:
+        ctrl.close()
+        raise
     given_rig = rig
     rig = None
     stop_flag = []
@@ -220,7 +289,6 @@ def run_hil(cfg: HilConfig, progress=None, rig: Rig | None = None) -> dict:
             old_handlers[sig] = signal.signal(sig, on_signal)
         except ValueError:               # not the main thread: the caller handles signals
             pass
-    log_file = open(log_path, "w", newline="", buffering=1 << 16)
     writer = csv.writer(log_file)
     writer.writerow(LOG_FIELDS)
     log_file.flush()
@@ -231,13 +299,14 @@ def run_hil(cfg: HilConfig, progress=None, rig: Rig | None = None) -> dict:
         rig = given_rig if given_rig is not None else open_rig(cfg.rig, **options)
         atexit.register(_safe, rig)
         with rig:
-            _arm(rig, cfg, stats)
             # No collector pauses in the loop: it allocates no reference cycles,
-            # so reference counting frees everything (memory stays flat).
+            # so reference counting frees everything (memory stays flat). Collected
+            # before arming: the placed pole is let go at arming.
             gc.collect()
             gc.freeze()
             gc.disable()
             try:
+                _arm(rig, cfg, stats)
                 _loop(rig, ctrl, clock, cfg, preset, period, stats, writer, log_file,
                       stop_flag, progress)
             finally:
@@ -263,10 +332,12 @@ def run_hil(cfg: HilConfig, progress=None, rig: Rig | None = None) -> dict:
         log_file.close()
         ctrl.close()
     summary = stats.summary(rig)
-    if cfg.summary:
-        Path(cfg.summary).write_text(json.dumps(summary, indent=2))
+    summary["files"] = {"log": str(log_path), "summary": str(summary_path)}
     if cfg.plots:
-        plot_log(log_path, stats.hist, log_path.with_suffix(""))
+        summary["files"]["plots"] = [str(png) for png in plot_log(
+            log_path, stats.hist, log_path.with_name(log_path.stem), cfg=cfg,
+            stop_reason=stats.stop_reason)]
+    summary_path.write_text(json.dumps(summary, indent=2))
     return summary
 
 
@@ -371,6 +442,8 @@ def _loop(rig, ctrl, clock, cfg, preset, period, stats, writer, log_file, stop_f
     k = 0
     n_periods = int(round(cfg.duration / period))
     k_1min = int(round(60.0 / period))
+    next_report = 1.0                # [s of run time]: the next progress call
+    late_max = 0.0                   # [s], over the current second
     stats.stop_reason = "duration reached"
     while k < n_periods:
         deadline = t0 + k * period
@@ -378,6 +451,8 @@ def _loop(rig, ctrl, clock, cfg, preset, period, stats, writer, log_file, stop_f
         t_read = clock.now()
         lateness = t_read - deadline
         stats.hist.add(lateness * 1e6)
+        if lateness > late_max:
+            late_max = lateness
         if stop_flag:
             raise SafeStop(f"signal {stop_flag[0]}")
         sample = rig.read()
@@ -459,8 +534,12 @@ def _loop(rig, ctrl, clock, cfg, preset, period, stats, writer, log_file, stop_f
             last_flush = now
             if k >= k_1min and stats.rss_1min_mb is None:
                 stats.rss_1min_mb = resident_mb()
-            if progress is not None and k % 1000 == 0:
-                progress(k, n_periods, mode, theta, x)
+        if progress is not None and (k + 1) * period >= next_report - 1e-9:
+            progress({"t": (k + 1) * period, "mode": mode, "theta_deg": math.degrees(theta),
+                      "x": x, "lateness_max_us": late_max * 1e6, "overruns": stats.overruns,
+                      "samples": stats.samples})
+            next_report = math.floor((k + 1) * period + 1e-9) + 1.0
+            late_max = 0.0
         k = _next_period(clock, t0, period, k, stats, cfg)
 
 
@@ -479,55 +558,198 @@ def _next_period(clock, t0, period, k, stats, cfg) -> int:
     return int(math.ceil((done - t0) / period))
 
 
-def read_log(path):
-    """The log's rows as a dict of lists (floats where numeric), up to any interruption."""
-    cols = {name: [] for name in LOG_FIELDS}
+def read_log(path, columns=LOG_FIELDS):
+    """The log's rows as a dict of lists (floats where numeric), up to any interruption.
+
+    ``columns``: the ones to read (all by default; fewer is faster).
+    """
+    cols = {name: [] for name in columns}
     with open(path, newline="") as f:
         reader = csv.reader(f)
         header = next(reader)
+        picks = [(name, header.index(name), cols[name].append) for name in columns]
+        width = len(header)
         for row in reader:
-            if not row or row[0] == "#" or len(row) != len(header):
+            if not row or row[0] == "#" or len(row) != width:
                 continue
-            for name, value in zip(header, row):
-                cols[name].append(value if name == "mode" else float(value))
+            for name, i, append in picks:
+                append(row[i] if name == "mode" else float(row[i]))
     return cols
 
 
-def plot_log(path, hist: LatenessHistogram, stem) -> list[Path]:
-    """PNGs of angle, position, control and the lateness histogram."""
-    import matplotlib
-    matplotlib.use("Agg")
+def handover_time(cols) -> float | None:
+    """The sampling instant [s] of the log's first period under the FMU, or None."""
+    for t, mode in zip(cols["t_sample"], cols["mode"]):
+        if mode == "balance":
+            return t
+    return None
+
+
+def _lateness_panels(fig, hist: LatenessHistogram, period_us: float | None):
+    """The bulk (linear, around the main peak) and the tail (CCDF, log-log) of the lateness."""
+    import numpy as np
+
+    counts = np.asarray(hist.bins, dtype=float)
+    n = max(1, hist.n)
+    p50, p99, p999 = (hist.percentile(q) for q in (50, 99, 99.9))
+    ax_bulk, ax_tail = fig.subplots(1, 2)
+    cum = np.concatenate(([0.0], np.cumsum(counts)))      # periods under i us, i = 0 ...
+    if p99 < 20 * max(p50, 1.0):
+        # Bulk, one peak: 1 us bins merged into at most 120 bars over [0, 1.5 p99].
+        hi = int(max(10, math.ceil(1.5 * p99) + 1))
+        width = max(1, math.ceil(hi / 120))
+        edges = np.arange(0, hi + width, width)
+        edges = edges[edges <= len(counts)]
+        label = f"{width} us bins"
+    else:
+        # Bulk spread over decades (p99 far above p50): 10 bins a decade on log x, from 1 us.
+        top = min(len(counts), max(10, math.ceil(1.5 * p99) + 1))
+        edges = np.unique(np.round(np.logspace(0, math.log10(top), 10 * math.ceil(
+            math.log10(top)) + 1)).astype(int))
+        label = "10 bins a decade"
+        ax_bulk.set_xscale("log")
+    share = np.diff(cum[edges]) / n * 100
+    ax_bulk.stairs(share, edges, fill=True, color="tab:blue", alpha=0.7, label=label)
+    ax_bulk.axvline(max(p50, edges[0]), color="k", ls="--", lw=1, label=f"p50 {p50:.0f} us")
+    ax_bulk.axvline(p99, color="tab:red", ls="--", lw=1, label=f"p99 {p99:.0f} us")
+    ax_bulk.set_xlim(edges[0], edges[-1])
+    ax_bulk.set_xlabel("lateness [us]")
+    ax_bulk.set_ylabel("periods in the bin [%]")
+    below = cum[edges[0]] / n * 100
+    beyond = (n - cum[edges[-1]]) / n * 100
+    ax_bulk.set_title(f"bulk: {edges[0]} to {edges[-1]} us"
+                      + (f" ({below:.3g} % under {edges[0]} us" if edges[0] else " (")
+                      + f"{', ' if edges[0] else ''}{beyond:.2g} % beyond)", fontsize=9)
+    ax_bulk.grid(True, which="both", alpha=0.3)
+    ax_bulk.legend(loc="upper center", bbox_to_anchor=(0.5, -0.25), ncol=3, fontsize=8,
+                   frameon=False)
+    # Tail: the share of periods at least this late, on log axes.
+    x = np.arange(1, len(counts))
+    y = (n - cum[1:-1]) / n                                 # share at least x us late
+    keep = y > 0
+    if keep.any():
+        ax_tail.step(x[keep], y[keep], where="post", color="tab:blue", label="measured")
+        if hist.max_us >= HIST_BINS_US:
+            ax_tail.plot([hist.max_us], [1.0 / n], "o", color="tab:blue", ms=4,
+                         label=f"max {hist.max_us / 1000:.1f} ms")
+        ax_tail.set_xscale("log")
+        ax_tail.set_yscale("log")
+        ax_tail.set_ylim(0.5 / n, 1.5)
+    else:
+        ax_tail.text(0.5, 0.5, "no period was late by 1 us or more\n(virtual clock: none is)",
+                     ha="center", va="center", transform=ax_tail.transAxes)
+    if period_us is not None:
+        ax_tail.axvline(period_us, color="tab:red", ls=":", lw=1,
+                        label=f"one period ({period_us:.0f} us)")
+    ax_tail.set_xlabel("lateness [us]")
+    ax_tail.set_ylabel("share of periods at least this late")
+    ax_tail.set_title(f"tail: p99.9 {p999:.0f} us, max {hist.max_us:.0f} us", fontsize=9)
+    ax_tail.grid(True, which="both", alpha=0.3)
+    if ax_tail.get_legend_handles_labels()[0]:
+        ax_tail.legend(loc="upper center", bbox_to_anchor=(0.5, -0.25), ncol=2, fontsize=8,
+                       frameon=False)
+
+
+def envelope(t, y, columns: int = 1600):
+    """``(t, y)`` cut to the min and max of each of ``columns`` slices, in time order:
+    the same picture at plot resolution, drawn in a fraction of the time."""
+    import numpy as np
+
+    t, y = np.asarray(t), np.asarray(y)
+    k = len(t) // columns
+    if k < 4:
+        return t, y
+    n = k * columns
+    ys = y[:n].reshape(columns, k)
+    lo, hi = ys.argmin(axis=1), ys.argmax(axis=1)
+    first, second = np.minimum(lo, hi), np.maximum(lo, hi)
+    idx = (np.arange(columns) * k)[:, None] + np.stack([first, second], axis=1)
+    idx = np.concatenate([idx.ravel(), np.arange(n, len(t))])
+    return t[idx], y[idx]
+
+
+def plot_log(path, hist: LatenessHistogram, stem, cfg: HilConfig | None = None,
+             stop_reason: str | None = None) -> list[Path]:
+    """PNGs of angle, position, control and lateness: ``<stem>_angle.png`` etc.
+
+    The figures of :func:`log_figures`; returns the files written.
+    """
     import matplotlib.pyplot as plt
 
-    cols = read_log(path)
-    t = cols["t_sample"]
     out = []
-    for name, ylabel, series in (("angle", "theta [deg]", [math.degrees(v) for v in cols["theta"]]),
-                                 ("position", "x [m]", cols["x"]),
-                                 ("control", "u [N]", cols["u_applied"])):
-        fig, ax = plt.subplots(figsize=(7, 3.2))
-        ax.plot(t, series, lw=0.8)
-        ax.set_xlabel("t [s]")
-        ax.set_ylabel(ylabel)
-        ax.grid(True, alpha=0.3)
-        fig.tight_layout()
+    for name, fig in log_figures(path, hist, cfg, stop_reason):
         png = Path(f"{stem}_{name}.png")
         fig.savefig(png, dpi=100)
         plt.close(fig)
         out.append(png)
-    fig, ax = plt.subplots(figsize=(7, 3.2))
-    top = max((i for i, c in enumerate(hist.bins) if c), default=1)
-    ax.bar(range(top + 1), hist.bins[:top + 1], width=1.0)
-    ax.set_yscale("log")
-    ax.set_xlabel("lateness [us]")
-    ax.set_ylabel("periods")
-    fig.tight_layout()
-    png = Path(f"{stem}_lateness.png")
-    fig.savefig(png, dpi=100)
-    plt.close(fig)
-    out.append(png)
+    return out
+
+
+def log_figures(path, hist: LatenessHistogram, cfg: HilConfig | None = None,
+                stop_reason: str | None = None) -> list:
+    """``[(name, Figure)]`` of angle, position, control and lateness of a run's log.
+
+    Each has a title naming the run, axis labels with units and a legend below
+    the axes; the time plots mark the hand-over to the FMU, the soft limits
+    (cart) and the angle limit (pole, while balancing) of ``cfg``, and the
+    amplifier's saturation (force); the lateness figure shows the bulk of the
+    histogram and its tail (share of periods at least so late, log-log).
+    """
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    from plant.rig import RigParams
+
+    cfg = cfg or HilConfig()
+    cols = read_log(path, ("t_sample", "mode", "theta", "x", "u_applied"))
+    t = np.asarray(cols["t_sample"])
+    t_hand = handover_time(cols)
+    t_end = t[-1] if len(t) else cfg.duration
+    run = (f"{cfg.preset} on {cfg.rig}, {cfg.clock} clock, {cfg.rate:g} Hz"
+           + (f"; stop: {stop_reason}" if stop_reason else ""))
+    if len(run) > 110:
+        run = run[:107] + "..."
+    f_max = RigParams().max_force
+    lim_deg, lim_x = cfg.angle_limit_deg, cfg.soft_limit_x
+    plots = (
+        ("angle", "Pole angle from upright", "theta [deg]", np.degrees(cols["theta"]),
+         (lim_deg, f"angle limit +-{lim_deg:g} deg (while balancing)", True)),
+        ("position", "Cart position", "x [m]", np.asarray(cols["x"]),
+         (lim_x, f"soft limits +-{lim_x:.2f} m", False)),
+        ("control", "Force on the cart (applied, after the DAC)", "u [N]",
+         np.asarray(cols["u_applied"]), (f_max, f"amplifier saturation +-{f_max:.2f} N", False)),
+    )
+    out = []
+    t_start = t[0] if len(t) else 0.0
+    for name, title, ylabel, series, (limit, limit_label, from_handover) in plots:
+        fig, ax = plt.subplots(figsize=(8, 4))
+        ax.plot(*envelope(t, series), lw=0.8, color="tab:blue", label=ylabel.split(" ")[0])
+        if not from_handover or t_hand is not None:
+            ax.hlines([-limit, limit], t_hand if from_handover else t_start, t_end,
+                      colors="tab:red", linestyles="--", lw=1, label=limit_label)
+        if t_hand is not None:
+            ax.axvline(t_hand, color="tab:green", ls=":", lw=1.2,
+                       label=f"hand-over to the FMU at t = {t_hand:.2f} s")
+        ax.set_xlabel("t [s]")
+        ax.set_ylabel(ylabel)
+        ax.set_title(f"{title}\n{run}", fontsize=9)
+        ax.grid(True, alpha=0.3)
+        ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=3, fontsize=8,
+                  frameon=False)
+        # A fixed layout: tight_layout measures every point of the long lines (~0.3 s each).
+        fig.subplots_adjust(left=0.1, right=0.97, top=0.86, bottom=0.25)
+        out.append((name, fig))
+    fig = plt.figure(figsize=(10, 4.2))
+    fig.suptitle(f"Loop lateness (start of a period past its deadline), {hist.n} periods\n{run}",
+                 fontsize=9)
+    _lateness_panels(fig, hist, 1e6 / cfg.rate)
+    fig.subplots_adjust(left=0.07, right=0.98, top=0.8, bottom=0.27, wspace=0.25)
+    out.append(("lateness", fig))
     return out
 
 
 __all__ = ["HilConfig", "run_hil", "SafeStop", "FilteredDifference", "swing_up_force",
-           "read_log"]
+           "read_log", "plot_log", "log_figures", "envelope", "progress_line", "handover_time", "LatenessHistogram",
+           "RESULTS_DIR", "LOG_FIELDS"]

@@ -31,6 +31,16 @@ SAMPLE, the READ it answers) is older than the newest one accepted;
 The node samples when a READ arrives and applies a WRITE at the next sample
 (the one-sample computation delay of the rig); it zeroes its output and
 disarms by itself when no WRITE came for 100 ms while armed.
+
+Sessions: the node serves one master at a time, session after session. A HOME
+from a new address (a new master) starts a new session, which resets what the
+last run left: the physics (pole hanging at rest, cart at the centre), the
+rejection counters and sequence numbers, the fault latches (e-stop, glitch) and
+the fault clock (the faults' times count from the session's first READ). While
+the current master keeps the rig armed, a new master's HOME is refused (result
+1); the node disarms by itself 100 ms after its master's last command. Datagrams
+from any other address are dropped and counted as stale. The operator's placed pole (``--place-deg``) is
+let go at ARM, so the catch does not depend on the master's start-up time.
 """
 from __future__ import annotations
 
@@ -56,6 +66,10 @@ PAYLOADS = {READ: struct.Struct("<"), SAMPLE: struct.Struct("<IQiiHHIII"),
             ACK: struct.Struct("<IBB2x")}
 ARMED, LIMIT_LEFT, LIMIT_RIGHT, ESTOP, END_STOP = 1, 2, 4, 8, 16
 NODE_WATCHDOG_S = 0.1
+
+__all__ = ["pack", "unpack", "ProtocolError", "Counters", "SeqFilter", "RigNode", "MAGIC",
+           "VERSION", "READ", "SAMPLE", "WRITE", "CONTROL", "ACK", "ARM", "DISARM", "HOME",
+           "ZERO", "NODE_WATCHDOG_S", "NODE_FAULTS"]
 
 
 class ProtocolError(ValueError):
@@ -116,6 +130,35 @@ class SeqFilter:
         return True
 
 
+NODE_FAULTS = ("silent_after", "corrupt_after", "delay_after", "delay_ms", "duplicate_every",
+               "glitch_at", "estop_at")
+
+
+def _check_node_options(port, place_deg, faults, duration) -> None:
+    def number(v):
+        return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+    if isinstance(port, bool) or not isinstance(port, int) or not 0 <= port <= 65535:
+        raise ValueError(f"port={port!r} is not allowed: an integer 0-65535 (0: any free one)")
+    if place_deg is not None and not (number(place_deg) and -180.0 < place_deg <= 180.0):
+        raise ValueError(f"place_deg={place_deg!r} is not allowed: degrees from upright in "
+                         "(-180, 180], or none to leave the pole hanging")
+    if duration is not None and not (number(duration) and duration > 0):
+        raise ValueError(f"duration={duration!r} is not allowed: seconds > 0, or none")
+    for name, value in faults.items():
+        if name not in NODE_FAULTS:
+            raise ValueError(f"fault {name!r} is not allowed: choose one of "
+                             f"{', '.join(NODE_FAULTS)}")
+        if name == "duplicate_every":
+            ok = number(value) and value >= 1 and value == int(value)
+            allowed = "an integer >= 1"
+        else:
+            ok = number(value) and value >= 0
+            allowed = "a number >= 0"
+        if not ok:
+            raise ValueError(f"{name}={value!r} is not allowed: it must be {allowed}")
+
+
 class RigNode:
     """The network DAQ node: rig physics in real time behind the protocol.
 
@@ -125,41 +168,60 @@ class RigNode:
         Where to listen (``port=0``: any free port; see :attr:`port`).
     params : plant.rig.RigParams
     place_deg : float or None
-        Where the operator puts the pole after homing [deg from upright];
-        None leaves it hanging.
+        Where the operator holds the pole after homing and lets go at arming
+        [deg from upright]; None leaves it hanging.
     faults : dict
-        Fault injection, times in seconds since the first READ:
+        Fault injection, times in seconds since the session's first READ:
         ``silent_after`` (stop answering), ``corrupt_after`` (corrupt every
         reply), ``delay_after`` with ``delay_ms`` (hold every reply),
         ``duplicate_every`` (send every n-th reply twice), ``glitch_at``
         (the pole counter jumps 500 counts), ``estop_at``.
+    duration : float or None
+        How long :meth:`serve` runs by default [s]; None: until Ctrl-C.
+
+    Raises ValueError naming a bad value, RuntimeError when the port cannot be bound.
     """
 
     def __init__(self, host="127.0.0.1", port=0, params: RigParams = RigParams(),
-                 place_deg=None, faults=None):
+                 place_deg=None, faults=None, duration=None):
+        _check_node_options(port, place_deg, dict(faults or {}), duration)
+        self.duration = duration
         self.params = params
-        self.physics = RigPhysics(params)
-        self.encoders = Encoders(params)
         self.place_deg = place_deg
-        self.faults = dict(faults or {})
+        self.fault_plan = dict(faults or {})
+        self.zero = zero_code(params)
+        self.seq = 0
+        self.peer = None
+        self.sessions = 0
+        self.log = None                  # where serve() reports sessions
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            self.sock.bind((host, port))
+        except OSError as exc:
+            self.sock.close()
+            raise RuntimeError(f"cannot listen on udp://{host}:{port} ({exc.strerror or exc}): "
+                               "choose another --port or --host") from None
+        self.port = self.sock.getsockname()[1]
+        self._t0 = time.monotonic()
+        self._new_session(None)
+
+    def _new_session(self, peer) -> None:
+        """Forget the last run: physics at rest, counters, fault latches, sequences."""
+        self.physics = RigPhysics(self.params)
+        self.physics.t = self.now()
+        self.encoders = Encoders(self.params)
+        self.faults = dict(self.fault_plan)      # a glitch fires once per session
         self.counters = Counters()
         self.reads = SeqFilter(self.counters)
         self.writes = SeqFilter(self.counters)
         self.controls = SeqFilter(self.counters)
-        self.zero = zero_code(params)
         self.active = self.pending = self.zero
         self.estop = False
         self.glitch = 0
         self.last_write = None
         self.first_read = None
         self.replies = 0
-        self.seq = 0
-        self.peer = None
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.bind((host, port))
-        self.port = self.sock.getsockname()[1]
-        self._t0 = time.monotonic()
-        self.physics.t = 0.0
+        self.peer = peer
 
     def now(self) -> float:
         return time.monotonic() - self._t0
@@ -173,7 +235,7 @@ class RigNode:
     def _since_first(self):
         return 0.0 if self.first_read is None else self.now() - self.first_read
 
-    def _send(self, data: bytes):
+    def _send(self, data: bytes, to=None):
         f = self.faults
         since = self._since_first()
         if "silent_after" in f and since >= f["silent_after"]:
@@ -182,11 +244,12 @@ class RigNode:
             data = data[:-1] + bytes([data[-1] ^ 0xFF])
         if "delay_after" in f and since >= f["delay_after"]:
             time.sleep(f.get("delay_ms", 5.0) / 1000.0)
-        self.sock.sendto(data, self.peer)
+        to = self.peer if to is None else to
+        self.sock.sendto(data, to)
         self.replies += 1
         n = f.get("duplicate_every")
         if n and self.replies % int(n) == 0:
-            self.sock.sendto(data, self.peer)
+            self.sock.sendto(data, to)
 
     def _sample(self, echo: int) -> bytes:
         f = self.faults
@@ -215,6 +278,11 @@ class RigNode:
             if self.estop:
                 result = 1
             else:
+                if not self.physics.armed and self.place_deg is not None:
+                    # The operator lets go of the placed pole as the amplifier comes on.
+                    self._advance()
+                    self.physics.x = [math.radians(self.place_deg), 0.0, self.physics.x[2],
+                                      0.0]
                 self.physics.armed = True
                 self.last_write = self.now()
         elif op == DISARM:
@@ -222,8 +290,6 @@ class RigNode:
             self.active = self.pending = self.zero
         elif op == HOME:
             self.encoders.home(self.physics.x)
-            if self.place_deg is not None:
-                self.physics.x = [math.radians(self.place_deg), 0.0, self.physics.x[2], 0.0]
         elif op == ZERO:
             self.active = self.pending = self.zero
         else:
@@ -237,7 +303,25 @@ class RigNode:
         except ProtocolError:
             self.counters.malformed += 1
             return
-        self.peer = addr
+        if addr != self.peer:
+            if kind == CONTROL and fields[0] == HOME:
+                if self.physics.armed:           # another master is running: refuse
+                    self.seq += 1
+                    self._send(pack(ACK, self.seq, seq, HOME, 1), to=addr)
+                    return
+                if self.log is not None and self.peer is not None:
+                    print(f"rig-emulator: session {self.sessions} ended, rejected "
+                          f"{self.counters.as_dict()}", file=self.log, flush=True)
+                self._new_session(addr)
+                self.sessions += 1
+                if self.log is not None:
+                    print(f"rig-emulator: session {self.sessions} from {addr[0]}:{addr[1]}",
+                          file=self.log, flush=True)
+            elif self.peer is None:
+                self.peer = addr                 # a master that does not home first
+            else:
+                self.counters.stale += 1         # a master whose session has ended
+                return
         if kind == READ and self.reads.accept(seq):
             self._advance()
             if self.first_read is None:
@@ -253,13 +337,16 @@ class RigNode:
             self.counters.malformed += 1
 
     def serve(self, duration: float | None = None, log=sys.stderr) -> None:
-        """Run until ``duration`` seconds have passed (forever by default) or Ctrl-C.
+        """Run until ``duration`` seconds have passed (default: the node's ``duration``,
+        None: forever) or Ctrl-C.
 
         Waits for datagrams in ``select`` (measured here: busy polling instead
         made the reply latency's tail worse on a shared 2-core machine) and keeps
         the physics current between them.
         """
+        duration = self.duration if duration is None else duration
         end = None if duration is None else self.now() + duration
+        self.log = log
         self.sock.setblocking(False)
         gc.collect()
         gc.freeze()

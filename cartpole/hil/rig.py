@@ -120,18 +120,34 @@ class Rig(abc.ABC):
         return dac_volts(code, p) * p.motor.force_per_volt * p.motor.amp_gain
 
 
-def open_rig(url: str, **options) -> Rig:
-    """The rig at ``url``: ``sim`` or ``sim:...``, ``udp://HOST:PORT``, or any
-    ``SCHEME:...`` with a module ``cartpole.hil.rigs.SCHEME``."""
+def _backend(url: str):
+    """The backend module of ``url``; raises ValueError naming what is allowed."""
+    if not isinstance(url, str):
+        raise ValueError(f"rig={url!r} is not allowed: use sim or udp://HOST:PORT")
     scheme = url.split(":", 1)[0]
     if not scheme.isidentifier():
         raise ValueError(f"rig={url!r} is not allowed: use sim or udp://HOST:PORT")
     try:
-        module = importlib.import_module(f"cartpole.hil.rigs.{scheme}")
+        return importlib.import_module(f"cartpole.hil.rigs.{scheme}")
     except ModuleNotFoundError:
         raise ValueError(f"rig={url!r} is not allowed: no backend {scheme!r} "
                          f"(cartpole/hil/rigs/{scheme}.py); use sim or udp://HOST:PORT") from None
-    return module.open_rig(url, **options)
+
+
+def check_rig(url: str) -> None:
+    """Raise ValueError unless ``url`` names a backend that accepts it (opens nothing).
+
+    A backend may define ``check_url(url)``; without one, only its scheme is checked.
+    """
+    check = getattr(_backend(url), "check_url", None)
+    if check is not None:
+        check(url)
+
+
+def open_rig(url: str, **options) -> Rig:
+    """The rig at ``url``: ``sim`` or ``sim:...``, ``udp://HOST:PORT``, or any
+    ``SCHEME:...`` with a module ``cartpole.hil.rigs.SCHEME``."""
+    return _backend(url).open_rig(url, **options)
 
 
 class RealClock:

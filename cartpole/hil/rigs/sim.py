@@ -3,14 +3,29 @@
 Behaves like the hardware: the pole and cart are sampled at the read instant
 plus jitter, quantized by the encoders; a command written during one period
 reaches the DAC at the next sample (one-sample computation delay).
+
+The operator lets go of the placed pole when the amplifier is enabled: the
+physics start at :meth:`SimRig.arm`, so a run's outcome does not depend on how
+long the master took to start (loading the FMU, homing) before it armed.
 """
 from __future__ import annotations
 
+import math
 import random
 
 from plant.rig import Encoders, RigParams, RigPhysics, dac_volts, jitter, zero_code
 
 from ..rig import Rig, RigSample
+
+# The faults SimRig injects, by name: what each does at that time of the run [s].
+FAULTS = {
+    "estop_at": "the emergency stop is pressed",
+    "glitch_at": "the pole counter jumps by 500 counts",
+    "silent_at": "no more samples",
+    "raise_at": "read() raises, as a broken driver would",
+    "push_at": "the cart is shoved by `push` m/s (give both)",
+    "push": "the speed [m/s] the push adds to the cart (with push_at)",
+}
 
 
 class SimRig(Rig):
@@ -21,15 +36,16 @@ class SimRig(Rig):
     clock : RealClock or VirtualClock
     params : plant.rig.RigParams
     placed : tuple of 4 floats, optional
-        Where the operator puts the pole (and cart) after homing, e.g. near
-        upright for a catch; default: hanging at rest.
+        Where the operator holds the pole (and cart) after homing and lets go
+        at arming, e.g. near upright for a catch; default: hanging at rest.
     seed : int
         Seed of the sample jitter.
     faults : dict, optional
-        Fault injection at times of the run [s]: ``estop_at``, ``glitch_at``
-        (the pole counter jumps by 500 counts), ``silent_at`` (no more samples),
-        ``push_at`` with ``push`` [m/s] (the cart is shoved), ``raise_at``
-        (``read`` raises, as a broken driver would).
+        Fault injection at times of the run's clock [s], the names of
+        :data:`FAULTS`: ``estop_at``, ``glitch_at`` (the pole counter jumps by
+        500 counts), ``silent_at`` (no more samples), ``push_at`` with ``push``
+        [m/s] (the cart is shoved), ``raise_at`` (``read`` raises, as a broken
+        driver would). Checked by :func:`check_faults`.
     """
 
     def __init__(self, clock, params: RigParams = RigParams(), placed=None, seed: int = 0,
@@ -37,7 +53,7 @@ class SimRig(Rig):
         self.clock = clock
         self.params = params
         self.placed = placed
-        self.faults = dict(faults or {})
+        self.faults = check_faults(faults or {})
         self._rng = random.Random(seed)
         self.physics = RigPhysics(params)
         self.encoders = Encoders(params)
@@ -56,15 +72,20 @@ class SimRig(Rig):
     def arm(self):
         if self._estop:
             raise RuntimeError("cannot arm: the emergency stop is pressed")
-        self.physics.armed = True
+        ph = self.physics
+        if not ph.armed:
+            # The operator lets go now: the placed pole starts to move from here,
+            # whatever time start-up took.
+            if self.placed is not None:
+                ph.x = list(self.placed)
+            ph.t = max(ph.t, self.clock.now())
+        ph.armed = True
 
     def disarm(self):
         self.physics.armed = False
 
     def home(self):
         self.encoders.home(self.physics.x)
-        if self.placed is not None:
-            self.physics.x = list(self.placed)
 
     def _advance_to(self, t):
         ph = self.physics
@@ -106,9 +127,34 @@ class SimRig(Rig):
         self._pending = self._active = self._zero
 
 
-def open_rig(url: str, clock=None, **options) -> SimRig:
+def check_faults(faults: dict) -> dict:
+    """A copy of ``faults`` once every name is one of :data:`FAULTS` and every
+    value a finite number >= 0; raises ValueError naming what is wrong."""
+    out = {}
+    for name, value in faults.items():
+        if name not in FAULTS:
+            raise ValueError(f"fault {name!r} is not allowed: choose one of "
+                             f"{', '.join(FAULTS)}")
+        if (isinstance(value, bool) or not isinstance(value, (int, float))
+                or not math.isfinite(value) or (value < 0 and name != "push")):
+            allowed = "a finite number [m/s]" if name == "push" else "a time >= 0 [s]"
+            raise ValueError(f"fault {name}={value!r} is not allowed: it must be {allowed}")
+        out[name] = float(value)
+    if ("push_at" in out) != ("push" in out):
+        given, missing = ("push_at", "push") if "push_at" in out else ("push", "push_at")
+        raise ValueError(f"fault {given}={out[given]:g} needs {missing} too: push_at=SECONDS "
+                         "and push=M_PER_S go together")
+    return out
+
+
+def check_url(url: str) -> None:
+    """Raise ValueError unless ``url`` names this backend."""
     if url != "sim":
         raise ValueError(f"rig={url!r} is not allowed: the in-process backend is just 'sim'")
+
+
+def open_rig(url: str, clock=None, **options) -> SimRig:
+    check_url(url)
     if clock is None:
         raise ValueError("the sim rig needs the run's clock")
     return SimRig(clock, **options)

@@ -97,7 +97,8 @@ class UdpRig(Rig):
             self._control(P.DISARM, "disarm")
 
     def home(self):
-        self._control(P.HOME, "home")
+        # A node refuses a new master's home while another one keeps it armed.
+        self._control(P.HOME, "home (is another master running against it?)")
         self.encoders.home([-3.141592653589793, 0.0, 0.0, 0.0])
 
     def read(self):
@@ -142,8 +143,23 @@ class UdpRig(Rig):
                 "node_rejected": dict(self.node_counters)}
 
 
-def open_rig(url: str, clock=None, timeout: float = 6e-4, **options) -> UdpRig:
+def _host_port(url: str):
     u = urlparse(url)
-    if u.scheme != "udp" or not u.hostname or not u.port:
-        raise ValueError(f"rig={url!r} is not allowed: write udp://HOST:PORT")
-    return UdpRig(u.hostname, u.port, timeout=timeout, clock=clock)
+    try:
+        port = u.port
+    except ValueError:                   # a port that is not a number or out of range
+        port = None
+    if u.scheme != "udp" or not u.hostname or not port:
+        raise ValueError(f"rig={url!r} is not allowed: write udp://HOST:PORT "
+                         "(PORT 1-65535)")
+    return u.hostname, port
+
+
+def check_url(url: str) -> None:
+    """Raise ValueError unless ``url`` is ``udp://HOST:PORT``."""
+    _host_port(url)
+
+
+def open_rig(url: str, clock=None, timeout: float = 6e-4, **options) -> UdpRig:
+    host, port = _host_port(url)
+    return UdpRig(host, port, timeout=timeout, clock=clock)
