@@ -124,7 +124,6 @@ def cmd_hil(args) -> int:
     import faulthandler
     import json
 
-    faulthandler.enable()                # a crash in native code still says where it was
     from .hil.master import HilConfig, progress_line, run_hil
     from controller import METHOD_CODES
 
@@ -136,7 +135,12 @@ def cmd_hil(args) -> int:
                     summary=args.summary, clock=args.clock, plots=not args.no_plots,
                     max_overruns=args.max_overruns, watchdog_periods=args.watchdog_periods,
                     seed=args.seed, faults=dict(args.fault),
-                    discretization=DISCRETIZATION_CHOICES[args.discretization], u_max=args.u_max)
+                    discretization=DISCRETIZATION_CHOICES[args.discretization], u_max=args.u_max,
+                    priority=args.priority)
+    try:
+        faulthandler.enable()            # a crash in native code still says where it was
+    except (ValueError, OSError):        # stderr is no file (captured): nothing to tell
+        pass
 
     def progress(p):
         print(progress_line(p), file=sys.stderr, flush=True)
@@ -159,7 +163,7 @@ def cmd_rig_emulator(args) -> int:
                                 ("glitch_at", args.glitch_at), ("estop_at", args.estop_at))
               if v is not None}
     node = RigNode(args.host, args.port, place_deg=args.place_deg, faults=faults,
-                   duration=args.duration)
+                   duration=args.duration, priority=args.priority)
     print(f"rig-emulator listening on udp://{args.host}:{node.port}", flush=True)
     node.serve(args.duration)
     return 0
@@ -240,6 +244,7 @@ def build_parser() -> argparse.ArgumentParser:
         parser.error = error
 
     from .hil import RESULTS_DIR
+    from .hil.rig import PRIORITIES
     from .hil.rigs.sim import FAULTS
 
     one_line_errors(p)
@@ -276,6 +281,9 @@ def build_parser() -> argparse.ArgumentParser:
                    + ", ".join(f"{k} ({v})" for k, v in FAULTS.items()) + " (default: none)")
     p.add_argument("--no-plots", action="store_true",
                    help="skip the PNG plots (default: plots are written)")
+    p.add_argument("--priority", choices=PRIORITIES, default="realtime",
+                   help="realtime: the loop under SCHED_FIFO when the system permits it, "
+                   "else as normal (the summary says which) (default %(default)s)")
     p.set_defaults(func=cmd_hil)
 
     p = sub.add_parser("rig-emulator", help="the rig physics behind a UDP DAQ node, real time; "
@@ -298,6 +306,9 @@ def build_parser() -> argparse.ArgumentParser:
                         ("glitch-at", "make the pole counter jump at S s (default: never)"),
                         ("estop-at", "press the emergency stop at S s (default: never)")):
         p.add_argument(f"--{name}", type=float, help=help_)
+    p.add_argument("--priority", choices=PRIORITIES, default="realtime",
+                   help="realtime: serve under SCHED_FIFO when the system permits it "
+                   "(default %(default)s)")
     p.set_defaults(func=cmd_rig_emulator)
 
     p = sub.add_parser("sweep", help="a robustness study: many co-simulations on Dask")

@@ -165,22 +165,28 @@ def test_memory_does_not_grow_with_the_run(fmus, tmp_path):
 # ---- the emulator process over UDP ------------------------------------------
 
 @pytest.fixture
-def emulator():
+def emulator(tmp_path):
+    """Starts ``cartpole rig-emulator`` processes; returns their URL. Their stderr
+    (sessions, the node's own watchdog) is printed when a test fails."""
     procs = []
 
     def start(*args):
+        err = open(tmp_path / f"emulator{len(procs)}.err", "w+")
         p = subprocess.Popen([sys.executable, "-m", "cartpole.cli", "rig-emulator", "--port",
-                              "0", "--duration", "30", *args], stdout=subprocess.PIPE,
-                             stderr=subprocess.PIPE, text=True, cwd=ROOT)
-        procs.append(p)
+                              "0", "--duration", "60", *args], stdout=subprocess.PIPE,
+                             stderr=err, text=True, cwd=ROOT)
+        procs.append((p, err))
         line = p.stdout.readline()
         assert line.startswith("rig-emulator listening on udp://127.0.0.1:"), line
         return f"udp://127.0.0.1:{int(line.rsplit(':', 1)[1])}"
 
     yield start
-    for p in procs:
+    for p, err in procs:
         p.terminate()
         p.communicate(timeout=10)
+        err.seek(0)
+        print(err.read())
+        err.close()
 
 
 # A shared 2-core VM stalls processes for tens of milliseconds now and then
@@ -226,25 +232,52 @@ def test_duplicated_replies_are_rejected_and_counted(fmus, tmp_path, emulator):
     assert s["packets"]["master_rejected"]["duplicate"] > 0
 
 
+def _hil_command(fmus, log, *args):
+    return [sys.executable, "-m", "cartpole.cli", "hil", "--controller-fmu", str(fmus[0]),
+            "--log", str(log), "--no-plots", "--rate", "200", "--watchdog-periods", "10",
+            "--max-overruns", "20", *args]
+
+
+@pytest.mark.realtime
+def test_two_consecutive_hil_runs_against_one_emulator_both_balance(fmus, tmp_path, emulator):
+    import json
+
+    url = emulator("--place-deg", "6")
+    for run in (1, 2):
+        log = tmp_path / f"run{run}.csv"
+        p = subprocess.run(_hil_command(fmus, log, "--rig", url, "--duration", "3"),
+                           capture_output=True, text=True, cwd=ROOT, timeout=120)
+        assert p.returncode == 0, p.stderr
+        s = json.loads((tmp_path / f"run{run}_summary.json").read_text())
+        assert s["stop_reason"] == "duration reached" and s["balanced"], (run, s)
+        # each session starts afresh: the node's counters, the cart at the centre
+        assert s["packets"]["node_rejected"] == {"malformed": 0, "stale": 0, "duplicate": 0}
+        assert abs(read_log(log)["x"][0]) < 1e-3
+        assert [line for line in p.stderr.splitlines() if line.startswith("hil ")], p.stderr
+
+
 @pytest.mark.realtime
 def test_sigint_and_sigterm_end_with_zero_output_and_a_readable_log(fmus, tmp_path):
+    import json
+
     for sig in (signal.SIGINT, signal.SIGTERM):
         log = tmp_path / f"{sig.name}.csv"
         summary = tmp_path / f"{sig.name}.json"
-        p = subprocess.Popen([sys.executable, "-m", "cartpole.cli", "hil", "--rig", "sim",
-                              "--controller-fmu", str(fmus[0]), "--duration", "30", "--log",
-                              str(log), "--summary", str(summary), "--no-plots", "--rate", "200",
-                              "--watchdog-periods", "10", "--max-overruns", "20"],
+        p = subprocess.Popen(_hil_command(fmus, log, "--rig", "sim", "--duration", "60",
+                                          "--summary", str(summary)),
                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
-        time.sleep(3.0)
+        # Signal once the loop runs (its first progress line), however long start-up took.
+        seen = []
+        while not (line := p.stderr.readline()).startswith("hil ") and line:
+            seen.append(line)
+        assert line, "".join(seen) + p.stderr.read()
         p.send_signal(sig)
-        out, err = p.communicate(timeout=20)
+        out, err = p.communicate(timeout=30)
         assert p.returncode == 3, err
-        import json
         s = json.loads(summary.read_text())
         assert s["stop_reason"] == f"signal {sig.name}", s["stop_reason"]
         rows = read_log(log)["k"]
-        assert len(rows) == s["samples"] > 100
+        assert len(rows) == s["samples"] >= 100          # one second at 200 Hz, less overruns
         assert log.read_text().rstrip().endswith(f"stop: signal {sig.name}")
 
 
@@ -272,6 +305,74 @@ def test_node_rejects_and_counts_on_its_side():
         assert node.counters.as_dict() == {"malformed": 1, "stale": 1, "duplicate": 1}
         assert node.pending == 3000
     finally:
+        node.sock.close()
+
+
+class _Master:
+    """A bare protocol client: one UDP socket (one address) talking to a RigNode in-process."""
+
+    def __init__(self, node):
+        import socket
+
+        self.node = node
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.settimeout(0.0)
+        self.addr = self.sock.getsockname()
+        self.seq = {}
+
+    def send(self, kind, *fields):
+        """Hand one datagram to the node; the node's reply, unpacked, or None."""
+        self.seq[kind] = self.seq.get(kind, 0) + 1
+        self.node.handle(P.pack(kind, self.seq[kind], *fields), self.addr)
+        import select
+        if select.select([self.sock], [], [], 0.05)[0]:
+            return P.unpack(self.sock.recv(2048))
+        return None
+
+    def control(self, op):
+        kind, _, _, (echo, got_op, result) = self.send(P.CONTROL, op)
+        assert kind == P.ACK and got_op == op
+        return result
+
+    def close(self):
+        self.sock.close()
+
+
+def test_the_emulator_serves_session_after_session():
+    node = P.RigNode(port=0, place_deg=6.0, faults={"glitch_at": 0.0})
+    a, b = _Master(node), _Master(node)
+    try:
+        assert a.control(P.HOME) == 0
+        assert node.physics.x[0] == pytest.approx(-math.pi)       # hanging until armed
+        assert a.control(P.ARM) == 0
+        assert node.physics.x[0] == pytest.approx(math.radians(6.0))   # let go at arming
+        kind, _, _, (echo, _, pole, _, status, *_) = a.send(P.READ)
+        assert kind == P.SAMPLE and status & P.ARMED and pole >= 500      # the glitch fired
+        a.send(P.WRITE, 3000)
+        a.seq[P.WRITE] -= 1
+        a.send(P.WRITE, 3000)                                      # duplicate: counted
+        node.physics.x[2] = 0.25                                   # the run left the cart here
+        assert node.counters.duplicate == 1
+        # A second master while the first keeps the rig armed: refused, nothing reset.
+        assert b.control(P.HOME) == 1
+        assert b.send(P.READ) is None and node.foreign == 1
+        assert a.control(P.DISARM) == 0
+        # Now the second master's session: a fresh rig, fresh counters and sequences.
+        assert b.control(P.HOME) == 0
+        assert node.counters.as_dict() == {"malformed": 0, "stale": 0, "duplicate": 0}
+        assert node.physics.x == pytest.approx([-math.pi, 0.0, 0.0, 0.0])
+        assert not node.physics.armed and node.pending == node.active == zero_code(node.params)
+        assert b.control(P.ARM) == 0
+        kind, _, _, (echo, _, pole, cart, status, *_) = b.send(P.READ)
+        assert kind == P.SAMPLE and echo == b.seq[P.READ] and cart == 0
+        assert pole >= 500                                         # its glitch fires again
+        # The first master is gone: what it still sends is dropped and counted.
+        assert a.send(P.READ) is None and node.foreign == 2
+        assert node.counters.stale == 0 and node.sessions == 2
+    finally:
+        a.close()
+        b.close()
         node.sock.close()
 
 

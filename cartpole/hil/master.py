@@ -31,7 +31,7 @@ from pathlib import Path
 from . import RESULTS_DIR
 from ..master import CONTROLLER_INPUTS, CONTROLLER_OUTPUTS, CoSimulationError, FmuInstance
 from .presets import PRESETS, Preset
-from .rig import RealClock, Rig, VirtualClock, check_rig, open_rig
+from .rig import PRIORITIES, RealClock, Rig, VirtualClock, check_rig, open_rig, scheduling
 from .rigs.sim import check_faults
 
 LOG_FIELDS = ("k", "t", "t_sample", "lateness_us", "read_us", "compute_us", "write_us", "mode",
@@ -76,6 +76,7 @@ class HilConfig:
     faults: dict = field(default_factory=dict)   # sim only: cartpole.hil.rigs.sim.FAULTS
     discretization: int = 1            # the FMU's: 1 explicit, 2 implicit super-twisting
     u_max: float = 0.0                 # the FMU's force limit [N]; 0: none
+    priority: str = "realtime"         # of the loop (real clock): cartpole.hil.rig.scheduling
 
     def __post_init__(self):
         if self.preset not in PRESETS:
@@ -111,6 +112,9 @@ class HilConfig:
         if self.method is not None and self.method not in (1, 2, 3, 4):
             raise ValueError(f"method={self.method!r} is not allowed: use 1 (DSMC), 2 (DTSMC), "
                              "3 (ADTSMC) or 4 (ASTDTSMC)")
+        if self.priority not in PRIORITIES:
+            raise ValueError(f"priority={self.priority!r} is not allowed: choose "
+                             f"{' or '.join(PRIORITIES)}")
         if self.discretization not in (1, 2):
             raise ValueError(f"discretization={self.discretization!r} is not allowed: use 1 "
                              "(explicit) or 2 (implicit)")
@@ -305,10 +309,13 @@ def run_hil(cfg: HilConfig, progress=None, rig: Rig | None = None) -> dict:
             gc.collect()
             gc.freeze()
             gc.disable()
+            # The virtual clock needs no priority: its time does not pass while it waits.
             try:
-                _arm(rig, cfg, stats)
-                _loop(rig, ctrl, clock, cfg, preset, period, stats, writer, log_file,
-                      stop_flag, progress)
+                with scheduling("normal" if clock.virtual else cfg.priority) as got:
+                    stats.scheduling = got
+                    _arm(rig, cfg, stats)
+                    _loop(rig, ctrl, clock, cfg, preset, period, stats, writer, log_file,
+                          stop_flag, progress)
             finally:
                 gc.enable()
                 gc.unfreeze()
@@ -341,19 +348,30 @@ def run_hil(cfg: HilConfig, progress=None, rig: Rig | None = None) -> dict:
     return summary
 
 
+ARMING_WAIT_S = 0.5           # how long arming waits for a sample (a busy node may be late)
+
+
+def _first_sample(rig: Rig):
+    """The next sample, reading again for up to ARMING_WAIT_S: not paced yet."""
+    until = time.monotonic() + ARMING_WAIT_S
+    while (sample := rig.read()) is None and time.monotonic() < until:
+        pass
+    return sample
+
+
 def _arm(rig: Rig, cfg: HilConfig, stats) -> None:
     """Arming sequence: zero output, home, a fresh sample with nothing tripped, arm, confirm."""
     rig.zero_output()
     rig.home()
-    sample = rig.read()
+    sample = _first_sample(rig)
     if sample is None:
-        raise SafeStop("arming: no sample from the rig")
+        raise SafeStop(f"arming: no sample from the rig in {ARMING_WAIT_S} s")
     if sample.estop:
         raise SafeStop("arming: the emergency stop is pressed")
     if sample.limit_left or sample.limit_right or abs(sample.x) > cfg.soft_limit_x:
         raise SafeStop(f"arming: the cart is outside the soft limits (x={sample.x:.3f} m)")
     rig.arm()
-    sample = rig.read()
+    sample = _first_sample(rig)
     if sample is None or not sample.armed:
         raise SafeStop("arming: the amplifier did not report enabled")
     stats.armed = True
@@ -370,6 +388,7 @@ class _Stats:
         self.consecutive = 0
         self.stale = 0
         self.stop_reason = "not started"
+        self.scheduling = "normal"
         self.armed = False
         self.balance_start = None
         self.balanced_s = 0.0
@@ -401,6 +420,7 @@ class _Stats:
             # Resident memory after one minute of the loop (None if shorter) and at the end.
             "rss_mb": {"after_1_min": self.rss_1min_mb, "end": resident_mb()},
             "stop_reason": self.stop_reason,
+            "scheduling": self.scheduling,
             "duration_s": self.t_end,
             "preset": cfg.preset, "method": self.method, "rig": cfg.rig, "clock": cfg.clock,
             "rate_hz": cfg.rate,
@@ -625,16 +645,16 @@ def _lateness_panels(fig, hist: LatenessHistogram, period_us: float | None):
                    frameon=False)
     # Tail: the share of periods at least this late, on log axes.
     x = np.arange(1, len(counts))
-    y = (n - cum[1:-1]) / n                                 # share at least x us late
+    y = (n - cum[1:-1]) / n * 100                           # [%] at least x us late
     keep = y > 0
     if keep.any():
         ax_tail.step(x[keep], y[keep], where="post", color="tab:blue", label="measured")
         if hist.max_us >= HIST_BINS_US:
-            ax_tail.plot([hist.max_us], [1.0 / n], "o", color="tab:blue", ms=4,
+            ax_tail.plot([hist.max_us], [100.0 / n], "o", color="tab:blue", ms=4,
                          label=f"max {hist.max_us / 1000:.1f} ms")
         ax_tail.set_xscale("log")
         ax_tail.set_yscale("log")
-        ax_tail.set_ylim(0.5 / n, 1.5)
+        ax_tail.set_ylim(50.0 / n, 150.0)
     else:
         ax_tail.text(0.5, 0.5, "no period was late by 1 us or more\n(virtual clock: none is)",
                      ha="center", va="center", transform=ax_tail.transAxes)
@@ -642,7 +662,7 @@ def _lateness_panels(fig, hist: LatenessHistogram, period_us: float | None):
         ax_tail.axvline(period_us, color="tab:red", ls=":", lw=1,
                         label=f"one period ({period_us:.0f} us)")
     ax_tail.set_xlabel("lateness [us]")
-    ax_tail.set_ylabel("share of periods at least this late")
+    ax_tail.set_ylabel("periods at least this late [%]")
     ax_tail.set_title(f"tail: p99.9 {p999:.0f} us, max {hist.max_us:.0f} us", fontsize=9)
     ax_tail.grid(True, which="both", alpha=0.3)
     if ax_tail.get_legend_handles_labels()[0]:

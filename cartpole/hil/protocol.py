@@ -39,7 +39,7 @@ rejection counters and sequence numbers, the fault latches (e-stop, glitch) and
 the fault clock (the faults' times count from the session's first READ). While
 the current master keeps the rig armed, a new master's HOME is refused (result
 1); the node disarms by itself 100 ms after its master's last command. Datagrams
-from any other address are dropped and counted as stale. The operator's placed pole (``--place-deg``) is
+from any other address are dropped (and counted apart, ``RigNode.foreign``). The operator's placed pole (``--place-deg``) is
 let go at ARM, so the catch does not depend on the master's start-up time.
 """
 from __future__ import annotations
@@ -54,6 +54,8 @@ import time
 import zlib
 
 from plant.rig import Encoders, RigParams, RigPhysics, dac_volts, zero_code
+
+from .rig import PRIORITIES, scheduling
 
 MAGIC = b"CPRG"
 VERSION = 1
@@ -178,13 +180,20 @@ class RigNode:
         (the pole counter jumps 500 counts), ``estop_at``.
     duration : float or None
         How long :meth:`serve` runs by default [s]; None: until Ctrl-C.
+    priority : str
+        ``"realtime"`` (SCHED_FIFO while serving, when permitted) or ``"normal"``:
+        see :func:`cartpole.hil.rig.scheduling`.
 
     Raises ValueError naming a bad value, RuntimeError when the port cannot be bound.
     """
 
     def __init__(self, host="127.0.0.1", port=0, params: RigParams = RigParams(),
-                 place_deg=None, faults=None, duration=None):
+                 place_deg=None, faults=None, duration=None, priority="realtime"):
         _check_node_options(port, place_deg, dict(faults or {}), duration)
+        if priority not in PRIORITIES:
+            raise ValueError(f"priority={priority!r} is not allowed: choose "
+                             f"{' or '.join(PRIORITIES)}")
+        self.priority = priority
         self.duration = duration
         self.params = params
         self.place_deg = place_deg
@@ -193,6 +202,7 @@ class RigNode:
         self.seq = 0
         self.peer = None
         self.sessions = 0
+        self.foreign = 0                 # datagrams from addresses other than the session's
         self.log = None                  # where serve() reports sessions
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
@@ -309,19 +319,16 @@ class RigNode:
                     self.seq += 1
                     self._send(pack(ACK, self.seq, seq, HOME, 1), to=addr)
                     return
-                if self.log is not None and self.peer is not None:
-                    print(f"rig-emulator: session {self.sessions} ended, rejected "
-                          f"{self.counters.as_dict()}", file=self.log, flush=True)
                 self._new_session(addr)
-                self.sessions += 1
-                if self.log is not None:
-                    print(f"rig-emulator: session {self.sessions} from {addr[0]}:{addr[1]}",
-                          file=self.log, flush=True)
             elif self.peer is None:
-                self.peer = addr                 # a master that does not home first
+                self.peer = addr                 # the first master, before it homes
             else:
-                self.counters.stale += 1         # a master whose session has ended
-                return
+                self.foreign += 1                # another master: an old one, or one
+                return                           # that zeroes before it homes
+            self.sessions += 1
+            if self.log is not None:
+                print(f"rig-emulator: session {self.sessions} from {addr[0]}:{addr[1]}",
+                      file=self.log, flush=True)
         if kind == READ and self.reads.accept(seq):
             self._advance()
             if self.first_read is None:
@@ -351,6 +358,11 @@ class RigNode:
         gc.collect()
         gc.freeze()
         gc.disable()      # no collector pauses; the loop makes no reference cycles
+        with scheduling(self.priority) as got:
+            print(f"rig-emulator: scheduling {got}", file=log, flush=True)
+            self._serve(end, log)
+
+    def _serve(self, end, log) -> None:
         try:
             while end is None or self.now() < end:
                 ready, _, _ = select.select([self.sock], [], [], 0.001)
@@ -373,4 +385,6 @@ class RigNode:
         finally:
             gc.enable()
             self.sock.close()
-            print(f"rig-emulator: rejected {self.counters.as_dict()}", file=log, flush=True)
+            print(f"rig-emulator: {self.sessions} sessions; the last one rejected "
+                  f"{self.counters.as_dict()}; {self.foreign} datagrams from other masters "
+                  "dropped", file=log, flush=True)

@@ -7,8 +7,10 @@ A backend is one module ``cartpole.hil.rigs.<scheme>`` defining
 from __future__ import annotations
 
 import abc
+import contextlib
 import importlib
 import math
+import os
 import time
 from dataclasses import dataclass
 
@@ -42,6 +44,10 @@ class RigSample:
     limit_right: bool
     estop: bool
     armed: bool
+
+
+__all__ = ["RigSample", "Rig", "open_rig", "check_rig", "RealClock", "VirtualClock",
+           "scheduling", "PRIORITIES", "RT_PRIORITY"]
 
 
 class Rig(abc.ABC):
@@ -148,6 +154,52 @@ def open_rig(url: str, **options) -> Rig:
     """The rig at ``url``: ``sim`` or ``sim:...``, ``udp://HOST:PORT``, or any
     ``SCHEME:...`` with a module ``cartpole.hil.rigs.SCHEME``."""
     return _backend(url).open_rig(url, **options)
+
+
+PRIORITIES = ("realtime", "normal")
+RT_PRIORITY = 10          # SCHED_FIFO level: above every normal process, low among real-time ones
+
+
+@contextlib.contextmanager
+def scheduling(priority: str = "realtime"):
+    """Run the block at real-time priority when asked and the OS permits it.
+
+    ``"realtime"``: this thread under ``SCHED_FIFO`` at :data:`RT_PRIORITY`
+    (Linux; needs CAP_SYS_NICE or an rtprio limit), the old policy restored on
+    exit; refused, it runs as it was. ``"normal"``: unchanged. Yields what the
+    block runs at, e.g. ``"SCHED_FIFO 10"`` or ``"normal (SCHED_FIFO refused: ...)"``.
+
+    Why: with other busy processes on the cores, a normal process waits for
+    the CPU now and then for tens of milliseconds (measured here with two
+    CPU-bound processes beside a bare 1 kHz loop: 25 % of the periods missed, max
+    181 ms); under SCHED_FIFO the same loop missed 2 of 10 000 (max 2.2 ms).
+    The loop sleeps most of every period, and Linux keeps 5 % of the CPU for
+    normal processes (``sched_rt_runtime_us``), so a runaway loop cannot lock
+    the machine.
+    """
+    if priority not in PRIORITIES:
+        raise ValueError(f"priority={priority!r} is not allowed: choose realtime or normal")
+    got = "normal"
+    old = None
+    if priority == "realtime":
+        if not hasattr(os, "sched_setscheduler"):
+            got = "normal (no SCHED_FIFO on this system)"
+        else:
+            try:
+                old = (os.sched_getscheduler(0), os.sched_getparam(0))
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(RT_PRIORITY))
+                got = f"SCHED_FIFO {RT_PRIORITY}"
+            except OSError as exc:
+                old = None
+                got = f"normal (SCHED_FIFO refused: {exc.strerror or exc})"
+    try:
+        yield got
+    finally:
+        if old is not None:
+            try:
+                os.sched_setscheduler(0, *old)
+            except OSError:
+                pass
 
 
 class RealClock:

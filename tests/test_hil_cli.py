@@ -1,0 +1,176 @@
+"""`cartpole hil` and `cartpole rig-emulator` as a user meets them: errors, help, outputs, figures."""
+import argparse
+import json
+import math
+
+import pytest
+
+from cartpole.cli import build_parser, main
+from cartpole.hil.master import HilConfig, handover_time, log_figures, read_log, run_hil
+
+
+def cli(capsys, *argv):
+    """Exit code, stdout and stderr of ``cartpole ARGV`` run in this process."""
+    try:
+        code = main(list(argv))
+    except SystemExit as exc:            # argparse's own errors
+        code = exc.code
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--rig", "foo"], "rig='foo' is not allowed: no backend 'foo'"),
+    (["--fault", "bogus=1"], "fault 'bogus' is not allowed: choose one of estop_at, glitch_at"),
+    (["--fault", "push_at=0.5"], "fault push_at=0.5 needs push too"),
+    (["--fault", "estop_at"], "argument --fault: 'estop_at' is not allowed: write NAME=SECONDS"),
+    (["--fault", "estop_at=soon"], "argument --fault: 'estop_at=soon' is not allowed: the value"),
+    (["--rate", "0"], "rate=0.0 is not allowed: it must be a finite number > 0"),
+    (["--rate", "fast"], "argument --rate: invalid float value: 'fast'"),
+    (["--duration", "-1"], "duration=-1.0 is not allowed"),
+    (["--u-max", "-2"], "u_max=-2.0 is not allowed"),
+    (["--preset", "hop"], "argument --preset: invalid choice: 'hop'"),
+    (["--rig", "udp://127.0.0.1:9", "--clock", "virtual"], "clock='virtual' is allowed with"),
+])
+def test_bad_hil_options_are_one_line_exit_2_and_create_nothing(capsys, tmp_path, argv, message):
+    log = tmp_path / "new" / "deeper" / "h.csv"
+    code, out, err = cli(capsys, "hil", "--log", str(log), *argv)
+    assert code == 2
+    assert out == ""
+    assert err.count("\n") == 1 and err.startswith(f"cartpole hil: error: {message}"), err
+    assert "Traceback" not in err and "{" not in err
+    assert not (tmp_path / "new").exists()      # folders only once the run starts
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--port", "70000"], "port=70000 is not allowed: an integer 0-65535"),
+    (["--place-deg", "400"], "place_deg=400.0 is not allowed"),
+    (["--duplicate-every", "0"], "duplicate_every=0.0 is not allowed: it must be an integer"),
+    (["--port", "x"], "argument --port: invalid int value: 'x'"),
+])
+def test_bad_emulator_options_are_one_line_exit_2(capsys, argv, message):
+    code, out, err = cli(capsys, "rig-emulator", *argv)
+    assert code == 2 and out == ""
+    assert err.count("\n") == 1 and err.startswith(f"cartpole rig-emulator: error: {message}"), err
+
+
+def test_a_missing_controller_fmu_is_one_line(capsys, tmp_path):
+    code, _, err = cli(capsys, "hil", "--controller-fmu", str(tmp_path / "no.fmu"),
+                       "--log", str(tmp_path / "out" / "h.csv"))
+    assert code == 2 and err.count("\n") == 1 and "no.fmu' not found" in err, err
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("command", ["hil", "rig-emulator"])
+def test_every_help_line_names_its_default(command):
+    sub = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction))
+    parser = sub.choices[command]
+    options = [a for a in parser._actions if not isinstance(a, argparse._HelpAction)]
+    assert len(options) >= 8
+    for action in options:
+        assert action.help and "default" in action.help, action.option_strings
+    text = parser.format_help()
+    assert "(default 1000.0)" in text or "(default 9000)" in text
+
+
+def test_default_outputs_under_results_hil_and_progress_lines(fmus, capsys, tmp_path,
+                                                               monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    code, out, err = cli(capsys, "hil", "--clock", "virtual", "--duration", "2.5",
+                         "--controller-fmu", str(fmus[0]))
+    assert code == 0, err
+    folder = tmp_path / "results" / "hil"
+    names = {"hil.csv", "hil_summary.json", "hil_angle.png", "hil_position.png",
+             "hil_control.png", "hil_lateness.png"}
+    assert {p.name for p in folder.iterdir()} == names
+    assert {p.name for p in tmp_path.iterdir()} == {"results"}     # nothing in the cwd
+    summary = json.loads((folder / "hil_summary.json").read_text())
+    assert json.loads(out) == summary and summary["balanced"]
+    progress = [line for line in err.splitlines() if line.startswith("hil ")]
+    assert [line.split()[1] for line in progress] == ["1.0", "2.0"]
+    cols = read_log(folder / "hil.csv")
+    theta = math.degrees(cols["theta"][999])
+    assert f"theta {theta:+7.2f} deg" in progress[0] and "overruns 0" in progress[0]
+    assert err.splitlines()[-1].startswith("hil: stop: duration reached; wrote results/hil/")
+
+
+def _lines(ax):
+    """Horizontal (y values) and vertical (x values) marks drawn on an axes."""
+    horizontal, vertical = set(), set()
+    for coll in ax.collections:          # hlines
+        for seg in coll.get_segments():
+            if seg[0][1] == seg[-1][1]:
+                horizontal.add(round(float(seg[0][1]), 6))
+    for line in ax.lines:                # axvline
+        x = line.get_xdata()
+        if len(x) == 2 and x[0] == x[1] and line.get_transform().contains_branch_seperately(
+                ax.transData)[0]:
+            vertical.add(round(float(x[0]), 6))
+    return horizontal, vertical
+
+
+@pytest.mark.parametrize("preset", ["catch", "swingup"])
+def test_figures_have_titles_units_legends_off_the_data_and_the_marks(fmus, tmp_path, preset):
+    import matplotlib.pyplot as plt
+
+    cfg = HilConfig(controller=str(fmus[0]), clock="virtual", preset=preset,
+                    duration=10.0 if preset == "swingup" else 2.0, log=str(tmp_path / "h.csv"),
+                    plots=False)
+    run_hil(cfg)
+    from cartpole.hil.master import LatenessHistogram
+    hist = LatenessHistogram()
+    cols = read_log(tmp_path / "h.csv")
+    for us in cols["lateness_us"]:
+        hist.add(us)
+    t_hand = handover_time(cols)
+    assert t_hand is not None and (preset == "catch") == (t_hand == cols["t_sample"][0])
+    figures = dict(log_figures(tmp_path / "h.csv", hist, cfg, "duration reached"))
+    assert set(figures) == {"angle", "position", "control", "lateness"}
+    expect = {"angle": cfg.angle_limit_deg, "position": cfg.soft_limit_x}
+    for name, fig in figures.items():
+        fig.canvas.draw()
+        for ax in fig.axes:
+            assert ax.get_title(), name
+            assert "[" in ax.get_xlabel() and "[" in ax.get_ylabel(), name
+            legend = ax.get_legend()
+            if legend is None:
+                continue
+            # below the axes: off the data
+            assert legend.get_window_extent().y1 <= ax.get_window_extent().y0, name
+        if name in expect:
+            (ax,) = fig.axes
+            horizontal, vertical = _lines(ax)
+            assert {expect[name], -expect[name]} <= horizontal, (name, horizontal)
+            assert round(t_hand, 6) in vertical, (name, vertical)
+    bulk, tail = figures["lateness"].axes
+    assert tail.get_xscale() == "log" or not hist.max_us     # virtual clock: no tail
+    for fig in figures.values():
+        plt.close(fig)
+
+
+def test_lateness_figure_shows_bulk_and_tail(tmp_path):
+    """A measured-like distribution: a peak at a few us and a tail to 5 ms."""
+    import random
+
+    import matplotlib.pyplot as plt
+    from cartpole.hil.master import LatenessHistogram
+
+    rng = random.Random(1)
+    hist = LatenessHistogram()
+    for _ in range(20000):
+        hist.add(abs(rng.gauss(40, 8)) if rng.random() < 0.99 else rng.uniform(100, 5000))
+    log = tmp_path / "h.csv"
+    log.write_text("k,t,t_sample,lateness_us,read_us,compute_us,write_us,mode,theta,omega,x,v,"
+                   "u,u_applied,pole_counts,cart_counts,flags\n"
+                   "0,0,0,0,0,0,0,balance,0.1,0,0,0,0,0,0,0,8\n")
+    (name, fig), = [f for f in log_figures(log, hist, HilConfig()) if f[0] == "lateness"]
+    bulk, tail = fig.axes
+    lo, hi = bulk.get_xlim()
+    # the bulk panel holds the main peak (about 40 us) well inside it, and 99 % of the periods
+    assert lo <= 20 and hist.percentile(99) <= hi <= 10 * hist.percentile(99)
+    values, edges, _ = bulk.patches[0].get_data()
+    top = values.argmax()
+    assert edges[top] <= 40 <= edges[top + 1] + 4
+    assert tail.get_xscale() == "log" and tail.get_yscale() == "log"
+    assert tail.get_xlim()[1] >= hist.max_us
+    plt.close(fig)
