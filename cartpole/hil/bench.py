@@ -1,13 +1,18 @@
 """Real-time figures of the HIL loop, measured side by side with a bare loop.
 
-    python -m cartpole.hil.bench [--duration 60] [--rate 1000]
+    python -m cartpole.hil.bench [--duration 60] [--rate 1000] [--priority normal]
+    python -m cartpole.hil.bench --plots [--duration 60]
 
 1. a bare Python loop paced like the HIL master (sleep to 150 us before the
    deadline, then spin), doing nothing: what this machine's scheduler allows;
 2. ``cartpole hil --rig udp://...`` against a ``cartpole rig-emulator``
    process for the same time, catch preset.
 
-Prints the lateness percentiles and missed periods of both.
+Both at ``--priority`` (realtime: SCHED_FIFO where permitted). Prints the
+lateness percentiles and missed periods of both. ``--plots``: instead, the
+time ``plot_log`` takes for the log of a ``--duration`` s swing-up (virtual
+clock; matplotlib's import counted when this process had not imported it).
+Nothing is asserted: these are figures of this machine.
 """
 from __future__ import annotations
 
@@ -19,8 +24,8 @@ import tempfile
 import time
 from pathlib import Path
 
-from .master import HilConfig, LatenessHistogram, run_hil
-from .rig import RealClock
+from .master import HilConfig, LatenessHistogram, plot_log, read_log, run_hil
+from .rig import PRIORITIES, RealClock, scheduling
 
 
 def bare_loop(duration: float, rate: float) -> dict:
@@ -40,16 +45,47 @@ def bare_loop(duration: float, rate: float) -> dict:
             "max_us": hist.max_us}
 
 
+def plot_time(duration: float, controller: str) -> dict:
+    """Seconds ``plot_log`` takes for the log of a ``duration`` s virtual-clock swing-up."""
+    with tempfile.TemporaryDirectory() as tmp:
+        log = Path(tmp) / "hil.csv"
+        cfg = HilConfig(controller=controller, clock="virtual", preset="swingup",
+                        duration=duration, log=str(log), plots=False)
+        run_hil(cfg)
+        hist = LatenessHistogram()
+        for us in read_log(log, ("lateness_us",))["lateness_us"]:
+            hist.add(us)
+        fresh = "matplotlib" not in sys.modules
+        t = time.perf_counter()
+        plot_log(log, hist, Path(tmp) / "hil", cfg, "duration reached")
+        return {"rows": hist.n, "plot_s": time.perf_counter() - t,
+                "matplotlib_import_included": fresh}
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--duration", type=float, default=60.0)
-    parser.add_argument("--rate", type=float, default=1000.0)
-    parser.add_argument("--controller-fmu", default="dist/CartPoleController.fmu")
+    parser.add_argument("--duration", type=float, default=60.0, help="(default %(default)s)")
+    parser.add_argument("--rate", type=float, default=1000.0, help="(default %(default)s)")
+    parser.add_argument("--priority", choices=PRIORITIES, default="realtime",
+                        help="of both loops and the emulator (default %(default)s)")
+    parser.add_argument("--plots", action="store_true", help="time the plots instead")
+    parser.add_argument("--controller-fmu", default="dist/CartPoleController.fmu",
+                        help="(default %(default)s)")
     parser.add_argument("--json", help="also write the figures here")
     args = parser.parse_args(argv)
-    bare = bare_loop(args.duration, args.rate)
+    if args.plots:
+        r = plot_time(args.duration, args.controller_fmu)
+        print(f"plot_log of a {args.duration:g} s log ({r['rows']} rows): {r['plot_s']:.2f} s"
+              + (" (matplotlib's import included)" if r["matplotlib_import_included"] else ""))
+        if args.json:
+            Path(args.json).write_text(json.dumps(r, indent=2))
+        return 0
+    with scheduling(args.priority) as got:
+        bare = bare_loop(args.duration, args.rate)
+    bare["scheduling"] = got
     node = subprocess.Popen([sys.executable, "-m", "cartpole.cli", "rig-emulator", "--port", "0",
-                             "--place-deg", "6", "--duration", str(args.duration + 15)],
+                             "--place-deg", "6", "--duration", str(args.duration + 15),
+                             "--priority", args.priority],
                             stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
     try:
         url = "udp://127.0.0.1:" + node.stdout.readline().rsplit(":", 1)[1].strip()
@@ -57,23 +93,27 @@ def main(argv=None) -> int:
             t = time.perf_counter()
             s = run_hil(HilConfig(rig=url, controller=args.controller_fmu, rate=args.rate,
                                   duration=args.duration, log=str(Path(tmp) / "log.csv"),
-                                  plots=False))
+                                  plots=False, priority=args.priority))
             wall = time.perf_counter() - t
     finally:
         node.terminate()
         node.wait(timeout=10)
     hil = {"periods_run": s["samples"], "overruns": s["overruns"], "stale": s["stale_samples"],
            **{f"{k}_us": v for k, v in s["lateness_us"].items()}, "stop_reason": s["stop_reason"],
-           "wall_s": wall}
+           "wall_s": wall, "scheduling": s["scheduling"]}
     print(f"{'':14s} {'p50':>8s} {'p99':>8s} {'p99.9':>8s} {'max':>9s}  missed/overruns")
     print(f"{'bare loop':14s} {bare['p50_us']:8.0f} {bare['p99_us']:8.0f} {bare['p999_us']:8.0f} "
           f"{bare['max_us']:9.0f}  {bare['missed']} of {bare['periods']}")
     print(f"{'hil over udp':14s} {hil['p50_us']:8.0f} {hil['p99_us']:8.0f} {hil['p999_us']:8.0f} "
           f"{hil['max_us']:9.0f}  {hil['overruns']} of {hil['periods_run']}, stop: "
           f"{hil['stop_reason']}")
+    print(f"scheduling: {got}")
     if args.json:
         Path(args.json).write_text(json.dumps({"bare": bare, "hil": hil}, indent=2))
     return 0
+
+
+__all__ = ["bare_loop", "plot_time", "main"]
 
 
 if __name__ == "__main__":
