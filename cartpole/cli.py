@@ -124,7 +124,7 @@ def cmd_hil(args) -> int:
     import faulthandler
     import json
 
-    from .hil.master import HilConfig, progress_line, run_hil
+    from .hil.master import HilConfig, progress_line, run_hil, summary_beside
     from controller import METHOD_CODES
 
     method_code = None if args.method is None else {
@@ -132,7 +132,8 @@ def cmd_hil(args) -> int:
     # Every value is checked here, before anything is created on disk.
     cfg = HilConfig(rig=args.rig, controller=args.controller_fmu, preset=args.preset,
                     method=method_code, rate=args.rate, duration=args.duration, log=args.log,
-                    summary=args.summary, clock=args.clock, plots=not args.no_plots,
+                    summary=args.summary or summary_beside(args.log), clock=args.clock,
+                    plots=not args.no_plots,
                     max_overruns=args.max_overruns, watchdog_periods=args.watchdog_periods,
                     seed=args.seed, faults=dict(args.fault),
                     discretization=DISCRETIZATION_CHOICES[args.discretization], u_max=args.u_max,

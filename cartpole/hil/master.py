@@ -50,9 +50,10 @@ class HilConfig:
 
     Every field is checked on construction: a bad value raises ValueError
     naming it and what is allowed. Outputs: the log at ``log``, the summary at
-    ``summary`` (default: beside the log, ``<log>_summary.json``) and the PNGs
-    ``<log>_angle.png``, ``_position.png``, ``_control.png``, ``_lateness.png``;
-    their folders are created when the run starts.
+    ``summary`` (None: not written; ``cartpole hil`` puts it beside the log,
+    :func:`summary_beside`) and the PNGs ``<log>_angle.png``, ``_position.png``,
+    ``_control.png``, ``_lateness.png``; their folders are created when the
+    run starts.
     """
 
     rig: str = "sim"
@@ -62,7 +63,7 @@ class HilConfig:
     rate: float = 1000.0
     duration: float = 10.0
     log: str = str(RESULTS_DIR / "hil.csv")
-    summary: str | None = None         # default: beside the log
+    summary: str | None = None         # None: not written
     clock: str = "real"
     plots: bool = True
     max_overruns: int = 10             # consecutive missed periods that stop the run
@@ -126,13 +127,12 @@ class HilConfig:
                 raise ValueError(f"{name}={v!r} is not allowed: it must be a file path "
                                  "(not a folder)")
 
-    @property
-    def summary_path(self) -> Path:
-        """Where the summary goes: ``summary``, or beside the log."""
-        if self.summary is not None:
-            return Path(self.summary)
-        log = Path(self.log)
-        return log.with_name(log.stem + "_summary.json")
+
+
+def summary_beside(log) -> str:
+    """The summary's path beside a log: ``<log>_summary.json``, as the PNGs' names."""
+    log = Path(log)
+    return str(log.with_name(log.stem + "_summary.json"))
 
 
 class FilteredDifference:
@@ -244,7 +244,7 @@ def progress_line(p: dict) -> str:
 
 
 def run_hil(cfg: HilConfig, progress=None, rig: Rig | None = None) -> dict:
-    """Run one HIL experiment; returns the summary (also written to ``cfg.summary_path``).
+    """Run one HIL experiment; returns the summary (also written to ``cfg.summary``).
 
     Parameters
     ----------
@@ -270,11 +270,12 @@ def run_hil(cfg: HilConfig, progress=None, rig: Rig | None = None) -> dict:
                        logging_on=False)
     stats = _Stats(cfg, method, period)
     log_path = Path(cfg.log)
-    summary_path = cfg.summary_path
+    summary_path = Path(cfg.summary) if cfg.summary else None
     try:
         # Everything is validated: the run starts, its folders may be created now.
         _writable(log_path, "log")
-        _writable(summary_path, "summary")
+        if summary_path is not None:
+            _writable(summary_path, "summary")
         log_file = open(log_path, "w", newline="", buffering=1 << 16)
     except BaseException:
         ctrl.close()
@@ -339,12 +340,14 @@ def run_hil(cfg: HilConfig, progress=None, rig: Rig | None = None) -> dict:
         log_file.close()
         ctrl.close()
     summary = stats.summary(rig)
-    summary["files"] = {"log": str(log_path), "summary": str(summary_path)}
+    summary["files"] = {"log": str(log_path),
+                        "summary": None if summary_path is None else str(summary_path)}
     if cfg.plots:
         summary["files"]["plots"] = [str(png) for png in plot_log(
             log_path, stats.hist, log_path.with_name(log_path.stem), cfg=cfg,
             stop_reason=stats.stop_reason)]
-    summary_path.write_text(json.dumps(summary, indent=2))
+    if summary_path is not None:
+        summary_path.write_text(json.dumps(summary, indent=2))
     return summary
 
 
@@ -772,4 +775,4 @@ def log_figures(path, hist: LatenessHistogram, cfg: HilConfig | None = None,
 
 __all__ = ["HilConfig", "run_hil", "SafeStop", "FilteredDifference", "swing_up_force",
            "read_log", "plot_log", "log_figures", "envelope", "progress_line", "handover_time", "LatenessHistogram",
-           "RESULTS_DIR", "LOG_FIELDS"]
+           "RESULTS_DIR", "LOG_FIELDS", "summary_beside"]
