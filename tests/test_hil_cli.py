@@ -174,3 +174,11 @@ def test_lateness_figure_shows_bulk_and_tail(tmp_path):
     assert tail.get_xscale() == "log" and tail.get_yscale() == "log"
     assert tail.get_xlim()[1] >= hist.max_us
     plt.close(fig)
+
+
+def test_an_unwritable_log_is_one_line(fmus, capsys):
+    code, out, err = cli(capsys, "hil", "--clock", "virtual", "--controller-fmu", str(fmus[0]),
+                         "--log", "/proc/no/such/h.csv")
+    assert code == 2 and out == "" and err.count("\n") == 1, err
+    assert err.startswith("cartpole hil: error: log='/proc/no/such/h.csv' is not allowed: its "
+                          "folder cannot be created"), err

@@ -128,7 +128,6 @@ class HilConfig:
                                  "(not a folder)")
 
 
-
 def summary_beside(log) -> str:
     """The summary's path beside a log: ``<log>_summary.json``, as the PNGs' names."""
     log = Path(log)
@@ -276,7 +275,11 @@ def run_hil(cfg: HilConfig, progress=None, rig: Rig | None = None) -> dict:
         _writable(log_path, "log")
         if summary_path is not None:
             _writable(summary_path, "summary")
-        log_file = open(log_path, "w", newline="", buffering=1 << 16)
+        try:
+            log_file = open(log_path, "w", newline="", buffering=1 << 16)
+        except OSError as exc:
+            raise ValueError(f"log={str(log_path)!r} is not allowed: it cannot be written "
+                             f"({exc.strerror}); choose a writable path") from None
     except BaseException:
         ctrl.close()
         raise
