@@ -293,10 +293,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--port", type=int, default=9000,
                    help="UDP port, 0: any free one (default %(default)s)")
     p.add_argument("--host", default="127.0.0.1", help="address to bind (default %(default)s)")
-    p.add_argument("--place-deg", type=float,
+    p.add_argument("--place-deg", type=float, metavar="DEG",
                    help="the operator holds the pole this far from upright after homing and "
                         "lets go at arming, a catch (default: it stays hanging)")
-    p.add_argument("--duration", type=float,
+    p.add_argument("--duration", type=float, metavar="S",
                    help="stop after this many seconds (default: run until Ctrl-C)")
     for name, help_ in (("silent-after", "stop answering S s after a session's first read "
                          "(default: never)"),
@@ -306,7 +306,8 @@ def build_parser() -> argparse.ArgumentParser:
                         ("duplicate-every", "send every N-th reply twice (default: never)"),
                         ("glitch-at", "make the pole counter jump at S s (default: never)"),
                         ("estop-at", "press the emergency stop at S s (default: never)")):
-        p.add_argument(f"--{name}", type=float, help=help_)
+        p.add_argument(f"--{name}", type=float, help=help_, metavar={
+            "delay-ms": "MS", "duplicate-every": "N"}.get(name, "S"))
     p.add_argument("--priority", choices=PRIORITIES, default="realtime",
                    help="realtime: serve under SCHED_FIFO when the system permits it "
                    "(default %(default)s)")
