@@ -1,6 +1,6 @@
 """Rig experiments: the gains tuned for a 0.8 m track and the swing-up settings.
 
-The paper's Table 1 gains move the cart metres (READING.md); these keep it
+The paper's Table 1 gains move the cart metres (docs/reading.md); these keep it
 within the +-0.30 m soft limits. How they were found: ``python -m
 cartpole.hil.tune`` runs the HIL loop on the sim rig (virtual clock, the very
 FMU) in two stages: the balance gains over a grid on the catch (the smallest
