@@ -29,7 +29,7 @@ def cli(capsys, *argv):
     (["--rate", "fast"], "argument --rate: invalid float value: 'fast'"),
     (["--stop-time", "-1"], "duration=-1.0 is not allowed"),
     (["--duration", "3"], "--duration is now --stop-time"),
-    (["--u-max", "-2"], "u_max=-2.0 is not allowed"),
+    (["--u-max", "-2"], "argument --u-max: '-2' is not allowed: give a finite number >= 0"),
     (["--preset", "hop"], "argument --preset: invalid choice: 'hop'"),
     (["--rig", "udp://127.0.0.1:9", "--clock", "virtual"], "clock='virtual' is allowed with"),
 ])
@@ -66,7 +66,8 @@ def test_a_missing_controller_fmu_is_one_line(capsys, tmp_path):
 def test_every_help_line_names_its_default(command):
     sub = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction))
     parser = sub.choices[command]
-    options = [a for a in parser._actions if not isinstance(a, argparse._HelpAction)]
+    options = [a for a in parser._actions if not isinstance(a, argparse._HelpAction)
+               and a.help != argparse.SUPPRESS]          # hidden: a renamed flag's old name
     assert len(options) >= 8
     for action in options:
         assert action.help and "default" in action.help, action.option_strings
