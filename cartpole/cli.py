@@ -21,14 +21,13 @@ import tempfile
 from pathlib import Path
 
 import controller
+import plant.scenarios as plant_scenarios
 
 __all__ = ["main", "build_parser", "UsageError", "method_argument", "scenario_argument",
            "discretization_argument", "check_set_names", "settable_parameters",
            "check_output_file", "check_output_folder", "check_fmu", "make_parents",
            "published"]
 
-METHOD_CHOICES = ("dsmc", "dtsmc", "adtsmc", "astdtsmc")
-SCENARIO_CHOICES = ("nominal", "robust", "none")
 DISCRETIZATION_CHOICES = {n: c for c, n in controller.DISCRETIZATION_CODES.items()}
 RESULTS = Path("results")                 # every default output lies under it (git-ignored)
 USAGE_STATUS = 2                          # argparse's status for a usage error; ours too
@@ -88,45 +87,26 @@ count = _number(1, integer=True)
 non_negative_count = _number(0, integer=True)
 
 
-def method_argument(text: str) -> str:
-    """A control law by name (dsmc ... astdtsmc) or by its FMU code (1 ... 4)."""
-    from controller import METHOD_CODES
-
-    name = text.strip().lower()
-    if name.isdigit() and int(name) in METHOD_CODES:
-        return METHOD_CODES[int(name)]
-    if name in METHOD_CHOICES:
-        return name
-    raise argparse.ArgumentTypeError(
-        f"method {text!r} is not allowed: choose one of "
-        + ", ".join(f"{n} ({c})" for c, n in METHOD_CODES.items()))
-
-
-def scenario_argument(text: str) -> str:
-    """A plant scenario by name (nominal, robust, none) or by its FMU code (0 ... 2)."""
-    from plant import SCENARIO_CODES
-
-    name = text.strip().lower()
-    if name.isdigit() and int(name) in SCENARIO_CODES:
-        return SCENARIO_CODES[int(name)]
-    if name in SCENARIO_CHOICES:
-        return name
-    raise argparse.ArgumentTypeError(
-        f"scenario {text!r} is not allowed: choose one of "
-        + ", ".join(f"{n} ({c})" for c, n in SCENARIO_CODES.items()))
+def _code_argument(kind: str, codes: dict):
+    """An argument type: a name of ``codes`` (``{FMU code: name}``) or its code."""
+    def parse(text: str) -> str:
+        name = text.strip().lower()
+        if name.lstrip("-").isdigit() and int(name) in codes:
+            return codes[int(name)]
+        if name in codes.values():
+            return name
+        raise argparse.ArgumentTypeError(
+            f"{kind} {text!r} is not allowed: choose one of "
+            + ", ".join(f"{n} ({c})" for c, n in codes.items()))
+    parse.__doc__ = f"A {kind} by name or by its FMU code."
+    return parse
 
 
-def discretization_argument(text: str) -> str:
-    """ASTDTSMC's super-twisting discretization by name or by its FMU code (1, 2)."""
-    name = text.strip().lower()
-    by_code = {str(c): n for n, c in DISCRETIZATION_CHOICES.items()}
-    if name in by_code:
-        return by_code[name]
-    if name in DISCRETIZATION_CHOICES:
-        return name
-    raise argparse.ArgumentTypeError(
-        f"discretization {text!r} is not allowed: choose one of "
-        + ", ".join(f"{n} ({c})" for n, c in DISCRETIZATION_CHOICES.items()))
+method_argument = _code_argument("method", controller.METHOD_CODES)
+# The named scenarios: custom (code 3) is what --set of a scenario parameter makes.
+scenario_argument = _code_argument("scenario", {
+    c: n for c, n in plant_scenarios.SCENARIO_CODES.items() if n in plant_scenarios.SCENARIOS})
+discretization_argument = _code_argument("discretization", controller.DISCRETIZATION_CODES)
 
 
 def _methods_argument(text: str) -> list:
