@@ -447,7 +447,8 @@ def cmd_hil(args) -> int:
     summary = run_hil(cfg, progress=progress)
     print(json.dumps(summary, indent=2))
     files = summary["files"]
-    print(f"hil: stop: {summary['stop_reason']}; wrote {files['log']}, {files['summary']}"
+    print(f"hil: stop: {summary['stop_reason']}; wrote {files['log']}, {files['metadata']}, "
+          f"{files['summary']}"
           + "".join(f", {png}" for png in files.get("plots", [])), file=sys.stderr)
     return 0 if summary["stop_reason"] == "duration reached" else 3
 

@@ -46,6 +46,18 @@ def test_catch_balances_on_the_sim_rig(fmus, tmp_path):
     log_is_complete(tmp_path, s)
     for name in ("angle", "position", "control", "lateness"):
         assert (tmp_path / f"log_{name}.png").read_bytes()[:4] == b"\x89PNG"
+    # The log's units and the parameters the controller FMU ran (its read-back), beside it.
+    import json
+
+    import controller
+    meta = json.loads((tmp_path / "log.csv-metadata.json").read_text())
+    ran = meta["notes"][-1]["controller parameters that ran"]
+    assert ran == s["controller_parameters"]
+    want = controller.preset("astdtsmc", Ts=1e-3, **PRESETS["catch"].gains)
+    assert {n: ran[n] for n in ("lambda1", "L1", "z_U", "m_p", "Ts")} == {
+        n: getattr(want, n) for n in ("lambda1", "L1", "z_U", "m_p", "Ts")}
+    assert ran["gains"] == 0 and ran["L2"] == want.L2      # the preset's L2, as given
+    assert [c["name"] for c in meta["tableSchema"]["columns"]][:3] == ["k", "t", "t_sample"]
 
 
 @pytest.mark.parametrize("rate", [1000.0, 100.0])

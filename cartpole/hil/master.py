@@ -31,6 +31,7 @@ from pathlib import Path
 import controller
 
 from . import RESULTS_DIR
+from ..columns import write_file_metadata
 from ..master import CONTROLLER_INPUTS, CONTROLLER_OUTPUTS, CoSimulationError, FmuInstance
 from .presets import PRESETS, Preset
 from .rig import PRIORITIES, RealClock, Rig, VirtualClock, check_rig, open_rig, scheduling
@@ -287,6 +288,7 @@ def run_hil(cfg: HilConfig, progress=None, rig: Rig | None = None) -> dict:
         raise
     given_rig = rig
     rig = None
+    ran = None                           # the controller FMU's parameters, once initialized
     stop_flag = []
     old_handlers = {}
 
@@ -307,6 +309,7 @@ def run_hil(cfg: HilConfig, progress=None, rig: Rig | None = None) -> dict:
             method, Ts=period, **preset.gains, discretization=cfg.discretization,
             u_max=cfg.u_max))
         ctrl.initialize(values, 0.0, cfg.duration)
+        ran = ctrl.parameters()          # what the FMU runs, as it reports it
         rig = given_rig if given_rig is not None else open_rig(cfg.rig, **options)
         atexit.register(_safe, rig)
         with rig:
@@ -346,7 +349,10 @@ def run_hil(cfg: HilConfig, progress=None, rig: Rig | None = None) -> dict:
         log_file.close()
         ctrl.close()
     summary = stats.summary(rig)
+    summary["controller_parameters"] = ran
     summary["files"] = {"log": str(log_path),
+                        "metadata": str(write_file_metadata(
+                            log_path, "hil_log", {"controller parameters that ran": ran})),
                         "summary": None if summary_path is None else str(summary_path)}
     if cfg.plots:
         summary["files"]["plots"] = [str(png) for png in plot_log(
