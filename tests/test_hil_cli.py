@@ -82,7 +82,7 @@ def test_default_outputs_under_results_hil_and_progress_lines(fmus, capsys, tmp_
                          "--controller-fmu", str(fmus[0]))
     assert code == 0, err
     folder = tmp_path / "results" / "hil"
-    names = {"hil.csv", "hil_summary.json", "hil_angle.png", "hil_position.png",
+    names = {"hil.csv", "hil.csv-metadata.json", "hil_summary.json", "hil_angle.png", "hil_position.png",
              "hil_control.png", "hil_lateness.png"}
     assert {p.name for p in folder.iterdir()} == names
     assert {p.name for p in tmp_path.iterdir()} == {"results"}     # nothing in the cwd
