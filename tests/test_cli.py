@@ -4,6 +4,7 @@ Each wrong invocation runs in-process through ``cartpole.cli.main`` in a private
 folder, so default outputs (``results/...``) would land there and be seen.
 """
 import argparse
+from pathlib import Path
 import math
 import re
 import subprocess
@@ -252,3 +253,21 @@ def test_a_small_sweep_through_the_command(fmus, tmp_path):
     assert len(lines) == 3 and lines[1].split(",")[1] == "dsmc"
     assert lines[2].split(",")[1] == "astdtsmc"
     assert "| dsmc | 1 |" in p.stdout and "| astdtsmc | 1 |" in p.stdout
+
+
+def test_every_default_output_is_git_ignored():
+    root = Path(__file__).resolve().parents[1]
+    ignored = (root / ".gitignore").read_text().split()
+    parser = cli.build_parser()
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    outputs = {}
+    for name, p in sub.choices.items():
+        for action in p._actions:
+            if action.dest in ("out", "log") and action.default:
+                outputs[(name, action.dest)] = Path(action.default)
+    assert {k for k in outputs} >= {("simulate", "out"), ("reproduce", "out"),
+                                     ("sweep", "out"), ("hil", "log")}
+    for key, path in outputs.items():
+        assert f"{path.parts[0]}/" in ignored, (key, path)
+    # What the test session itself leaves in the tree is ignored too.
+    assert {".hypothesis/", ".pytest_cache/", "dist/", ".venv/"} <= set(ignored)

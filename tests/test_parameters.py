@@ -138,7 +138,7 @@ def _check_recorded_and_used(sim, case, which, fmu_name, value):
     assert np.array_equal(fmu_run.view("f8"), library_run.view("f8"), equal_nan=True)
 
 
-PROPERTY = settings(max_examples=15, deadline=None, derandomize=True,
+PROPERTY = settings(max_examples=15, deadline=None, derandomize=True, database=None,
                     suppress_health_check=[HealthCheck.function_scoped_fixture])
 
 
