@@ -4,12 +4,12 @@ Each wrong invocation runs in-process through ``cartpole.cli.main`` in a private
 folder, so default outputs (``results/...``) would land there and be seen.
 """
 import argparse
-from pathlib import Path
 import math
 import re
 import subprocess
 import sys
 import zipfile
+from pathlib import Path
 
 import pytest
 
