@@ -516,7 +516,7 @@ def plot_study(rows, study: Study, out: Path, map_axes=None) -> None:
         fig.tight_layout(rect=(0, 0.07, 1, 1))
         fig.savefig(out / "success_map.png", dpi=100)
         plt.close(fig)
-    fig, ax = plt.subplots(figsize=(7, 3.8))
+    fig, ax = plt.subplots(figsize=(8.5, 3.8), layout="constrained")
     for m in study.methods:
         iae = [r["iae_x1"] for r in rows if r["method"] == m and r["ok"]]
         if iae:
@@ -524,9 +524,8 @@ def plot_study(rows, study: Study, out: Path, map_axes=None) -> None:
     ax.set_title(f"IAE of the pole angle over the {sum(r['ok'] for r in rows)} finished runs "
                  f"of {study.horizon:g} s", fontsize=10)
     ax.set_xlabel("IAE of x1 [deg s]")
-    ax.set_ylabel("runs")
-    ax.legend(fontsize=8, loc="best")
-    fig.tight_layout()
+    ax.set_ylabel("number of runs")
+    fig.legend(fontsize=8, loc="outside right upper")
     fig.savefig(out / "iae_distribution.png", dpi=100)
     plt.close(fig)
 
