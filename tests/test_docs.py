@@ -74,3 +74,15 @@ def test_reading_is_in_the_repository_and_cites_the_paper():
     for erratum in range(1, 9):
         assert f"| E{erratum} |" in text
     assert "docs/reading.md" in README
+
+
+def test_readme_python_blocks_run(fmus):
+    """Every ```python block of the README runs as written (on the test session's FMUs)."""
+    import re
+
+    blocks = re.findall(r"```python\n(.*?)```", README, re.S)
+    assert blocks
+    for code in blocks:
+        code = (code.replace('"dist/CartPoleController.fmu"', repr(str(fmus[0])))
+                .replace('"dist/CartPolePlant.fmu"', repr(str(fmus[1]))))
+        exec(compile(code, "README.md", "exec"), {})

@@ -148,6 +148,24 @@ def test_arming_refuses_a_pressed_estop(fmus, tmp_path):
     assert s["stop_reason"] == "arming: the emergency stop is pressed" and s["samples"] == 0
 
 
+def test_a_rig_that_disarms_itself_is_a_safe_stop_that_says_so(fmus, tmp_path):
+    # A node's own watchdog (or the amplifier) switched the output off mid-run: nothing the
+    # loop writes acts any more, so it must stop at once, not balance blind until the pole falls.
+    rig = sim_rig()
+    read = rig.read
+
+    def read_then_drop(*args):
+        sample = read(*args)
+        if sample is not None and sample.t > 1.0:
+            rig.physics.armed = False
+        return sample
+
+    rig.read = read_then_drop
+    s = run_hil(config(fmus, tmp_path, preset="catch", duration=3.0), rig=rig)
+    assert s["stop_reason"].startswith("the rig disarmed itself at t=1.00"), s["stop_reason"]
+    assert s["samples"] < 1100
+
+
 def test_consecutive_overruns_stop_the_run(fmus, tmp_path, monkeypatch):
     clock = VirtualClock()
     rig = SimRig(clock, placed=PRESETS["catch"].placed)

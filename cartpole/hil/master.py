@@ -503,6 +503,9 @@ def _loop(rig, ctrl, clock, cfg, preset, period, stats, writer, log_file, stop_f
         missing = 0
         if sample.estop:
             raise SafeStop(f"emergency stop at t={sample.t:.3f} s")
+        if not sample.armed:             # the amplifier is off: nothing the loop writes acts
+            raise SafeStop(f"the rig disarmed itself at t={sample.t:.3f} s (its own watchdog: "
+                           "no command reached it for too long, or an amplifier fault)")
         if sample.limit_left or sample.limit_right:
             raise SafeStop(f"limit switch {'left' if sample.limit_left else 'right'} at "
                            f"t={sample.t:.3f} s (x={sample.x:.3f} m)")
