@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import math
+import sys
 from dataclasses import asdict, dataclass, fields, replace
 
 METHODS = ("dsmc", "dtsmc", "adtsmc", "astdtsmc")
@@ -95,9 +96,30 @@ PRESETS = {
     "astdtsmc": dict(lambda1=6.0, lambda2=0.7, L1=50.0, L2=1.0, Gamma=10.0),  # Gamma: E3
 }
 
+# FMI's bounds are inclusive: "> 0" is declared (and checked) as the smallest normal double.
+SMALLEST_POSITIVE = sys.float_info.min
 _OPEN_UNIT = ("z_U",)
 _NON_NEGATIVE = ("u_max",)
 _EXPONENTS = ("gamma1", "gamma2")
+_ALLOWED = {**{n: "it must lie in (0, 1]" for n in _EXPONENTS},
+            **{n: "it must lie in (0, 1)" for n in _OPEN_UNIT},
+            **{n: "it must be >= 0 (0: no limit)" for n in _NON_NEGATIVE}}
+
+
+def bounds(name: str) -> tuple:
+    """``(min, max)`` of a numeric field as the FMU declares it, both inclusive (None: open).
+
+    FMI bounds are inclusive, so "> 0" is the smallest normal double and "< 1" the
+    largest double below 1: every value in the declared range is accepted, and
+    :func:`validate` refuses every value outside it.
+    """
+    if name in _EXPONENTS:
+        return SMALLEST_POSITIVE, 1.0
+    if name in _OPEN_UNIT:
+        return SMALLEST_POSITIVE, math.nextafter(1.0, 0.0)
+    if name in _NON_NEGATIVE:
+        return 0.0, None
+    return SMALLEST_POSITIVE, None
 
 
 def _fail(name, value, allowed):
@@ -116,17 +138,9 @@ def validate(p: ControllerParams) -> None:
         v = getattr(p, f.name)
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
             _fail(f.name, v, "it must be a finite number")
-        if f.name in _EXPONENTS:
-            if not 0.0 < v <= 1.0:
-                _fail(f.name, v, "it must lie in (0, 1]")
-        elif f.name in _OPEN_UNIT:
-            if not 0.0 < v < 1.0:
-                _fail(f.name, v, "it must lie in (0, 1)")
-        elif f.name in _NON_NEGATIVE:
-            if not v >= 0.0:
-                _fail(f.name, v, "it must be >= 0 (0: no limit)")
-        elif not v > 0.0:
-            _fail(f.name, v, "it must be > 0")
+        lo, hi = bounds(f.name)          # the range the FMU declares
+        if not (v >= lo and (hi is None or v <= hi)):
+            _fail(f.name, v, _ALLOWED.get(f.name, "it must be > 0"))
     if p.method == "adtsmc" and p.gamma1 * p.kappa1 > 1.0:
         _fail("kappa1", p.kappa1,
               f"ADTSMC needs gamma1*kappa1 <= 1, i.e. kappa1 <= {1.0 / p.gamma1:.6g}")

@@ -29,8 +29,6 @@ PRESET_GAINS = {
     "L2": ("rad/s2", "super-twisting integral gain (ASTDTSMC)"),
     "Gamma": ("1", "adaptation constant of ASTDTSMC, betadot = sign(S1)/Gamma"),
 }
-# Upper bounds of the law (controller.validate); the lower bound of every gain is 0.
-UPPER = {"gamma1": 1.0, "gamma2": 1.0, "z_U": 1.0}
 COMMON = {
     "Ts": ("s", "sample period"),
     "phi_z": ("m/s", "boundary layer of z = sat(S2/phi_z) z_U"),
@@ -76,16 +74,15 @@ class CartPoleController(support.Slave):
         self.add_parameter("discretization", 1, None,
                            "super-twisting term of ASTDTSMC: 1 explicit (forward Euler, the "
                            "paper), 2 implicit (backward Euler, closed form)", lo=1, hi=2)
+        bounds = controller.params.bounds      # the law's own ranges, inclusive
         self.add_parameter("u_max", 0.0, "N", "force limit: u is clipped to +-u_max (the "
                            "implicit law conditions its integrators on it); 0: no limit",
-                           lo=0.0)
+                           *bounds("u_max"))
         for name, (unit, desc) in COMMON.items():
-            self.add_parameter(name, getattr(defaults, name), unit, desc, lo=0.0,
-                               hi=UPPER.get(name))
+            self.add_parameter(name, getattr(defaults, name), unit, desc, *bounds(name))
         for name, (unit, desc) in PRESET_GAINS.items():
             self.add_parameter(name, getattr(defaults, name), unit,
-                               desc + "; with gains = 1, the preset of `method`", lo=0.0,
-                               hi=UPPER.get(name))
+                               desc + "; with gains = 1, the preset of `method`", *bounds(name))
         self._law = None
         self._start = 0.0
         self._samples = 0

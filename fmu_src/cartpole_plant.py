@@ -44,7 +44,8 @@ class CartPolePlant(support.Slave):
             self.add_output(name, unit, desc)
         defaults = plant.CartPoleParams()
         for name, (unit, desc) in PHYSICAL.items():
-            self.add_parameter(name, getattr(defaults, name), unit, desc, lo=0.0)
+            self.add_parameter(name, getattr(defaults, name), unit, desc,
+                               lo=plant.model.SMALLEST_POSITIVE)
         self.add_parameter("scenario", 1, None,
                            "0 none (unperturbed, -60 deg), 1 nominal (Table 2), 2 robust (Figs "
                            "6-9), 3 custom (the initial state and perturbations as given); a "

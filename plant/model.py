@@ -7,13 +7,20 @@ States, as in the paper: ``x1`` pole angle from upright [rad], ``x2`` its rate
 from __future__ import annotations
 
 import math
+import sys
 from dataclasses import dataclass, fields
 
 FOUR_THIRDS = 4.0 / 3.0
 
 
+# FMI's min and max are inclusive: a bound "> 0" is declared as the smallest normal
+# double, and every value from there up is accepted.
+SMALLEST_POSITIVE = sys.float_info.min
+
+
 def _require_positive(name: str, value: float) -> None:
-    if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+    if not (isinstance(value, (int, float)) and math.isfinite(value)
+            and value >= SMALLEST_POSITIVE):
         raise ValueError(f"{name}={value!r} is not allowed: it must be a finite number > 0")
 
 

@@ -67,3 +67,44 @@ def test_out_of_range_parameter_is_fmi2error_naming_it(fmus, which, name):
     msg = str(err.value)
     assert "fmi2ExitInitializationMode failed with status error" in msg
     assert f"[error] parameter {name}={value!r} is not allowed: {allowed}" in msg
+
+
+def _declared(path):
+    md = read_model_description(str(path))
+    return [(v.name, v.type, v.min, v.max) for v in md.modelVariables
+            if v.causality == "parameter"]
+
+
+@pytest.mark.parametrize("which", FMUS)
+def test_the_declared_range_is_the_accepted_range(fmus, which):
+    """Each bound a host reads is accepted, and the next value beyond it refused."""
+    index, inputs, outputs, _ = FMUS[which]
+    fmu = FmuInstance(fmus[index], which, inputs, outputs, logging_on=False)
+    cases = []
+    for name, kind, lo, hi in _declared(fmus[index]):
+        for bound, outward in ((lo, -math.inf), (hi, math.inf)):
+            if bound is None:
+                continue
+            inside = int(bound) if kind == "Integer" else float(bound)
+            outside = inside + (1 if outward > 0 else -1) if kind == "Integer" else \
+                math.nextafter(inside, outward)
+            cases += [(name, inside, True), (name, outside, False)]
+    assert len(cases) >= 14
+    try:
+        for name, value, accepted in cases:
+            values = {name: value}
+            if name in controller.PRESET_GAINS:
+                values = {"gains": 0, **values}
+            elif name in plant.SCENARIO_PARAMETERS:
+                values = {"scenario": 3, **values}
+            fmu.fmu.reset()
+            fmu.errors_logged = 0
+            fmu.log.clear()
+            if accepted:
+                fmu.initialize(values, 0.0, 1.0)
+                assert fmu.parameters()[name] == value
+            else:
+                with pytest.raises(CoSimulationError, match=f"{name}={value!r} is not allowed"):
+                    fmu.initialize(values, 0.0, 1.0)
+    finally:
+        fmu.close()
