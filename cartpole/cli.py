@@ -601,7 +601,8 @@ def cmd_sweep(args) -> int:
               "with --resume runs the rest", file=sys.stderr)
         return 130
     print((out / "table.md").read_text())
-    print(f"wrote {out}/results.csv, table.md, success_map.png, iae_distribution.png")
+    print(f"wrote {out}/results.csv, csv-metadata.json, table.md, success_map.png, "
+          "iae_distribution.png")
     return 0
 
 

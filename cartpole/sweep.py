@@ -364,22 +364,31 @@ def run_study(study: Study, out, workers: int | None = None, scheduler: str | No
         if not Path(path).is_file():
             raise FileNotFoundError(f"{label} FMU {str(path)!r} not found: build it with "
                                     "`python build.py`")
+    most = 4 * (os.cpu_count() or 1)
+    if workers is not None and not (isinstance(workers, int) and 1 <= workers <= most):
+        raise ValueError(f"workers={workers!r} is not allowed: give 1 to {most} (4 per core "
+                         "here); for more, start workers on other machines and use a scheduler")
     blobs = {"CartPoleController.fmu": Path(controller_fmu).read_bytes(),
              "CartPolePlant.fmu": Path(plant_fmu).read_bytes()}
-    out.mkdir(parents=True, exist_ok=True)          # only once the study can start
-    results = out / "results.csv"
     runs = study.runs()
-    if not resume and results.exists():
-        results.unlink()
+    results = out / "results.csv"
     done = _done_runs(results, runs) if resume else set()
     todo = [r for r in runs if r["run"] not in done]
-    (out / "study.json").write_text(json.dumps(asdict(study), indent=2))
     cluster = None
-    if scheduler:
-        client = Client(scheduler)
-    else:
-        cluster = local_cluster(workers)
-        client = Client(cluster)
+    try:                                  # a scheduler that cannot be reached: nothing written
+        if scheduler:
+            client = Client(scheduler, timeout="10s")
+        else:
+            cluster = local_cluster(workers)
+            client = Client(cluster)
+    except (OSError, ValueError, TimeoutError) as exc:
+        if cluster is not None:
+            cluster.close()
+        raise RuntimeError(f"scheduler={scheduler!r} cannot be used: {exc}") from None
+    out.mkdir(parents=True, exist_ok=True)          # only once the study can start
+    if not resume and results.exists():
+        results.unlink()
+    (out / "study.json").write_text(json.dumps(asdict(study), indent=2))
     bar = tqdm(total=len(runs), initial=len(done), unit="run", desc="sweep",
                disable=not progress, file=sys.stderr)
     new = 0
@@ -483,14 +492,22 @@ def _outcome(row) -> str:
 
 
 def plot_study(rows, study: Study, out: Path, map_axes=None) -> None:
-    """``success_map.png`` (the outcome of every run over two axes, a panel per method) and
-    ``iae_distribution.png``."""
+    """``success_map.png`` (the outcome of every run over two axes, a panel per method; with
+    fewer varied axes, one panel with a row per method) and ``iae_distribution.png``."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     varied = [a for a in AXES if len({r[a] for r in rows}) > 1]
     axes = list(map_axes or varied[:2])
+    hidden = [a for a in varied if a not in axes]
+    note = (f"\n{', '.join(hidden)} also vary{'s' if len(hidden) == 1 else ''}, not "
+            "shown: runs that differ only there overlay" if hidden else "")
+
+    def counts(mine):
+        return ", ".join(f"{sum(_outcome(r) == o for r in mine)} {o}{'s' * (o == 'error')}"
+                         for o, _, _ in OUTCOMES)
+
     if len(axes) == 2:
         n = len(study.methods)
         fig, grid = plt.subplots(1, n, figsize=(3.6 * n + 0.6, 4.0), squeeze=False,
@@ -501,31 +518,51 @@ def plot_study(rows, study: Study, out: Path, map_axes=None) -> None:
                 pts = [(r[axes[0]], r[axes[1]]) for r in mine if _outcome(r) == outcome]
                 ax.scatter(*(zip(*pts) if pts else ([], [])), c=color, s=14, marker=marker,
                            label=outcome)
-            counts = ", ".join(f"{sum(_outcome(r) == o for r in mine)} {o}"
-                               for o, _, _ in OUTCOMES)
-            ax.set_title(f"{m.upper()}\n{counts}", fontsize=9)
+            ax.set_title(f"{m.upper()}\n{counts(mine)}", fontsize=9)
             ax.set_xlabel(_axis_label(axes[0]))
             ax.grid(alpha=0.3)
         grid[0][0].set_ylabel(_axis_label(axes[1]))
-        handles, labels = grid[0][0].get_legend_handles_labels()
-        fig.legend(handles, labels, loc="lower center", ncol=3, fontsize=8, frameon=False)
-        hidden = [a for a in varied if a not in axes]
-        note = (f"\n{', '.join(hidden)} also vary{'s' if len(hidden) == 1 else ''}, not "
-                "shown: runs that differ only there overlay" if hidden else "")
-        fig.suptitle(f"Outcome of each run; {study.criterion()}{note}", fontsize=9)
-        fig.tight_layout(rect=(0, 0.07, 1, 1))
-        fig.savefig(out / "success_map.png", dpi=100)
-        plt.close(fig)
+        first = grid[0][0]
+    else:                                 # one axis varies, or none: the methods as rows
+        fig, first = plt.subplots(figsize=(8.0, 1.2 + 0.5 * len(study.methods)))
+        for outcome, color, marker in OUTCOMES:
+            pts = [(r[axes[0]] if axes else r["run"], study.methods.index(r["method"]))
+                   for r in rows if _outcome(r) == outcome]
+            first.scatter(*(zip(*pts) if pts else ([], [])), c=color, s=18, marker=marker,
+                          label=outcome)
+        first.set_yticks(range(len(study.methods)),
+                         [f"{m.upper()}: {counts([r for r in rows if r['method'] == m])}"
+                          for m in study.methods], fontsize=8)
+        first.set_ylim(-0.5, len(study.methods) - 0.5)
+        first.set_xlabel(_axis_label(axes[0]) if axes else "run [number]")
+        first.set_ylabel("method [-]")
+        first.set_title("no axis varies: one point per run" if not axes else
+                        f"only {axes[0]} varies", fontsize=9)
+        first.grid(alpha=0.3)
+    handles, labels = first.get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=3, fontsize=8, frameon=False)
+    fig.suptitle(f"Outcome of each run; {study.criterion()}{note}", fontsize=9)
+    fig.tight_layout(rect=(0, 0.1 if len(axes) < 2 else 0.07, 1, 1))
+    fig.savefig(out / "success_map.png", dpi=100)
+    plt.close(fig)
+
     fig, ax = plt.subplots(figsize=(8.5, 3.8), layout="constrained")
-    for m in study.methods:
-        iae = [r["iae_x1"] for r in rows if r["method"] == m and r["ok"]]
+    finished = {m: [r["iae_x1"] for r in rows if r["method"] == m and r["ok"]
+                    and math.isfinite(r["iae_x1"])] for m in study.methods}
+    every = [v for values in finished.values() for v in values]
+    try:                                  # one set of bins for every method
+        edges = np.histogram_bin_edges(every, bins=30) if every else 30
+    except ValueError:                    # a range too narrow for 30 bins of its magnitude
+        edges = 1
+    for m, iae in finished.items():
         if iae:
-            ax.hist(iae, bins=30, alpha=0.5, label=f"{m.upper()} ({len(iae)} runs)")
-    ax.set_title(f"IAE of the pole angle over the {sum(r['ok'] for r in rows)} finished runs "
+            ax.hist(iae, bins=edges, alpha=0.5, label=f"{m.upper()} ({len(iae)} runs)")
+    ax.set_title(f"IAE of the pole angle over the {len(every)} finished runs "
                  f"of {study.horizon:g} s", fontsize=10)
     ax.set_xlabel("IAE of x1 [deg s]")
     ax.set_ylabel("number of runs")
-    fig.legend(fontsize=8, loc="outside right upper")
+    if every:
+        fig.legend(fontsize=8, loc="outside right upper")
     fig.savefig(out / "iae_distribution.png", dpi=100)
     plt.close(fig)
 

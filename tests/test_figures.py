@@ -115,4 +115,32 @@ def test_sweep_figures_are_readable_and_state_the_criterion(saved, tmp_path):
     assert labels == {"balanced", "not balanced", "error"}
     # Every panel counts its outcomes.
     for ax, m in zip(success_map.axes, study.methods):
-        assert "2 balanced, 2 not balanced, 2 error" in ax.get_title(), ax.get_title()
+        assert "2 balanced, 2 not balanced, 2 errors" in ax.get_title(), ax.get_title()
+
+
+@pytest.mark.parametrize("grid", [{}, {"dist_amp": [0.0, 0.3]}])
+def test_sweep_map_is_drawn_with_fewer_than_two_varied_axes(saved, tmp_path, grid):
+    from cartpole.sweep import Study, plot_study
+
+    study = Study(methods=["dsmc", "dtsmc"], grid=grid)
+    rows = [{**run, "ok": True, "balanced": run["method"] == "dtsmc", "iae_x1": 3.0}
+            for run in study.runs()]
+    plot_study(rows, study, tmp_path)
+    success_map, _ = saved
+    check_readable(success_map)
+    assert (tmp_path / "success_map.png").exists()
+    (ax,) = success_map.axes
+    ticks = [t.get_text() for t in ax.get_yticklabels()]
+    n = len(rows) // 2
+    assert ticks == [f"DSMC: 0 balanced, {n} not balanced, 0 errors",
+                     f"DTSMC: {n} balanced, 0 not balanced, 0 errors"]
+
+
+def test_sweep_histogram_survives_a_degenerate_range(saved, tmp_path):
+    from cartpole.sweep import Study, plot_study
+
+    study = Study(methods=["dsmc"], grid={"theta0_deg": [1e300, 1e300 * (1 + 1e-15)]})
+    rows = [{**run, "ok": True, "balanced": False, "iae_x1": 1e302 * (1 + k * 1e-15)}
+            for k, run in enumerate(study.runs())]
+    plot_study(rows, study, tmp_path)
+    assert (tmp_path / "iae_distribution.png").exists()

@@ -142,3 +142,14 @@ def test_a_run_whose_fmus_run_other_values_is_an_error_row(fmus, monkeypatch):
     row = sweep.run_one(study.runs()[0], asdict(study), blobs)
     sweep.release_worker()
     assert not row["ok"] and "dist_amp: the study asked for 0.0, the FMUs run 0.3" in row["reason"]
+
+
+def test_a_scheduler_that_cannot_be_used_or_too_many_workers_write_nothing(fmus, tmp_path):
+    out = tmp_path / "never"
+    with pytest.raises(RuntimeError, match=r"scheduler='bogus' cannot be used"):
+        run_study(Study(), out, scheduler="bogus", controller_fmu=fmus[0], plant_fmu=fmus[1],
+                  progress=False)
+    with pytest.raises(ValueError, match=r"workers=1000 is not allowed: give 1 to"):
+        run_study(Study(), out, workers=1000, controller_fmu=fmus[0], plant_fmu=fmus[1],
+                  progress=False)
+    assert not out.exists()
