@@ -8,6 +8,8 @@ import controller
 import plant
 
 PHYSICAL_PARAMETERS = ("m_p", "m_c", "L", "g")
+# A billion steps: 11 hours through the FMUs here, about 200 GB of CSV.
+MAX_STEPS = 1e9
 
 
 @dataclass
@@ -64,6 +66,10 @@ class Case:
             raise ValueError(f"stop_time={self.stop_time!r} is not allowed: "
                              "it must be a finite number > 0")
         n = self.stop_time / self.step
+        if n > MAX_STEPS:
+            raise ValueError(f"stop_time={self.stop_time!r} with step={self.step!r} is not "
+                             f"allowed: {n:.3g} steps, at most {MAX_STEPS:.0e} (a shorter "
+                             "horizon or a longer step)")
         if abs(n - round(n)) > 1e-9 * n:
             raise ValueError(f"stop_time={self.stop_time!r} is not allowed: it must be a whole "
                              f"number of steps of {self.step!r} s")

@@ -225,6 +225,13 @@ def _writable_ancestor(folder: Path, option: str, path) -> None:
                          "is not writable") from None
 
 
+def _given_path(text, option: str, what: str) -> Path:
+    """``text`` as a path; an empty one (Path('') is the current folder) is refused."""
+    if not str(text).strip():
+        raise UsageError(f"{option} {str(text)!r} is not allowed: give {what}")
+    return Path(text)
+
+
 def check_output_file(path, option: str = "--out") -> Path:
     """Refuse an output file that is a folder or cannot be created; creates nothing.
 
@@ -232,7 +239,7 @@ def check_output_file(path, option: str = "--out") -> Path:
     ------
     UsageError
     """
-    path = Path(path)
+    path = _given_path(path, option, "a file name")
     if path.is_dir():
         raise UsageError(f"{option} {str(path)!r} is a folder: give a file name")
     if path.exists() and not os.access(path, os.W_OK):
@@ -248,7 +255,7 @@ def check_output_folder(path, option: str = "--out") -> Path:
     ------
     UsageError
     """
-    path = Path(path)
+    path = _given_path(path, option, "a folder")
     if path.exists() and not path.is_dir():
         raise UsageError(f"{option} {str(path)!r} is a file: give a folder")
     _writable_ancestor(path, option, path)
@@ -267,6 +274,7 @@ def check_fmu(path, label: str) -> None:
 
     inputs, outputs = {"controller": (CONTROLLER_INPUTS, CONTROLLER_OUTPUTS),
                        "plant": (PLANT_INPUTS, PLANT_OUTPUTS)}[label]
+    _given_path(path, f"--{label}-fmu", "an .fmu file")
     try:
         model_description(path, label, inputs, outputs, co_simulation=True)
     except FmuFileError as exc:
@@ -283,6 +291,38 @@ def make_parents(path) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     return path
+
+
+@contextlib.contextmanager
+def deferred_signals(defer: bool = True):
+    """SIGINT and SIGTERM while a run goes on; yields ``stop()``, the signal's name once one came.
+
+    ``defer=True``: the signal is only recorded, for the run to stop between FMI calls (a
+    Python exception inside a pythonfmu callback would turn into fmi2Fatal and may crash
+    the process). ``defer=False``: ``KeyboardInterrupt`` at once, SIGTERM too, so that
+    ``published`` removes its partial file either way.
+    """
+    import signal
+
+    came = []
+
+    def handler(signum, frame):
+        name = signal.Signals(signum).name
+        if not defer:
+            raise KeyboardInterrupt(name)
+        came.append(name)
+
+    old = {}
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        try:
+            old[sig] = signal.signal(sig, handler)
+        except ValueError:                # not the main thread: the caller handles signals
+            pass
+    try:
+        yield lambda: came[0] if came else None
+    finally:
+        for sig, h in old.items():
+            signal.signal(sig, h)
 
 
 @contextlib.contextmanager
@@ -329,7 +369,8 @@ def cmd_simulate(args) -> int:
     # A run that faults writes no file: --out only ever holds a finished run.
     if args.inprocess:
         try:
-            result = simulate_inprocess(case)
+            with deferred_signals(defer=False):  # pure Python: interrupted at once
+                result = simulate_inprocess(case)
         except ControllerFault as exc:
             raise ControllerFault(f"{exc}; {out} was not written") from None
         with published(out) as part:
@@ -340,11 +381,13 @@ def cmd_simulate(args) -> int:
                "plant": case.plant_values()}
     else:                                # streamed: memory does not grow with the horizon
         with CoSimulation(case, args.controller_fmu, args.plant_fmu,
-                          buffer_steps=STREAM_BUFFER_STEPS) as sim:
+                          buffer_steps=STREAM_BUFFER_STEPS) as sim, deferred_signals() as stop:
             ran = sim.parameters()       # read back from the FMUs after initialization
             try:
                 with published(out) as part:
-                    values = sim.stream(part)
+                    values = sim.stream(part, stop=stop)
+            except KeyboardInterrupt as exc:
+                raise KeyboardInterrupt(f"{exc}; {out} was not written") from None
             except CoSimulationError as exc:
                 rerun = (f"; the same command with --stop-time {sim.time:.10g} writes the rows "
                          "before it") if sim.time > 0 else ""
@@ -427,6 +470,9 @@ def cmd_hil(args) -> int:
         raise UsageError("--duration is now --stop-time, as in every other subcommand")
     method_code = None if args.method is None else {
         n: c for c, n in METHOD_CODES.items()}[args.method]
+    check_output_file(args.log, "--log")
+    if args.summary is not None:
+        check_output_file(args.summary, "--summary")
     # Every value is checked here, before anything is created on disk.
     cfg = HilConfig(rig=args.rig, controller=args.controller_fmu, preset=args.preset,
                     method=method_code, rate=args.rate, duration=args.duration, log=args.log,
@@ -436,6 +482,7 @@ def cmd_hil(args) -> int:
                     seed=args.seed, faults=dict(args.fault),
                     discretization=DISCRETIZATION_CHOICES[args.discretization], u_max=args.u_max,
                     priority=args.priority)
+    check_fmu(args.controller_fmu, "controller")    # the same check as every subcommand's
     try:
         faulthandler.enable()            # a crash in native code still says where it was
     except (ValueError, OSError):        # stderr is no file (captured): nothing to tell
@@ -807,8 +854,9 @@ def main(argv=None) -> int:
     prog = f"cartpole {args.command}"
     try:
         return args.func(args)
-    except KeyboardInterrupt:
-        print(f"{prog}: interrupted", file=sys.stderr)
+    except KeyboardInterrupt as exc:
+        why = f" ({_one_line(exc)})" if str(exc) else ""
+        print(f"{prog}: interrupted{why}", file=sys.stderr)
         return 130
     except (ValueError, OSError, RuntimeError) as exc:
         print(f"{prog}: error: {_one_line(exc)}", file=sys.stderr)

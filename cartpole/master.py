@@ -325,12 +325,14 @@ class CoSimulation:
         done = self.k + 1 if self.k == self.case.n_steps else self.k
         return as_result(self.rows[:done].copy())
 
-    def stream(self, path) -> dict:
+    def stream(self, path, stop=None) -> dict:
         """Run from the start to the stop time, appending the rows to CSV ``path`` as they
         come (every ``buffer_steps``, flushed); returns the :func:`indices` of the run.
 
         Memory stays bounded by the buffer, whatever the horizon. The file holds the
-        same rows as ``write_csv(result())`` would.
+        same rows as ``write_csv(result())`` would. ``stop``: called after each chunk; a
+        true value (the reason) ends the run with ``KeyboardInterrupt(reason)``, between
+        FMI calls, never inside one.
         """
         from .results import RunningIndices, append_csv_rows, write_csv_header
 
@@ -350,6 +352,8 @@ class CoSimulation:
                 running.add(chunk)
                 if self.k == n:
                     return running.values
+                if stop is not None and (why := stop()):
+                    raise KeyboardInterrupt(f"{why} at t={self.time:.6g} s")
 
     def save(self) -> dict:
         """Both FMUs' serialized states and the master's own, restorable by :meth:`restore`."""

@@ -69,3 +69,24 @@ def test_help_of_the_command_and_of_each_subcommand():
                     "rig-emulator"):
         p = cartpole(command, "--help")
         assert p.returncode == 0 and p.stdout.startswith(f"usage: cartpole {command}"), p.stderr
+
+
+def test_a_signal_stops_a_run_between_fmi_calls_and_leaves_no_partial_file(fmus, tmp_path):
+    import signal
+    import time
+
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        p = subprocess.Popen([sys.executable, "-m", "cartpole", "simulate", "--stop-time", "3000",
+                              "--out", "x.csv", "--controller-fmu", str(fmus[0]),
+                              "--plant-fmu", str(fmus[1])], cwd=tmp_path, text=True,
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+        part = tmp_path / ".x.csv.part"
+        deadline = time.monotonic() + 60
+        while not (part.exists() and part.stat().st_size > 0) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        p.send_signal(sig)
+        out, err = p.communicate(timeout=60)
+        assert p.returncode == 130, err
+        assert err.count("\n") == 1 and f"interrupted ({sig.name} at t=" in err, err
+        assert "fatal" not in err and "x.csv was not written" in err
+        assert sorted(q.name for q in tmp_path.iterdir()) == []

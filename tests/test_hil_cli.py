@@ -3,6 +3,8 @@ import argparse
 import json
 import math
 
+from pathlib import Path
+
 import pytest
 
 from cartpole.cli import build_parser, main
@@ -29,6 +31,11 @@ def cli(capsys, *argv):
     (["--rate", "fast"], "argument --rate: invalid float value: 'fast'"),
     (["--stop-time", "-1"], "duration=-1.0 is not allowed"),
     (["--duration", "3"], "--duration is now --stop-time"),
+    (["--rate", "1e-3", "--stop-time", "3"], "duration=3.0 at rate=0.001 is not allowed: the run"),
+    (["--rate", "1e9"], "rate=1000000000.0 is not allowed: at most 10000 Hz"),
+    (["--log", ""], "--log '' is not allowed: give a file name"),
+    (["--controller-fmu", str(Path(__file__).resolve().parents[1] / "README.md")],
+     "--controller-fmu: controller FMU"),
     (["--u-max", "-2"], "argument --u-max: '-2' is not allowed: give a finite number >= 0"),
     (["--preset", "hop"], "argument --preset: invalid choice: 'hop'"),
     (["--rig", "udp://127.0.0.1:9", "--clock", "virtual"], "clock='virtual' is allowed with"),
@@ -182,5 +189,10 @@ def test_an_unwritable_log_is_one_line(fmus, capsys):
     code, out, err = cli(capsys, "hil", "--clock", "virtual", "--controller-fmu", str(fmus[0]),
                          "--log", "/proc/no/such/h.csv")
     assert code == 2 and out == "" and err.count("\n") == 1, err
-    assert err.startswith("cartpole hil: error: log='/proc/no/such/h.csv' is not allowed: its "
-                          "folder cannot be created"), err
+    assert err.startswith("cartpole hil: error: --log '/proc/no/such/h.csv' cannot be "
+                          "written: folder '/proc' is not writable"), err
+    # The Python API refuses it too, when the run starts.
+    with pytest.raises(ValueError, match=r"log='/proc/no/such/h.csv' is not allowed: its "
+                                         r"folder cannot be created"):
+        run_hil(HilConfig(clock="virtual", controller=str(fmus[0]), log="/proc/no/such/h.csv",
+                          duration=0.01, plots=False))

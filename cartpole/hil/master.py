@@ -43,6 +43,9 @@ LOG_FIELDS = ("k", "t", "t_sample", "lateness_us", "read_us", "compute_us", "wri
 HIST_BINS_US = 20000          # lateness histogram: 1 us bins up to 20 ms, then overflow
 
 
+MAX_RATE_HZ = 10_000.0        # the loop's ceiling: one read, FMU step and write per period
+
+
 class SafeStop(Exception):
     """A safety condition: the run stops with zero output, the reason logged."""
 
@@ -105,6 +108,12 @@ class HilConfig:
             if isinstance(v, bool) or not (isinstance(v, (int, float)) and math.isfinite(v)
                                            and v > 0):
                 raise ValueError(f"{name}={v!r} is not allowed: it must be a finite number > 0")
+        if self.rate > MAX_RATE_HZ:
+            raise ValueError(f"rate={self.rate!r} is not allowed: at most {MAX_RATE_HZ:g} Hz "
+                             "(a DAQ round trip and an FMU step take tens of microseconds)")
+        if self.rate * self.duration < 1.0:
+            raise ValueError(f"duration={self.duration!r} at rate={self.rate!r} is not allowed: "
+                             "the run would take no sample; give duration >= 1/rate")
         if not (isinstance(self.u_max, (int, float)) and not isinstance(self.u_max, bool)
                 and math.isfinite(self.u_max) and self.u_max >= 0):
             raise ValueError(f"u_max={self.u_max!r} is not allowed: it must be a finite number "
