@@ -98,7 +98,8 @@ class UdpRig(Rig):
 
     def home(self):
         # A node refuses a new master's home while another one keeps it armed.
-        self._control(P.HOME, "home (is another master running against it?)")
+        self._control(P.HOME, "home: is a node running there and reachable, and no other "
+                              "master armed on it?")
         self.encoders.home([-3.141592653589793, 0.0, 0.0, 0.0])
 
     def read(self):
@@ -156,8 +157,13 @@ def _host_port(url: str):
 
 
 def check_url(url: str) -> None:
-    """Raise ValueError unless ``url`` is ``udp://HOST:PORT``."""
-    _host_port(url)
+    """Raise ValueError unless ``url`` is ``udp://HOST:PORT`` with a host that resolves."""
+    host, port = _host_port(url)
+    try:
+        socket.getaddrinfo(host, port, type=socket.SOCK_DGRAM)
+    except (socket.gaierror, UnicodeError) as exc:
+        raise ValueError(f"rig={url!r} is not allowed: host {host!r} cannot be resolved "
+                         f"({exc})") from None
 
 
 def open_rig(url: str, clock=None, timeout: float = 6e-4, **options) -> UdpRig:
