@@ -181,7 +181,7 @@ def summary(found: dict, table: list[dict]) -> list[str]:
         alike = 0.5 <= rms <= 2
         text = (f"- TV of u at most 2x the smoothest boundary-layer law's: "
                 f"{'met' if ratio <= 2 else '**not met**'} by TV, {imp['u_tv_per_s']:.3g} N/s "
-                f"against {name}'s {smooth['u_tv_per_s']:.2g} N/s ({ratio:.2f}x). Above 50 Hz "
+                f"against {name}'s {smooth['u_tv_per_s']:.3g} N/s ({ratio:.2f}x). Above 50 Hz "
                 f"the two are {'alike' if alike else 'not alike'} "
                 f"({imp['u_rms_above_50hz']:.2g} N against {smooth['u_rms_above_50hz']:.2g} N "
                 f"RMS)")
@@ -237,7 +237,9 @@ def report_lines(found: dict, table: list[dict], smoothest: tuple) -> list[str]:
          "ASTDTSMC with the paper's explicit (forward Euler) super-twisting term and with the "
          "implicit one (`discretization = 2`: backward Euler in closed form, the perturbation "
          "over the last sample in the prediction, conditioned on a force limit; see "
-         f"`controller.ASTDTSMC`). Measured past t = {start:g} s (the first swing): total "
+         f"`controller.ASTDTSMC`). Measured past t = {start:g} s "
+         + ("(after the first swing)" if start >= 1.0 else
+            "(half of this short run: the first swing may not be over)") + ": total "
          "variation of u per second, RMS of the held force above 50 Hz, the fraction of "
          "steps of u that change direction, and the band of S1 (max |S1| over the last half). "
          "The rig rows run the HIL master on the sim rig (virtual "

@@ -38,6 +38,10 @@ FIGURES = (("pole_angle", "pole angle x1", "x1 [deg]"),
 PAPER_FIGS = {"nominal": (2, 3, 4, 5), "robust": (6, 7, 8, 9)}
 # The study's sample period: the default communication step of a Case.
 STUDY_TS = {f.name: f.default for f in dataclasses.fields(Case)}["step"]
+# The README quotes the default run of `cartpole reproduce`.
+README_HORIZON = {f.name: f.default for f in dataclasses.fields(Case)}["stop_time"]
+INDEX_LABELS = {"iae_x1": "IAE x1", "iae_x3": "IAE x3", "itae_x1": "ITAE x1",
+                "itae_x3": "ITAE x3"}
 # The horizon the project reads for Table 2 (the paper prints none: erratum E5).
 PAPER_HORIZON = 10.0
 TAIL_S = 2.0                 # "settled": what the last 2 s of a run show
@@ -210,6 +214,15 @@ def _span(values, fmt):
     return f"{lo:{fmt}}" if f"{lo:{fmt}}" == f"{hi:{fmt}}" else f"{lo:{fmt}} to {hi:{fmt}}"
 
 
+def _ratio_fmt(values) -> str:
+    """Whole numbers for large ratios, two significant digits for small ones."""
+    return ".0f" if min(values) >= 10 else ".2g"
+
+
+def _length_fmt(values) -> str:
+    return ".1f" if min(values) >= 1 else ".2g"
+
+
 def _ranking(key, value):
     return sorted(METHODS, key=lambda m: value(m, key))
 
@@ -258,19 +271,29 @@ def summary_study(results: dict, rows: list[dict], stop_time: float,
     best = {k: _ranking(k, lambda m, k: row_of(rows, "nominal", m)[k])[0]
             for k in ("iae_x1", "iae_x3", "itae_x1", "itae_x3") if len(nominal) == len(METHODS)}
     paper_best = {k: _ranking(k, lambda m, k: paper.TABLE2[m][k])[0] for k in best}
+    x3, x1 = ratio["iae_x3"], ratio["iae_x1"]
     if close:
         L.append("- **Table 2 is reproduced** within 10 % on every index.")
     else:
-        text = (f"- **Table 2 is not reproduced**, and by the project's reading of eq. (29) "
-                f"(`{READING}`) it cannot be: the force that swings the pole up from "
-                f"{theta0:.0f} degrees also drives the cart, here {_span(peaks, '.1f')} m "
-                f"(max |x3|), so the x3 indices are {_span(ratio['iae_x3'], '.0f')} times the "
-                f"printed ones (IAE); x1 indices are {_span(ratio['iae_x1'], '.1f')} times.")
-        if best and set(best.values()) != set(paper_best.values()):
-            ours = sorted(set(best.values()))
-            text += (f" The ranking differs too: {' and '.join(m.upper() for m in ours)}, not "
-                     f"{' and '.join(sorted({m.upper() for m in paper_best.values()}))}, "
-                     f"{'has' if len(ours) == 1 else 'have'} the smallest indices.")
+        if min(x3) > 1:                   # the cart-drive argument explains the excess
+            text = (f"- **Table 2 is not reproduced**, and by the project's reading of eq. "
+                    f"(29) (`{READING}`) it cannot be: the force that swings the pole up from "
+                    f"{theta0:.0f} degrees also drives the cart, here "
+                    f"{_span(peaks, _length_fmt(peaks))} m (max |x3|), so the x3 indices are "
+                    f"{_span(x3, _ratio_fmt(x3))} times the printed ones (IAE)")
+        else:
+            text = (f"- **Table 2 is not reproduced** over this {stop_time:g} s run: the x3 "
+                    f"indices are {_span(x3, _ratio_fmt(x3))} times the printed ones (IAE), "
+                    f"the cart having moved {_span(peaks, _length_fmt(peaks))} m (max |x3|)")
+        text += f"; x1 indices are {_span(x1, _ratio_fmt(x1))} times."
+        ours, theirs = set(best.values()), set(paper_best.values())
+        if best and len(ours) == 1 and len(theirs) == 1 and ours != theirs:
+            text += (f" The ranking differs too: {ours.pop().upper()}, not "
+                     f"{theirs.pop().upper()}, has the smallest indices.")
+        elif best and any(best[k] != paper_best[k] for k in best):
+            text += " The ranking differs too: the smallest " + "; ".join(
+                f"{INDEX_LABELS[k]} is {best[k].upper()}'s (paper: {paper_best[k].upper()}'s)"
+                for k in best if best[k] != paper_best[k]) + "."
         text += " We never bend the model to match the table."
         L.append(text)
     if diagnostic:
@@ -284,8 +307,8 @@ def summary_study(results: dict, rows: list[dict], stop_time: float,
                  f"`b2 u`, in-process) gives indices {'of' if printed else 'not of'} the printed "
                  f"order over the first {short:g} s (IAE x1 "
                  f"{_span([d['iae_x1'] for d in a], '.0f')}, IAE x3 "
-                 f"{_span([d['iae_x3'] for d in a], '.2f')}); at {stop_time:g} s its undriven "
-                 f"cart is {_span(drift, '.1f')} m away.")
+                 f"{_span([d['iae_x3'] for d in a], '.2g')}); at {stop_time:g} s its undriven "
+                 f"cart is {_span(drift, _length_fmt(drift))} m away.")
     if "adtsmc" in nominal:
         import controller
 
@@ -297,11 +320,13 @@ def summary_study(results: dict, rows: list[dict], stop_time: float,
         r, d = row_of(rows, "nominal", "astdtsmc"), row_of(rows, "nominal", "dsmc")
         after = chatter.after(stop_time)
         tv = r["u_total_variation"] / d["u_total_variation"]
+        resting = tail(results["nominal", "astdtsmc"], TAIL_S)["at_rest"]
+        cycle = r["u_reversals"] >= 0.9 and resting       # a cycle needs a settled state
         if r["u_reversals"] > 0.5:
             L.append(f"- **The super-twisting law chatters when sampled**: at {ms} its explicit "
                      f"discretization makes u change direction at {r['u_reversals']:.0%} of "
                      f"the samples past {after:g} s ("
-                     f"{'a limit cycle of two samples, ' if r['u_reversals'] >= 0.9 else ''}"
+                     f"{'a limit cycle of two samples, ' if cycle else ''}"
                      f"median step {r['u_step_p50']:.2g} N); its total variation over the run is "
                      f"{tv:.0f} times DSMC's.")
         else:
@@ -343,7 +368,9 @@ def write_report(results: dict, rows: list[dict], out: Path, stop_time: float,
     if summary or chat_summary:
         L.append("## Summary\n")
         L.append("(The README's sections \"What the study finds\" and \"Beyond the paper\" "
-                 "quote these lines.)\n")
+                 "quote these lines.)\n" if stop_time == README_HORIZON else
+                 f"(The README quotes the {README_HORIZON:g} s run; this one lasts "
+                 f"{stop_time:g} s.)\n")
         L += summary + chat_summary
     if nominal:
         L.append(f"## Table 2 (nominal scenario, Ts = {STUDY_TS * 1e3:g} ms): ours beside the "
@@ -411,11 +438,12 @@ def write_report(results: dict, rows: list[dict], out: Path, stop_time: float,
         tv = {m: row_of(rows, "nominal", m)["u_total_variation"] for m in nominal}
         smooth = min((v, m) for m, v in tv.items() if m != "astdtsmc")
         rev = row_of(rows, "nominal", "astdtsmc")["u_reversals"]
+        settled = tail(results["nominal", "astdtsmc"], TAIL_S)["at_rest"]
         L.append(f"- **Total variation of u** over the run: {tv['astdtsmc']:.0f} N for ASTDTSMC "
                  f"against {smooth[0]:.0f} N for {smooth[1].upper()}, the smoothest "
-                 f"boundary-layer law. Past the first swing, ASTDTSMC's force changes direction "
-                 f"at {rev:.0%} of the samples"
-                 f"{': the explicit super-twisting term leaves a limit cycle in u' if rev > 0.5 else ''}"
+                 f"boundary-layer law. Past t = {chatter.after(stop_time):g} s, ASTDTSMC's force "
+                 f"changes direction at {rev:.0%} of the samples"
+                 f"{': the explicit super-twisting term leaves a limit cycle in u' if rev > 0.5 and settled else ''}"
                  f" (see `nominal_control_input.png`).")
     tails = {k: tail(res, TAIL_S) for k, res in results.items()}
     if tails and all(v["at_rest"] for v in tails.values()):
@@ -439,22 +467,25 @@ def write_report(results: dict, rows: list[dict], out: Path, stop_time: float,
                  "force no longer moves the cart, which then drifts under the unmatched "
                  "perturbation. Measured here in-process (same laws, presets and nominal "
                  "scenario), only to locate the gap; it is never a default. Table 2 does not "
-                 f"state its horizon (E5), so the indices are given over the first {short:g} s "
-                 f"and over {stop_time:g} s:\n")
+                 f"state its horizon (E5), so the indices are given over the first {short:g} s"
+                 + (f" and over {stop_time:g} s" if short < stop_time else "") + ":\n")
+        both = short < stop_time          # a run no longer than the short horizon has one
         L.append(f"| method | IAE x1 {short:g} s | IAE x3 {short:g} s | ITAE x1 {short:g} s | "
-                 f"ITAE x3 {short:g} s | IAE x1 {stop_time:g} s | IAE x3 {stop_time:g} s | "
-                 f"x3 at {stop_time:g} s [m] | paper IAE x1 / x3 |")
-        L.append("|---|" + "---:|" * 8)
+                 f"ITAE x3 {short:g} s | "
+                 + (f"IAE x1 {stop_time:g} s | IAE x3 {stop_time:g} s | " if both else "")
+                 + f"x3 at {stop_time:g} s [m] | paper IAE x1 / x3 |")
+        L.append("|---|" + "---:|" * (8 if both else 6))
         for m, d in diagnostic.items():
             p, a, b = paper.TABLE2[m], d["short"], d["full"]
             L.append(f"| {m.upper()} | {a['iae_x1']:.3f} | {a['iae_x3']:.4f} | "
-                     f"{a['itae_x1']:.3f} | {a['itae_x3']:.4f} | {b['iae_x1']:.2f} | "
-                     f"{b['iae_x3']:.2f} | {d['x3_end']:.2f} | "
-                     f"{p['iae_x1']:.4f} / {p['iae_x3']:.4f} |")
+                     f"{a['itae_x1']:.3f} | {a['itae_x3']:.4f} | "
+                     + (f"{b['iae_x1']:.2f} | {b['iae_x3']:.2f} | " if both else "")
+                     + f"{d['x3_end']:.2f} | {p['iae_x1']:.4f} / {p['iae_x3']:.4f} |")
         L.append("")
         drift = [abs(d["x3_end"]) for d in diagnostic.values()]
         L.append(f"At {stop_time:g} s this unphysical plant's undriven cart is "
-                 f"{_span(drift, '.1f')} m from the origin. Neither horizon matches the printed "
+                 f"{_span(drift, _length_fmt(drift))} m from the origin. "
+                 f"{'Neither horizon matches' if both else 'It does not match'} the printed "
                  f"table entry for entry.")
     if chatter_runs:
         L.append("")

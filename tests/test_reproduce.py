@@ -1,4 +1,5 @@
 import csv
+import re
 
 import numpy as np
 import pytest
@@ -79,8 +80,19 @@ def _prose_holds_for_a_short_run(text, out):
     assert not any(tail(r)["at_rest"] for r in runs.values())
     for claim in ("at rest near", "runs at rest", "Every run is at rest", "off the origin",
                   "perturbed equilibrium", "do not converge", "balances", "in the first swing",
-                  "limit cycle of two samples"):
+                  "limit cycle of two samples", "leaves a limit cycle", "quote these lines",
+                  "(the first swing)"):
         assert claim not in text, claim
+    assert "(The README quotes the 10 s run; this one lasts 1 s.)" in text
+    # A ranking sentence never names a method as both better and not.
+    for line in text.splitlines():
+        if "The ranking differs too:" in line and ", not " in line:
+            said = line.split("The ranking differs too: ", 1)[1].split(" has the smallest")[0]
+            ours, theirs = said.split(", not ")
+            assert not set(ours.split(" and ")) & set(theirs.split(" and ")), line
+    # No ordinary number in the prose is printed in exponent form (1.4e+02 for 140).
+    summary = text.split("## Summary", 1)[1].split("## Table 2", 1)[0]
+    assert not re.search(r"\d\.?\d*e\+\d\d", summary), summary
     table = text[text.index("## All indices"):].split("\n\n")[1].splitlines()[2:]
     assert len(table) == 8 and all(line.endswith("| no |") for line in table)
     assert "This run's horizon is 1 s, not the 10 s" in text
