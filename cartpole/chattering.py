@@ -332,6 +332,8 @@ def plot(found: dict, table: list[dict], out: Path) -> Path:
         ax.grid(True, alpha=0.3)
     handles, labels = axes[0].get_legend_handles_labels()
     fig.legend(handles, labels, loc="outside lower center", ncols=3, fontsize=8)
+    fig.suptitle("Chattering of ASTDTSMC: explicit (paper) against implicit super-twisting",
+                 fontsize=10)
     path = out / "chattering.png"
     fig.savefig(path, dpi=110)
     plt.close(fig)

@@ -686,8 +686,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("simulate", help="run one case through the FMUs", **fmt)
     _add_method_option(p, "astdtsmc")
     p.add_argument("--scenario", type=scenario_argument, default="nominal",
-                   metavar="{nominal,robust,none}", help="plant scenario, or its FMU code 0-2 "
-                   "0 none, 1 nominal, 2 robust")
+                   metavar="{nominal,robust,none}", help="plant scenario, or its FMU code (0 "
+                   "none, 1 nominal, 2 robust); --set of theta0 ... df2_amp makes it custom")
     p.add_argument("--stop-time", type=positive, default=10.0, metavar="S", help="horizon [s]")
     p.add_argument("--step", type=positive, default=1e-3, metavar="S",
                    help="communication step and sample period [s]")
