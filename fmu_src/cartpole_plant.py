@@ -55,7 +55,8 @@ class CartPolePlant(support.Slave):
         for name, (unit, desc) in SCENARIO_PARAMETERS.items():
             self.add_parameter(name, nominal[name], unit,
                                desc + "; fixed by a named scenario, as given with scenario = 3")
-        self.add_parameter("substeps", 4, None, "RK4 steps per communication step", lo=1)
+        self.add_parameter("substeps", 4, None, "RK4 steps per communication step", lo=1,
+                           hi=plant.simulator.MAX_SUBSTEPS)
         self._sim = None
 
     def _make_sim(self, set_by_host=()):
@@ -92,6 +93,10 @@ class CartPolePlant(support.Slave):
     def do_step(self, current_time, step_size):
         if self._sim is None:
             return self.refuse_step(current_time)
+        if not (math.isfinite(current_time) and math.isfinite(step_size) and step_size > 0):
+            self.log(f"doStep(t={current_time!r}, h={step_size!r}) is not allowed: t and h "
+                     "must be finite, h > 0", support.Fmi2Status.error)
+            return False
         if not math.isfinite(self.u):
             self.log(f"t={current_time:.9g} s: input u={self.u!r} is not allowed: the force "
                      "must be a finite number; the state is left as it was",

@@ -6,6 +6,7 @@ nothing from the project.
 """
 from __future__ import annotations
 
+import json
 import math
 import sys
 from xml.etree.ElementTree import SubElement
@@ -67,6 +68,36 @@ class IntegerVar(Integer):
         return node
 
 
+# Every method pythonfmu calls on a slave. An exception in any of them becomes fmi2Fatal
+# and leaves pythonfmu's GIL state broken (the host segfaults a call or two later), so
+# each is wrapped by `_guarded`: an exception is logged as an error (the shim turns it
+# into fmi2Error) and a neutral value returned.
+CALLBACKS = ("setup_experiment", "enter_initialization_mode", "exit_initialization_mode",
+             "do_step", "terminate", "get_integer", "get_real", "get_boolean", "get_string",
+             "set_integer", "set_real", "set_boolean", "set_string", "_get_fmu_state",
+             "_set_fmu_state")
+
+
+def _guarded(name, method):
+    def call(self, *args):
+        try:
+            return method(self, *args)
+        except BaseException as exc:     # KeyboardInterrupt too: never into pythonfmu
+            try:
+                self.log(f"{name}: {type(exc).__name__}: {exc}"[:2000], Fmi2Status.error)
+            except BaseException:
+                pass
+            if name == "do_step":
+                return False
+            if name.startswith("get_"):
+                return [0] * len(args[0]) if args else []
+            if name == "_get_fmu_state":
+                return {"invalid": True}
+            return None
+    call.__name__, call.__doc__, call.__wrapped__ = method.__name__, method.__doc__, method
+    return call
+
+
 class Slave(Fmi2Slave):
     """Base of the project's slaves.
 
@@ -75,6 +106,13 @@ class Slave(Fmi2Slave):
     descriptions, limits, UnitDefinitions and a ModelStructure whose outputs
     have no direct feedthrough (they change only in ``doStep``).
     """
+
+    def __init_subclass__(cls, **kwargs):
+        super().__init_subclass__(**kwargs)
+        for name in CALLBACKS:           # what a subclass defines is guarded too
+            method = cls.__dict__.get(name)
+            if method is not None and not hasattr(method, "__wrapped__"):
+                setattr(cls, name, _guarded(name, method))
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
@@ -190,16 +228,61 @@ class Slave(Fmi2Slave):
         """Rebuild the internal state from :meth:`internal_state`'s value (override)."""
 
     def _get_fmu_state(self):
-        return {"vars": {v.local_name: getattr(self, v.local_name) for v in self.vars.values()},
+        return {"fmu": type(self).__name__,
+                "vars": {v.local_name: getattr(self, v.local_name) for v in self.vars.values()},
                 "error": self.error, "error_status": int(self.error_status),
                 "internal": self.internal_state()}
 
+    def _check_state(self, state) -> None:
+        """Refuse a state that is not this FMU's: field by field, before anything changes."""
+        if not isinstance(state, dict) or set(state) != {"fmu", "vars", "error",
+                                                          "error_status", "internal"}:
+            raise ValueError("the state is not a state of this FMU (wrong fields)")
+        if state["fmu"] != type(self).__name__:
+            raise ValueError(f"the state is one of {state['fmu']!r}, not of "
+                             f"{type(self).__name__!r}")
+        values = state["vars"]
+        kinds = {v.local_name: v for v in self.vars.values()}
+        if not isinstance(values, dict) or set(values) != set(kinds):
+            raise ValueError("the state's variables are not this FMU's")
+        for name, value in values.items():
+            var = kinds[name]
+            ok = (isinstance(value, bool) if isinstance(var, Boolean) else
+                  isinstance(value, int) and not isinstance(value, bool)
+                  if isinstance(var, Integer) else
+                  isinstance(value, (int, float)) and not isinstance(value, bool))
+            if not ok:
+                raise ValueError(f"the state's {name}={value!r} is not a {type(var).__name__}")
+        if not (state["error"] is None or isinstance(state["error"], str)):
+            raise ValueError("the state's error is not a message")
+        if state["error_status"] not in {int(s) for s in Fmi2Status}:
+            raise ValueError(f"the state's error_status={state['error_status']!r} is not an "
+                             "FMI status")
+
     def _set_fmu_state(self, state):
+        self._check_state(state)
+        before = self._get_fmu_state()
+        try:
+            self._apply_state(state)
+        except BaseException:
+            self._apply_state(before)        # all or nothing
+            raise
+
+    def _apply_state(self, state):
         for name, value in state["vars"].items():
             setattr(self, name, value)
         self.error = state["error"]
         self.error_status = Fmi2Status(state["error_status"])
         self.restore_internal_state(state["internal"])
+
+    @staticmethod
+    def _fmu_state_from_bytes(state: bytes):
+        # Garbage bytes: a value _set_fmu_state refuses (and logs), never an exception here,
+        # where no instance could log it.
+        try:
+            return json.loads(bytes(state).decode("utf-8"))
+        except BaseException:
+            return None
 
     def to_xml(self, model_options=dict()):
         root = super().to_xml(model_options)
@@ -224,6 +307,10 @@ class Slave(Fmi2Slave):
                 unknown.set("dependencies", "")
                 SubElement(init, "Unknown", index=unknown.get("index"))
         return root
+
+
+for _name in CALLBACKS:                  # Slave's own and those it inherits from pythonfmu
+    setattr(Slave, _name, _guarded(_name, getattr(Slave, _name)))
 
 
 def finite(value) -> bool:

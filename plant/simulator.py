@@ -7,6 +7,10 @@ from .model import CartPoleParams, accelerations
 from .scenarios import Scenario
 
 
+# RK4 steps per advance: a bound on the work of one call (an FMU's doStep).
+MAX_SUBSTEPS = 10_000
+
+
 class CartPole:
     """The perturbed cart pole of eq. (29), advanced by classical RK4.
 
@@ -28,8 +32,10 @@ class CartPole:
 
     def __init__(self, params: CartPoleParams, scenario: Scenario, substeps: int = 4,
                  cart_driven: bool = True):
-        if isinstance(substeps, bool) or not isinstance(substeps, int) or substeps < 1:
-            raise ValueError(f"substeps={substeps!r} is not allowed: it must be an integer >= 1")
+        if (isinstance(substeps, bool) or not isinstance(substeps, int)
+                or not 1 <= substeps <= MAX_SUBSTEPS):
+            raise ValueError(f"substeps={substeps!r} is not allowed: it must be an integer "
+                             f"from 1 to {MAX_SUBSTEPS}")
         self.cart_force = 1.0 if cart_driven else 0.0
         self.params = params
         self.scenario = scenario

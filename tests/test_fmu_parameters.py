@@ -32,7 +32,7 @@ PLANT_BAD = {
     "theta0": (math.inf, FINITE), "omega0": (-math.inf, FINITE), "x0": (math.nan, FINITE),
     "v0": (math.inf, FINITE), "d1_amp": (math.inf, FINITE), "d2_amp": (math.nan, FINITE),
     "d_freq": (math.inf, FINITE), "d_phase": (math.nan, FINITE), "df1_amp": (math.inf, FINITE),
-    "df2_amp": (-math.inf, FINITE), "substeps": (0, "it must be an integer >= 1"),
+    "df2_amp": (-math.inf, FINITE), "substeps": (0, "it must be an integer from 1 to 10000"),
 }
 FMUS = {"controller": (0, CONTROLLER_INPUTS, CONTROLLER_OUTPUTS, CONTROLLER_BAD),
         "plant": (1, ("u",), PLANT_OUTPUTS, PLANT_BAD)}

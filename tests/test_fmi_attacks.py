@@ -1,0 +1,91 @@
+"""Odd FMI calls: each is an fmi2Error with a message, never an exception inside pythonfmu
+(fmi2Fatal, then a segfault a call or two later). Every case runs ten times in one fresh
+process, which then still co-simulates the nominal case bit for bit as the library does."""
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+# Each case: (FMU "controller" or "plant", what it does to an initialized instance `fmu`,
+# a text the FMU's error message holds).
+CASES = {
+    "plant-doStep-h-zero": ("plant", "fmu.fmu.doStep(0.0, 0.0)", "h=0.0) is not allowed"),
+    "plant-doStep-h-negative": ("plant", "fmu.fmu.doStep(0.0, -1e-3)", "is not allowed"),
+    "plant-doStep-nan-time": ("plant", "fmu.fmu.doStep(float('nan'), 1e-3)", "t=nan"),
+    "plant-huge-force": ("plant", "set_u(fmu, 1e300); fmu.fmu.doStep(0.0, 1e-3)", "do_step"),
+    "controller-doStep-nan-time": ("controller", "fmu.fmu.doStep(float('nan'), 1e-3)",
+                                   "t=nan"),
+    "controller-doStep-huge-h": ("controller", "fmu.fmu.doStep(0.0, 1e9)",
+                                 "samples of Ts=0.001 s, at most"),
+    "garbage-state-bytes": ("controller", "fmu.fmu.deSerializeFMUstate(b'garbage'); "
+                            "fmu.fmu.setFMUstate(fmu.fmu.deSerializeFMUstate(b'garbage'))",
+                            "not a state of this FMU"),
+    "crafted-state-sets-do_step": ("controller", "crafted(fmu)", "not this FMU's"),
+    "another-fmus-state": ("controller", "foreign(fmu, plant_path)", "not of"),
+}
+
+SCRIPT = """
+import json, sys
+from fmpy.fmi1 import FMICallException
+from fmpy.fmi2 import fmi2Real, fmi2ValueReference
+import numpy as np
+from cartpole import Case, cosimulate
+from cartpole.inprocess import simulate_inprocess
+from cartpole.master import (CONTROLLER_INPUTS, CONTROLLER_OUTPUTS, PLANT_OUTPUTS,
+                             FmuInstance)
+
+ctrl_path, plant_path, which, action, needle = sys.argv[1:6]
+
+def set_u(fmu, value):
+    vr = (fmi2ValueReference * 1)(fmu.vars["u"].valueReference)
+    fmu.fmu.fmi2SetReal(fmu.component, vr, 1, (fmi2Real * 1)(value))
+
+def crafted(fmu):
+    state = fmu.fmu.getFMUstate()
+    data = json.loads(bytes(fmu.fmu.serializeFMUstate(state)))
+    data["vars"]["do_step"] = 1
+    fmu.fmu.setFMUstate(fmu.fmu.deSerializeFMUstate(json.dumps(data).encode()))
+
+def foreign(fmu, other_path):
+    other = FmuInstance(other_path, "plant", ("u",), PLANT_OUTPUTS, logging_on=False)
+    other.initialize({}, 0.0, 1.0)
+    data = bytes(other.fmu.serializeFMUstate(other.fmu.getFMUstate()))
+    other.close()
+    fmu.fmu.setFMUstate(fmu.fmu.deSerializeFMUstate(data))
+
+statuses = []
+for _ in range(10):
+    if which == "controller":
+        fmu = FmuInstance(ctrl_path, "controller", CONTROLLER_INPUTS, CONTROLLER_OUTPUTS)
+    else:
+        fmu = FmuInstance(plant_path, "plant", ("u",), PLANT_OUTPUTS)
+    fmu.initialize({}, 0.0, 10.0)
+    try:
+        exec(action)
+        statuses.append("ok")
+    except FMICallException as exc:
+        statuses.append(exc.status)
+    assert any(needle in m for m in fmu.log if m.startswith("[error]")), list(fmu.log)
+    fmu.close()
+case = Case(stop_time=1.0)
+good = cosimulate(case, ctrl_path, plant_path)
+assert np.array_equal(good.view("f8"), simulate_inprocess(case).view("f8"))
+print(json.dumps(statuses))
+"""
+
+
+@pytest.mark.parametrize("name", CASES)
+def test_odd_call_is_fmi2error_ten_times_and_the_process_still_runs_right(fmus, name):
+    import json
+
+    which, action, needle = CASES[name]
+    p = subprocess.run([sys.executable, "-c", textwrap.dedent(SCRIPT), str(fmus[0]),
+                        str(fmus[1]), which, action, needle],
+                       capture_output=True, text=True, timeout=300, cwd=ROOT)
+    assert p.returncode == 0, p.stderr[-3000:]
+    statuses = json.loads(p.stdout.strip().splitlines()[-1])
+    assert statuses == [3] * 10, statuses                 # fmi2Error, never fmi2Fatal
