@@ -93,7 +93,18 @@ class Study:
         for axis in list(self.grid) + list(self.ranges):
             if axis not in AXES:
                 raise ValueError(f"axis {axis!r} is not allowed: choose from {', '.join(AXES)}")
+        for axis, values in self.grid.items():
+            if not values:
+                raise ValueError(f"grid of {axis} is empty: give at least one value")
+            for v in values:
+                if isinstance(v, bool) or not (isinstance(v, (int, float)) and math.isfinite(v)):
+                    raise ValueError(f"grid value {axis}={v!r} is not allowed: it must be a "
+                                     "finite number")
         for axis, r in self.ranges.items():
+            if not all(isinstance(v, (int, float)) and not isinstance(v, bool)
+                       and math.isfinite(v) for v in r):
+                raise ValueError(f"range of {axis}={r!r} is not allowed: give two finite "
+                                 "numbers")
             if len(r) != 2 or not r[0] <= r[1]:
                 raise ValueError(f"range of {axis}={r!r} is not allowed: give [low, high]")
         if self.samples < 0 or (self.samples and self.grid):
@@ -200,15 +211,30 @@ def score(result, study: Study) -> dict:
 _WORKER_SIMS: dict = {}
 
 
+_PRIVATE: dict = {}                       # pid -> this process's own temporary folder
+
+
+def _private_folder() -> Path:
+    """A folder only this process created (``mkdtemp``: mode 0700, a name nobody can guess)."""
+    pid = os.getpid()
+    if pid not in _PRIVATE:
+        _PRIVATE[pid] = Path(tempfile.mkdtemp(prefix=f"cartpole_sweep_{pid}_"))
+    return _PRIVATE[pid]
+
+
 def _fmu_files(blobs: dict) -> tuple[str, str]:
-    """Write the FMU bytes once per worker process (keyed by content) and return paths."""
+    """Write the FMU bytes once per worker process (keyed by content) and return paths.
+
+    They go into this process's private folder, and a copy is reused only if its bytes are
+    still the ones sent: nothing another local user planted is ever loaded.
+    """
     paths = []
     for name in ("CartPoleController.fmu", "CartPolePlant.fmu"):
         data = blobs[name]
         digest = hashlib.sha256(data).hexdigest()[:16]
-        path = Path(tempfile.gettempdir()) / f"cartpole_sweep_{os.getpid()}_{digest}" / name
-        if not path.exists():
-            path.parent.mkdir(parents=True, exist_ok=True)
+        path = _private_folder() / digest / name
+        if not (path.is_file() and path.read_bytes() == data):
+            path.parent.mkdir(mode=0o700, parents=True, exist_ok=True)
             tmp = path.with_suffix(".part")
             tmp.write_bytes(data)
             tmp.replace(path)
@@ -233,7 +259,8 @@ def release_worker() -> int:
             sim.close()
         except Exception:
             pass
-    for folder in Path(tempfile.gettempdir()).glob(f"cartpole_sweep_{os.getpid()}_*"):
+    folder = _PRIVATE.pop(os.getpid(), None)
+    if folder is not None:
         shutil.rmtree(folder, ignore_errors=True)
     return n
 
@@ -311,6 +338,22 @@ def local_cluster(workers: int | None = None):
                             processes=True, dashboard_address=":0")
 
 
+def _check_same_study(path: Path, study: Study) -> None:
+    """Refuse to resume a study that differs in anything (a result would change)."""
+    if not path.exists():
+        return
+    try:
+        saved = json.loads(path.read_text())
+    except (OSError, ValueError) as exc:
+        raise ValueError(f"{path} cannot be read ({exc}): use another --out or drop "
+                         "--resume") from None
+    now = json.loads(json.dumps(asdict(study)))
+    differ = sorted(k for k in set(saved) | set(now) if saved.get(k) != now.get(k))
+    if differ:
+        raise ValueError(f"{path.parent} holds a study that differs in {', '.join(differ)}: "
+                         "resuming would mix results; use another --out or drop --resume")
+
+
 def _done_runs(path: Path, runs: list[dict]) -> set[int]:
     """The runs already in ``path``; rewrites it without a torn last line (a crash mid-write)."""
     if not path.exists():
@@ -336,11 +379,14 @@ def _done_runs(path: Path, runs: list[dict]) -> set[int]:
                 done.add(run["run"])
                 kept.append(row)
     tmp = path.with_suffix(".csv.part")
-    with open(tmp, "w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=RESULT_FIELDS)
-        writer.writeheader()
-        writer.writerows(kept)
-    tmp.replace(path)
+    try:
+        with open(tmp, "w", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=RESULT_FIELDS)
+            writer.writeheader()
+            writer.writerows(kept)
+        tmp.replace(path)
+    finally:
+        tmp.unlink(missing_ok=True)      # a failed rewrite leaves results.csv as it was
     return done
 
 
@@ -372,6 +418,8 @@ def run_study(study: Study, out, workers: int | None = None, scheduler: str | No
              "CartPolePlant.fmu": Path(plant_fmu).read_bytes()}
     runs = study.runs()
     results = out / "results.csv"
+    if resume:
+        _check_same_study(out / "study.json", study)
     done = _done_runs(results, runs) if resume else set()
     todo = [r for r in runs if r["run"] not in done]
     cluster = None

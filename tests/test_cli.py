@@ -74,7 +74,7 @@ WRONG = [
     ("study-wrong-type", ["sweep", "--study", "{tmp}/s.toml"], {"s.toml": 'horizon = "ten"\n'},
      "horizon='ten'"),
     ("study-nan-in-grid", ["sweep", "--study", "{tmp}/s.toml"],
-     {"s.toml": "[grid]\ntheta0_deg = [0.0, nan]\n"}, "theta0_deg=[0.0, nan]"),
+     {"s.toml": "[grid]\ntheta0_deg = [0.0, nan]\n"}, "grid value theta0_deg=nan is not allowed"),
     ("study-with-grid-option", ["sweep", "--study", "{tmp}/s.toml", "--grid", "dist_amp=0"],
      {"s.toml": STUDY_OK}, "--grid is not allowed with --study"),
     ("grid-unknown-axis", ["sweep", "--grid", "wind=1,2"], {}, "'wind'"),

@@ -153,3 +153,48 @@ def test_a_scheduler_that_cannot_be_used_or_too_many_workers_write_nothing(fmus,
         run_study(Study(), out, workers=1000, controller_fmu=fmus[0], plant_fmu=fmus[1],
                   progress=False)
     assert not out.exists()
+
+
+def test_fmu_copies_live_in_a_private_folder_and_planted_files_are_not_loaded(fmus, tmp_path):
+    import os
+    import stat
+
+    import cartpole.sweep as sweep
+
+    blobs = {"CartPoleController.fmu": fmus[0].read_bytes(),
+             "CartPolePlant.fmu": fmus[1].read_bytes()}
+    try:
+        ctrl, plnt = map(Path, sweep._fmu_files(blobs))
+        folder = sweep._private_folder()
+        assert ctrl.is_relative_to(folder) and stat.S_IMODE(os.stat(folder).st_mode) == 0o700
+        ctrl.write_bytes(b"planted")                 # someone replaced the copy
+        again, _ = map(Path, sweep._fmu_files(blobs))
+        assert again.read_bytes() == blobs["CartPoleController.fmu"]
+    finally:
+        sweep.release_worker()
+    assert not folder.exists()
+
+
+def test_resume_refuses_a_study_that_differs_in_anything(fmus, tmp_path):
+    small = dict(methods=["dtsmc"], grid={"theta0_deg": [-10.0]}, horizon=2.5)
+    run_study(Study(**small), tmp_path, workers=1, controller_fmu=fmus[0], plant_fmu=fmus[1],
+              progress=False)
+    before = (tmp_path / "results.csv").read_bytes()
+    with pytest.raises(ValueError, match=r"differs in horizon.*resuming would mix results"):
+        run_study(Study(**{**small, "horizon": 3.0}), tmp_path, resume=True, workers=1,
+                  controller_fmu=fmus[0], plant_fmu=fmus[1], progress=False)
+    with pytest.raises(ValueError, match=r"differs in theta_tol_deg"):
+        run_study(Study(**small, theta_tol_deg=3.0), tmp_path, resume=True, workers=1,
+                  controller_fmu=fmus[0], plant_fmu=fmus[1], progress=False)
+    assert (tmp_path / "results.csv").read_bytes() == before
+
+
+@pytest.mark.parametrize("fields, message", [
+    ({"grid": {"theta0_deg": []}}, "grid of theta0_deg is empty"),
+    ({"grid": {"dist_amp": [0.1, float("nan")]}}, "grid value dist_amp=nan is not allowed"),
+    ({"ranges": {"dist_amp": [0.0, float("inf")]}, "samples": 3},
+     "range of dist_amp=.* is not allowed: give two finite"),
+])
+def test_study_refuses_empty_or_non_finite_axes(fields, message):
+    with pytest.raises(ValueError, match=message):
+        Study(**fields)
