@@ -325,7 +325,7 @@ def run_one(run: dict, study_dict: dict, blobs: dict) -> dict:
 # ---- client side ------------------------------------------------------------
 
 def local_cluster(workers: int | None = None):
-    """A LocalCluster of one single-threaded worker process per core.
+    """A LocalCluster of one single-threaded worker process per core, on loopback only.
 
     The workers' statistical profiler is off: it samples the running task's stack every
     10 ms under the GIL and cost about 10 % of a run's CPU time here.
@@ -334,8 +334,10 @@ def local_cluster(workers: int | None = None):
     from dask.distributed import LocalCluster
 
     with dask.config.set({"distributed.worker.profile.enabled": False}):
+        # Loopback only: the scheduler, the workers and the dashboard take commands from
+        # whoever reaches them, so nothing listens beyond this machine.
         return LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1,
-                            processes=True, dashboard_address=":0")
+                            processes=True, host="127.0.0.1", dashboard_address="127.0.0.1:0")
 
 
 def _check_same_study(path: Path, study: Study) -> None:

@@ -198,3 +198,16 @@ def test_resume_refuses_a_study_that_differs_in_anything(fmus, tmp_path):
 def test_study_refuses_empty_or_non_finite_axes(fields, message):
     with pytest.raises(ValueError, match=message):
         Study(**fields)
+
+
+def test_the_local_cluster_listens_on_loopback_only():
+    import psutil
+
+    from cartpole.sweep import local_cluster
+
+    with local_cluster(1) as cluster:
+        assert cluster.scheduler_address.startswith("tcp://127.0.0.1:")
+        procs = [psutil.Process()] + psutil.Process().children(recursive=True)
+        listening = {c.laddr.ip for p in procs for c in p.net_connections(kind="inet")
+                     if c.status == psutil.CONN_LISTEN}
+    assert listening and listening <= {"127.0.0.1"}, listening
