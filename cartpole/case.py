@@ -104,12 +104,12 @@ class Case:
     def plant_values(self) -> dict:
         """Start values of the plant FMU."""
         params, sc = self.plant_model()
-        values = {"substeps": self.substeps,
-                  **{k: getattr(params, k) for k in PHYSICAL_PARAMETERS}}
-        if sc.name == plant.scenarios.CUSTOM:
-            return {"scenario": 3, **values, **plant.scenario_parameters(sc)}
         code = {name: c for c, name in plant.SCENARIO_CODES.items()}[sc.name]
-        return {"scenario": code, **values}
+        values = {"scenario": code, "substeps": self.substeps,
+                  **{k: getattr(params, k) for k in PHYSICAL_PARAMETERS}}
+        if sc.name == plant.scenarios.CUSTOM:    # a named scenario fixes them in the FMU
+            values.update(plant.scenario_parameters(sc))
+        return values
 
     def controller_params(self) -> controller.ControllerParams:
         """The constants that run: the preset of ``method`` with ``gains`` over it."""

@@ -129,20 +129,18 @@ class CartPoleController(support.Slave):
         if law is None:
             return self.refuse_step(current_time)
         Ts = law.p.Ts
-        if not (math.isfinite(current_time) and math.isfinite(step_size) and step_size >= 0):
-            self.log(f"doStep(t={current_time!r}, h={step_size!r}) is not allowed: t and h "
-                     "must be finite, h >= 0", support.Fmi2Status.error)
+        if not self.step_allowed(current_time, step_size, zero_ok=True):
             return False
         # Take every sample start + k Ts that falls in [t, t + h), deciding to the
         # nearest half period so that a master's rounded or accumulated time
         # (t += h) neither skips nor repeats one: one sample per step when h == Ts.
-        ahead = (current_time + step_size - self._start) / Ts + 0.5 - self._samples
-        if ahead > MAX_SAMPLES_PER_STEP:  # a bound on the work of one call
+        due = (current_time + step_size - self._start) / Ts + 0.5
+        if due - self._samples > MAX_SAMPLES_PER_STEP:  # a bound on the work of one call
             self.log(f"doStep(t={current_time!r}, h={step_size!r}) is not allowed: it would "
-                     f"take {ahead:.3g} samples of Ts={Ts!r} s, at most "
+                     f"take {due - self._samples:.3g} samples of Ts={Ts!r} s, at most "
                      f"{MAX_SAMPLES_PER_STEP} in one call", support.Fmi2Status.error)
             return False
-        due = math.floor((current_time + step_size - self._start) / Ts + 0.5)
+        due = math.floor(due)
         while self._samples < due:
             try:
                 self.u = law.step(self.theta, self.omega, self.x, self.v)

@@ -93,9 +93,7 @@ class CartPolePlant(support.Slave):
     def do_step(self, current_time, step_size):
         if self._sim is None:
             return self.refuse_step(current_time)
-        if not (math.isfinite(current_time) and math.isfinite(step_size) and step_size > 0):
-            self.log(f"doStep(t={current_time!r}, h={step_size!r}) is not allowed: t and h "
-                     "must be finite, h > 0", support.Fmi2Status.error)
+        if not self.step_allowed(current_time, step_size, zero_ok=False):
             return False
         if not math.isfinite(self.u):
             self.log(f"t={current_time:.9g} s: input u={self.u!r} is not allowed: the force "

@@ -78,6 +78,9 @@ CALLBACKS = ("setup_experiment", "enter_initialization_mode", "exit_initializati
              "_set_fmu_state")
 
 
+NEUTRAL = {"get_integer": 0, "get_real": 0.0, "get_boolean": False, "get_string": ""}
+
+
 def _guarded(name, method):
     def call(self, *args):
         try:
@@ -89,8 +92,8 @@ def _guarded(name, method):
                 pass
             if name == "do_step":
                 return False
-            if name.startswith("get_"):
-                return [0] * len(args[0]) if args else []
+            if name in NEUTRAL:              # of the type the getter's caller converts
+                return [NEUTRAL[name]] * len(args[0]) if args else []
             if name == "_get_fmu_state":
                 return {"invalid": True}
             return None
@@ -207,6 +210,16 @@ class Slave(Fmi2Slave):
         self.error = message
         self.error_status = status
         self.log(message, status)
+
+    def step_allowed(self, current_time: float, step_size: float, zero_ok: bool) -> bool:
+        """Log and refuse (False) a doStep whose t or h is not finite, or h < 0 (h <= 0 unless
+        ``zero_ok``)."""
+        if math.isfinite(current_time) and math.isfinite(step_size) and (
+                step_size > 0 or (zero_ok and step_size == 0)):
+            return True
+        self.log(f"doStep(t={current_time!r}, h={step_size!r}) is not allowed: t and h must "
+                 f"be finite, h {'>=' if zero_ok else '>'} 0", Fmi2Status.error)
+        return False
 
     def refuse_step(self, current_time: float) -> bool:
         """Log why this instance cannot step; ``do_step`` returns it (False: fmi2Discard)."""
