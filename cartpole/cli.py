@@ -559,45 +559,6 @@ def _load_study(path) -> dict:
     return data
 
 
-def _check_study(study, where: str) -> None:
-    """What :class:`cartpole.sweep.Study` lets through but no run could use."""
-    from .case import Case
-
-    def numbers(values):
-        return (isinstance(values, list) and values and all(
-            isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
-            for v in values))
-
-    for axis, values in study.grid.items():
-        if not numbers(values):
-            raise UsageError(f"{where}: grid {axis}={values!r} is not allowed: give a list of "
-                             "finite numbers")
-    for axis, values in study.ranges.items():
-        if not numbers(values):
-            raise UsageError(f"{where}: range {axis}={values!r} is not allowed: give [low, "
-                             "high], finite numbers")
-    if study.ranges and not study.samples:
-        raise UsageError(f"{where}: ranges need samples > 0 (random points per method)")
-    if study.samples and not study.ranges:
-        raise UsageError(f"{where}: samples={study.samples} needs at least one range to draw "
-                         "from")
-    if not study.methods or len(set(study.methods)) < len(study.methods):
-        raise UsageError(f"{where}: methods={study.methods!r} is not allowed: give each "
-                         "method once")
-    for name in ("theta_tol_deg", "x_limit"):
-        value = getattr(study, name)
-        if not (math.isfinite(value) and value > 0):
-            raise UsageError(f"{where}: {name}={value!r} is not allowed: give a finite "
-                             "number > 0")
-    if not (isinstance(study.seed, int) and study.seed >= 0):
-        raise UsageError(f"{where}: seed={study.seed!r} is not allowed: give a whole number "
-                         ">= 0")
-    try:
-        Case(stop_time=study.horizon)    # each run's stop time, in whole steps
-    except ValueError as exc:
-        raise UsageError(f"{where}: horizon: {exc}") from None
-
-
 def _study_from_args(args):
     """The study of ``--study`` or of the options, checked; refuses mixing the two."""
     from .sweep import Study
@@ -627,7 +588,6 @@ def _study_from_args(args):
         study = Study(**fields)
     except ValueError as exc:
         raise UsageError(f"{where}: {exc}") from None
-    _check_study(study, where)
     return study
 
 

@@ -94,6 +94,9 @@ class Study:
             if axis not in AXES:
                 raise ValueError(f"axis {axis!r} is not allowed: choose from {', '.join(AXES)}")
         for axis, values in self.grid.items():
+            if not isinstance(values, (list, tuple)):
+                raise ValueError(f"grid {axis}={values!r} is not allowed: give a list of "
+                                 "finite numbers")
             if not values:
                 raise ValueError(f"grid of {axis} is empty: give at least one value")
             for v in values:
@@ -101,7 +104,7 @@ class Study:
                     raise ValueError(f"grid value {axis}={v!r} is not allowed: it must be a "
                                      "finite number")
         for axis, r in self.ranges.items():
-            if not all(isinstance(v, (int, float)) and not isinstance(v, bool)
+            if not isinstance(r, (list, tuple)) or not all(isinstance(v, (int, float)) and not isinstance(v, bool)
                        and math.isfinite(v) for v in r):
                 raise ValueError(f"range of {axis}={r!r} is not allowed: give two finite "
                                  "numbers")
@@ -109,6 +112,14 @@ class Study:
                 raise ValueError(f"range of {axis}={r!r} is not allowed: give [low, high]")
         if self.samples < 0 or (self.samples and self.grid):
             raise ValueError("give either a grid or samples > 0 with ranges, not both")
+        if self.ranges and not self.samples:
+            raise ValueError("ranges need samples > 0 (random points per method)")
+        if self.samples and not self.ranges:
+            raise ValueError(f"samples={self.samples} needs at least one range to draw from")
+        if not self.methods or len(set(self.methods)) < len(self.methods):
+            raise ValueError(f"methods={self.methods!r} is not allowed: give each method once")
+        if isinstance(self.seed, bool) or not (isinstance(self.seed, int) and self.seed >= 0):
+            raise ValueError(f"seed={self.seed!r} is not allowed: give a whole number >= 0")
         for name in ("theta_tol_deg", "x_limit"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and v > 0 and math.isfinite(v)):
@@ -116,6 +127,12 @@ class Study:
         if not (self.horizon > self.settle_s > 0):
             raise ValueError(f"horizon={self.horizon!r} and settle_s={self.settle_s!r} are not "
                              "allowed: they need horizon > settle_s > 0")
+        from .case import Case
+
+        try:
+            Case(stop_time=self.horizon)     # each run's stop time, in whole steps
+        except ValueError as exc:
+            raise ValueError(f"horizon: {exc}") from None
 
     def criterion(self) -> str:
         """What "balanced" means in this study, in words."""

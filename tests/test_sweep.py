@@ -194,6 +194,11 @@ def test_resume_refuses_a_study_that_differs_in_anything(fmus, tmp_path):
     ({"grid": {"dist_amp": [0.1, float("nan")]}}, "grid value dist_amp=nan is not allowed"),
     ({"ranges": {"dist_amp": [0.0, float("inf")]}, "samples": 3},
      "range of dist_amp=.* is not allowed: give two finite"),
+    ({"ranges": {"dist_amp": [0.0, 0.1]}}, "ranges need samples > 0"),
+    ({"methods": ["dsmc", "dsmc"]}, "give each method once"),
+    ({"seed": -1}, "seed=-1 is not allowed"),
+    ({"horizon": 2.0005}, "horizon: stop_time=2.0005 is not allowed: it must be a whole"),
+    ({"grid": {"dist_amp": 0.1}}, "grid dist_amp=0.1 is not allowed: give a list"),
 ])
 def test_study_refuses_empty_or_non_finite_axes(fields, message):
     with pytest.raises(ValueError, match=message):
