@@ -69,12 +69,36 @@ class MotorParams:
 
 
 @dataclass(frozen=True)
+class CalibratedMotor:
+    """A motor known by what a bench measures (``cartpole rig-check``, a rig file), with the
+    interface of :class:`MotorParams`.
+
+    Attributes
+    ----------
+    force_per_volt : float
+        Cart force per motor volt at standstill [N/V].
+    back_emf_damping : float
+        Cart force per cart speed from the back-EMF [N s/m].
+    amp_gain : float
+        Amplifier gain [V/V].
+    """
+
+    force_per_volt: float = MotorParams().force_per_volt
+    back_emf_damping: float = MotorParams().back_emf_damping
+    amp_gain: float = 1.0
+
+    def force(self, volts: float, v: float) -> float:
+        """Force on the cart [N] for a DAC voltage and a cart speed."""
+        return self.force_per_volt * self.amp_gain * volts - self.back_emf_damping * v
+
+
+@dataclass(frozen=True)
 class RigParams:
     """All figures of the rig; see the module docstring for their sources."""
 
     cart_pole: CartPoleParams = field(
         default_factory=lambda: CartPoleParams(m_p=0.230, m_c=0.94, L=0.3302, g=9.81))
-    motor: MotorParams = field(default_factory=MotorParams)
+    motor: MotorParams | CalibratedMotor = field(default_factory=MotorParams)
     B_eq: float = 5.4                 # cart viscous friction [N s/m]
     F_coulomb: float = 0.4            # cart Coulomb friction [N]
     v_coulomb: float = 1e-3           # speed over which Coulomb friction builds up [m/s]
