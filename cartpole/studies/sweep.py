@@ -25,8 +25,10 @@ import itertools
 import json
 import math
 import os
+import signal
 import sys
 import tempfile
+import threading
 import time
 import tomllib
 from dataclasses import asdict, dataclass, field
@@ -471,11 +473,21 @@ def local_cluster(workers: int | None = None):
     import dask
     from dask.distributed import LocalCluster
 
-    with dask.config.set({"distributed.worker.profile.enabled": False}):
-        # Loopback only: the scheduler, the workers and the dashboard take commands from
-        # whoever reaches them, so nothing listens beyond this machine.
-        return LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1,
-                            processes=True, host="127.0.0.1", dashboard_address="127.0.0.1:0")
+    # The worker processes ignore SIGINT (they inherit the disposition and Python keeps it):
+    # a terminal's Ctrl-C reaches the whole process group, and only this process should act
+    # on it, by closing the cluster, instead of every worker printing its traceback.
+    main_thread = threading.current_thread() is threading.main_thread()
+    old = signal.signal(signal.SIGINT, signal.SIG_IGN) if main_thread else None
+    try:
+        with dask.config.set({"distributed.worker.profile.enabled": False}):
+            # Loopback only: the scheduler, the workers and the dashboard take commands from
+            # whoever reaches them, so nothing listens beyond this machine.
+            return LocalCluster(n_workers=workers or os.cpu_count() or 1,
+                                threads_per_worker=1, processes=True, host="127.0.0.1",
+                                dashboard_address="127.0.0.1:0")
+    finally:
+        if main_thread:
+            signal.signal(signal.SIGINT, old)
 
 
 def check_same_study(path: Path, study_dict: dict) -> None:
@@ -726,6 +738,11 @@ def run_on_cluster(runs: list[dict], study_dict: dict, out: Path, fields, fmu_fi
             for row in flight.rows():
                 add(row)
                 bar.update()
+    except KeyboardInterrupt:
+        # Interrupted: the cluster's shutdown of cancelled runs is expected, not news.
+        import logging
+        logging.getLogger("distributed").setLevel(logging.CRITICAL)
+        raise
     finally:
         bar.close()
         _disconnect(client, cluster, plugin)

@@ -284,3 +284,35 @@ def test_the_local_cluster_listens_on_loopback_only():
         listening = {c.laddr.ip for p in procs for c in p.net_connections(kind="inet")
                      if c.status == psutil.CONN_LISTEN}
     assert listening and listening <= {"127.0.0.1"}, listening
+
+
+def test_ctrl_c_at_a_terminal_ends_the_sweep_with_one_message_not_the_workers_tracebacks(
+        fmus, tmp_path):
+    """Ctrl-C at a terminal signals the whole process group, the Dask workers included: only
+    the command answers it (the workers ignore SIGINT), with its one line and exit code 130."""
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "sweep"
+    cmd = [sys.executable, "-m", "cartpole", "sweep", "--methods", "dsmc",
+           "--grid", "theta0_deg=" + ",".join(str(v) for v in range(-40, 40, 4)),
+           "--stop-time", "4", "--workers", "2", "--out", str(out),
+           "--controller-fmu", str(fmus[0]), "--plant-fmu", str(fmus[1])]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            start_new_session=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    results = out / "results.csv"
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and proc.poll() is None:
+        if results.exists() and len(results.read_text().splitlines()) >= 3:
+            break
+        time.sleep(0.05)
+    assert proc.poll() is None, proc.communicate()[0]
+    os.killpg(proc.pid, signal.SIGINT)
+    text = proc.communicate(timeout=60)[0]
+    assert proc.returncode == 130, text
+    lines = [ln for ln in text.replace("\r", "\n").splitlines()
+             if ln.strip() and not ln.startswith("sweep:")]        # tqdm's bar
+    assert lines == [f"interrupted: the finished runs are in {results}; the same command "
+                     "with --resume runs the rest"], text
