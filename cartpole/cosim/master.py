@@ -39,6 +39,7 @@ from fmpy.fmi2 import (FMU2Slave, defaultCallbacks, fmi2CallbackFunctions,
 from cartpole.cosim import paths
 from cartpole.cosim.case import Case
 from cartpole.cosim.describe import model_description
+from cartpole.cosim.scratch import private_folder
 from cartpole.errors import CartpoleError, FmuFileError, InvalidValueError, RunError
 from cartpole.results.records import FIELDS, as_result
 from plant import interface
@@ -174,7 +175,7 @@ def loaded_fmu(path, label: str, inputs, outputs):
                 return md, entry[0]            # nothing read from the file but its digest
             if entry is None:
                 if _ROOT is None:
-                    _ROOT, _ROOT_PID = tempfile.mkdtemp(prefix="cartpole-fmus-"), os.getpid()
+                    _ROOT, _ROOT_PID = private_folder("cartpole-fmus-"), os.getpid()
                 folder = tempfile.mkdtemp(dir=_ROOT)
                 try:
                     extract(str(path), folder, include=_needed)

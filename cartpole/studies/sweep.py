@@ -40,6 +40,7 @@ import controller
 from tqdm import tqdm
 
 from cartpole.cosim import paths
+from cartpole.cosim.scratch import private_folder
 from cartpole.results.csvio import appender, read_rows, write_rows
 from cartpole.results.plotting import figure, pyplot, save
 from cartpole.errors import InvalidValueError, RunError
@@ -289,7 +290,7 @@ class WorkerFMUs:
             if self._closed:
                 raise RunError("the worker's FMUs are closed: it is shutting down")
             if self.folder is None:
-                self.folder = Path(tempfile.mkdtemp(prefix=f"cartpole_sweep_{os.getpid()}_"))
+                self.folder = Path(private_folder("cartpole_sweep_"))
             paths = []
             for name in self.blobs:
                 path = self.folder / name

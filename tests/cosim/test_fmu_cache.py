@@ -181,3 +181,27 @@ def test_results_match_a_process_that_extracts_once(fmus, tmp_path):
                    check=True, cwd=ROOT, timeout=120)
     cosimulate(CASE, *fmus)
     assert np.load(out).tobytes() == cosimulate(CASE, *fmus).tobytes()
+
+
+def test_a_killed_process_leaves_its_extracted_fmus_to_the_next_one(fmus, tmp_path):
+    """kill -9 skips atexit: the next process to extract an FMU removes what it left (this
+    user's folders of processes that have ended), not a live process's folder."""
+    import os
+    import signal
+    import subprocess
+    import sys
+
+    env = {**os.environ, "TMPDIR": str(tmp_path)}
+    load = ("import os, sys; from cartpole.cosim.master import CONTROLLER_INPUTS, "
+            "CONTROLLER_OUTPUTS, loaded_fmu; loaded_fmu(sys.argv[1], 'controller', "
+            "CONTROLLER_INPUTS, CONTROLLER_OUTPUTS)")
+    killed = subprocess.run([sys.executable, "-c", load + "; os.kill(os.getpid(), 9)",
+                             str(fmus[0])], env=env)
+    assert killed.returncode == -signal.SIGKILL
+    left = list(tmp_path.glob("cartpole-fmus-*"))
+    assert len(left) == 1 and any(left[0].rglob("modelDescription.xml"))
+    live = tmp_path / f"cartpole-fmus-{os.getpid()}_kept"       # a running process's
+    live.mkdir()
+    subprocess.run([sys.executable, "-c", load, str(fmus[0])], env=env, check=True)
+    assert not left[0].exists()
+    assert [p.name for p in tmp_path.glob("cartpole-fmus-*")] == [live.name]
