@@ -44,8 +44,9 @@ from cartpole.results.records import FIELDS, as_result
 from plant import interface
 
 __all__ = ["CONTROLLER_INPUTS", "CONTROLLER_OUTPUTS", "PLANT_INPUTS", "PLANT_OUTPUTS",
-           "STATUS", "COUPLINGS", "STREAM_BUFFER_STEPS", "CoSimulationError", "FmuInstance",
-           "CoSimulation", "cosimulate", "loaded_fmu", "extracted_folders"]
+           "STATUS", "STEP_IO", "STEP_IO_CALLS", "STEP_IO_CALL", "COUPLINGS",
+           "STREAM_BUFFER_STEPS", "CoSimulationError", "FmuInstance", "CoSimulation",
+           "cosimulate", "loaded_fmu", "extracted_folders"]
 
 # The Real variables exchanged every step (the controller's `fault` flag is read apart).
 CONTROLLER_INPUTS = interface.names(interface.CONTROLLER, "input")
@@ -53,6 +54,12 @@ CONTROLLER_OUTPUTS = interface.names(interface.CONTROLLER, "output", "Real")
 PLANT_INPUTS = interface.names(interface.PLANT, "input")
 PLANT_OUTPUTS = interface.names(interface.PLANT, "output")
 STATUS = ("ok", "warning", "discard", "error", "fatal", "pending")
+# The shim's private batched step (fmu_src/shim/fmi2_shim.c): these three calls in one; a
+# failure returns the failed call's status plus STEP_IO_CALL (its CARTPOLE_IO_CALL) times
+# the call's place here.
+STEP_IO = "cartpole_doStepIO"
+STEP_IO_CALLS = ("fmi2SetReal", "fmi2DoStep", "fmi2GetReal")
+STEP_IO_CALL = 8
 
 
 # ---- each FMU file checked and extracted once per process ----------------------------
@@ -210,9 +217,14 @@ class FmuInstance:
         Real variables exchanged every step, in this order.
     logging_on : bool
         ``loggingOn`` of ``fmi2Instantiate``; warnings and errors are logged either way.
+    batched : bool
+        Step with the shim's ``cartpole_doStepIO`` (``fmi2SetReal``, ``fmi2DoStep`` and
+        ``fmi2GetReal`` in one foreign call) when the binary exports it (default); False:
+        the three standard calls. :attr:`batched` says which one this instance uses.
     """
 
-    def __init__(self, path, label: str, inputs, outputs, logging_on: bool = True):
+    def __init__(self, path, label: str, inputs, outputs, logging_on: bool = True,
+                 batched: bool = True):
         self.path = Path(path)
         self.label = label
         self.closed = False
@@ -246,10 +258,15 @@ class FmuInstance:
         # step()'s setter and getter skip fmpy's argtypes, which convert every argument on
         # every call (~0.5 of ~0.9 us): a prototype without them, on ctypes objects built once.
         # fmi2DoStep likewise, its two reals passed as c_double (~0.3 us less a call).
-        bare = ctypes.CFUNCTYPE(ctypes.c_int)
+        # PYFUNCTYPE keeps the GIL over the call: CFUNCTYPE's drop and retake cost more
+        # than a get or set itself, and the shim takes the GIL again to run do_step.
+        bare = ctypes.PYFUNCTYPE(ctypes.c_int)
         self._set_in = bare(ctypes.cast(self.set_real, ctypes.c_void_p).value)
         self._get_out = bare(ctypes.cast(self.get_real, ctypes.c_void_p).value)
         self._do_step = bare(ctypes.cast(self.do_step, ctypes.c_void_p).value)
+        io = getattr(self.fmu.dll, STEP_IO, None) if batched else None
+        self._step_io = None if io is None else bare(ctypes.cast(io, ctypes.c_void_p).value)
+        self.batched = self._step_io is not None
         self._args = (ctypes.c_void_p(self.component), ctypes.c_size_t(self.n_in),
                       ctypes.c_size_t(self.n_out))
 
@@ -258,19 +275,29 @@ class FmuInstance:
 
         ``inputs``: a ctypes array in the order of the instance's inputs (default its own
         ``in_values``); the outputs land in ``out_values``, which is returned. The one
-        checked step of the master, the HIL loop and the benchmark: through the bare ctypes
-        functions, each status checked; a status above ``fmi2Warning`` raises
-        :class:`CoSimulationError` naming the call that failed.
+        checked step of the HIL loop and the benchmark: through the bare ctypes functions
+        (one ``cartpole_doStepIO`` when :attr:`batched`), each status checked; a status
+        above ``fmi2Warning`` raises :class:`CoSimulationError` naming the call that failed.
         """
         c, n_in, n_out = self._args
-        if (status := self._set_in(c, self.in_vr, n_in,
-                                   self.in_values if inputs is None else inputs)) > 1:
+        inputs = self.in_values if inputs is None else inputs
+        if self._step_io is not None:
+            if (status := self._step_io(c, self.in_vr, n_in, inputs, c_double(t), c_double(h),
+                                        1, self.out_vr, n_out, self.out_values)) > 1:
+                raise self.step_io_error(t, status)
+            return self.out_values
+        if (status := self._set_in(c, self.in_vr, n_in, inputs)) > 1:
             raise self.error("fmi2SetReal", t, status)
         if (status := self._do_step(c, c_double(t), c_double(h), 1)) > 1:
             raise self.error("fmi2DoStep", t, status)
         if (status := self._get_out(c, self.out_vr, n_out, self.out_values)) > 1:
             raise self.error("fmi2GetReal", t, status)
         return self.out_values
+
+    def step_io_error(self, t: float, code: int) -> CoSimulationError:
+        """The error of a failed ``cartpole_doStepIO``: ``code`` is the status of the call
+        that failed plus ``STEP_IO_CALL`` times its place in :data:`STEP_IO_CALLS`."""
+        return self.error(STEP_IO_CALLS[code // STEP_IO_CALL], t, code % STEP_IO_CALL)
 
     def _vr_array(self, names):
         # model_description has checked that each name is an input or output of the FMU.
@@ -380,6 +407,11 @@ class CoSimulation:
         Jacobi only: the controller's first sample sees zeros instead of the
         plant's initial outputs, as in FMPy's ``simulate_ssp``, which starts
         every connector at 0. For comparing with that engine.
+    batched : bool
+        Step each FMU with one ``cartpole_doStepIO`` call when both binaries export it
+        (default; the shim's, see :class:`FmuInstance`), else with the three standard
+        calls; False: always the standard calls. The results are the same bit for bit;
+        :attr:`batched` says which path runs.
 
     Row ``k`` of :meth:`result` holds the plant outputs at ``t_k`` and the
     controller outputs of the sample taken at ``t_k``; the last row repeats
@@ -389,7 +421,8 @@ class CoSimulation:
 
     def __init__(self, case: Case, controller_fmu=paths.CONTROLLER_FMU,
                  plant_fmu=paths.PLANT_FMU, coupling: str = "gauss-seidel",
-                 zero_initial_connectors: bool = False, buffer_steps: int | None = None):
+                 zero_initial_connectors: bool = False, buffer_steps: int | None = None,
+                 batched: bool = True):
         if buffer_steps is not None and not (isinstance(buffer_steps, int) and buffer_steps > 0):
             raise InvalidValueError(f"buffer_steps={buffer_steps!r} is not allowed: give a positive "
                              "integer or None (keep every row)")
@@ -403,12 +436,15 @@ class CoSimulation:
         self.case = case
         self.jacobi = coupling == "jacobi"
         self.k = 0
-        self.ctrl = FmuInstance(controller_fmu, "controller", CONTROLLER_INPUTS, CONTROLLER_OUTPUTS)
+        self.ctrl = FmuInstance(controller_fmu, "controller", CONTROLLER_INPUTS,
+                                CONTROLLER_OUTPUTS, batched=batched)
         try:
-            self.plant = FmuInstance(plant_fmu, "plant", PLANT_INPUTS, PLANT_OUTPUTS)
+            self.plant = FmuInstance(plant_fmu, "plant", PLANT_INPUTS, PLANT_OUTPUTS,
+                                     batched=batched)
         except BaseException:
             self.ctrl.close()
             raise
+        self.batched = self.ctrl.batched and self.plant.batched
         try:
             self.ctrl.initialize(case.controller_values(), 0.0, case.stop_time)
             self.plant.initialize(case.plant_values(), 0.0, case.stop_time)
@@ -469,29 +505,46 @@ class CoSimulation:
         p, p_nin, p_nout = plnt._args
         c_set, c_step, c_get = ctrl._set_in, ctrl._do_step, ctrl._get_out
         p_set, p_step, p_get = plnt._set_in, plnt._do_step, plnt._get_out
+        c_io, p_io = ctrl._step_io, plnt._step_io
         c_in, c_out, p_in, p_out = ctrl.in_vr, ctrl.out_vr, plnt.in_vr, plnt.out_vr
         step = c_double(h)
         k = first
         try:
-            for k in range(first, end):
-                t = c_double(k * h)
-                # A status above fmi2Warning (discard, error, fatal) raises and stops the run.
-                if (status := c_set(c, c_in, c_nin, x_now)) > 1:
-                    raise ctrl.error("fmi2SetReal", k * h, status)
-                if (status := c_step(c, t, step, 1)) > 1:
-                    raise ctrl.error("fmi2DoStep", k * h, status)
-                if (status := c_get(c, c_out, c_nout, u_now)) > 1:
-                    raise ctrl.error("fmi2GetReal", k * h, status)
-                if (status := p_set(p, p_in, p_nin, plant_input)) > 1:
-                    raise plnt.error("fmi2SetReal", k * h, status)
-                if (status := p_step(p, t, step, 1)) > 1:
-                    raise plnt.error("fmi2DoStep", k * h, status)
-                if (status := p_get(p, p_out, p_nout, x_next)) > 1:
-                    raise plnt.error("fmi2GetReal", k * h, status)
-                u_held.value = u_now.value
-                x_now, x_next = x_next, x_now
-                x_next.value = x_now.value + stride
-                u_now.value += stride
+            # A status above fmi2Warning (discard, error, fatal) raises and stops the run.
+            # The two loops differ only in the calls: one cartpole_doStepIO per FMU (the
+            # same three calls inside the shim) or the three standard ones.
+            if self.batched:
+                for k in range(first, end):
+                    t = c_double(k * h)
+                    if (status := c_io(c, c_in, c_nin, x_now, t, step, 1, c_out, c_nout,
+                                       u_now)) > 1:
+                        raise ctrl.step_io_error(k * h, status)
+                    if (status := p_io(p, p_in, p_nin, plant_input, t, step, 1, p_out, p_nout,
+                                       x_next)) > 1:
+                        raise plnt.step_io_error(k * h, status)
+                    u_held.value = u_now.value
+                    x_now, x_next = x_next, x_now
+                    x_next.value = x_now.value + stride
+                    u_now.value += stride
+            else:
+                for k in range(first, end):
+                    t = c_double(k * h)
+                    if (status := c_set(c, c_in, c_nin, x_now)) > 1:
+                        raise ctrl.error("fmi2SetReal", k * h, status)
+                    if (status := c_step(c, t, step, 1)) > 1:
+                        raise ctrl.error("fmi2DoStep", k * h, status)
+                    if (status := c_get(c, c_out, c_nout, u_now)) > 1:
+                        raise ctrl.error("fmi2GetReal", k * h, status)
+                    if (status := p_set(p, p_in, p_nin, plant_input)) > 1:
+                        raise plnt.error("fmi2SetReal", k * h, status)
+                    if (status := p_step(p, t, step, 1)) > 1:
+                        raise plnt.error("fmi2DoStep", k * h, status)
+                    if (status := p_get(p, p_out, p_nout, x_next)) > 1:
+                        raise plnt.error("fmi2GetReal", k * h, status)
+                    u_held.value = u_now.value
+                    x_now, x_next = x_next, x_now
+                    x_next.value = x_now.value + stride
+                    u_now.value += stride
             k = end
         except CoSimulationError:
             self.k = k
@@ -607,16 +660,17 @@ class CoSimulation:
 
 def cosimulate(case: Case, controller_fmu=paths.CONTROLLER_FMU,
                plant_fmu=paths.PLANT_FMU, coupling: str = "gauss-seidel",
-               zero_initial_connectors: bool = False) -> np.ndarray:
+               zero_initial_connectors: bool = False, batched: bool = True) -> np.ndarray:
     """Co-simulate ``case`` through the two FMUs; returns a ``RESULT_DTYPE`` array.
 
-    See :class:`CoSimulation` for the coupling schemes.
+    See :class:`CoSimulation` for the coupling schemes and ``batched``.
 
     Raises
     ------
     CoSimulationError
         When an FMU call fails: names the FMU, the call and the time.
     """
-    with CoSimulation(case, controller_fmu, plant_fmu, coupling, zero_initial_connectors) as sim:
+    with CoSimulation(case, controller_fmu, plant_fmu, coupling, zero_initial_connectors,
+                      batched=batched) as sim:
         sim.run()
         return sim.result()
