@@ -185,23 +185,35 @@ NEUTRAL = {"get_integer": 0, "get_real": 0.0, "get_boolean": False, "get_string"
 
 
 def _guarded(name, method):
-    def call(self, *args):
+    def failed(self, exc, args):
         try:
-            if self._logged:
-                self._release_read_messages()
-            return method(self, *args)
-        except BaseException as exc:     # KeyboardInterrupt too: never into pythonfmu
+            self.log(f"{name}: {type(exc).__name__}: {exc}"[:2000], Fmi2Status.error)
+        except BaseException:
+            pass
+        if name == "do_step":
+            return False
+        if name in NEUTRAL:              # of the type the getter's caller converts
+            return [NEUTRAL[name]] * len(args[0]) if args else []
+        if name == "_get_fmu_state":
+            return {"invalid": True}
+        return None
+
+    if name == "do_step":     # every step: its own signature, no *args tuple (~0.2 us a call)
+        def call(self, current_time, step_size):
             try:
-                self.log(f"{name}: {type(exc).__name__}: {exc}"[:2000], Fmi2Status.error)
-            except BaseException:
-                pass
-            if name == "do_step":
-                return False
-            if name in NEUTRAL:              # of the type the getter's caller converts
-                return [NEUTRAL[name]] * len(args[0]) if args else []
-            if name == "_get_fmu_state":
-                return {"invalid": True}
-            return None
+                if self._logged:
+                    self._release_read_messages()
+                return method(self, current_time, step_size)
+            except BaseException as exc:     # KeyboardInterrupt too: never into pythonfmu
+                return failed(self, exc, ())
+    else:
+        def call(self, *args):
+            try:
+                if self._logged:
+                    self._release_read_messages()
+                return method(self, *args)
+            except BaseException as exc:
+                return failed(self, exc, args)
     call.__name__, call.__doc__, call.__wrapped__ = method.__name__, method.__doc__, method
     return call
 
