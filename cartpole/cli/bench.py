@@ -14,7 +14,8 @@ def add_parser(sub, **fmt) -> None:
                        "libcosim; peak memory of a long run", **fmt)
     p.add_argument("--stop-time", type=positive, default=10.0, metavar="S",
                    help="horizon of one run [s]")
-    p.add_argument("--repeat", type=count, default=5, metavar="N", help="runs per row (median)")
+    p.add_argument("--repeat", type=count, default=7, metavar="N",
+                   help="interleaved runs per row (median; the issue asks for at least 7)")
     p.add_argument("--rss-stop-time", type=positive, default=600.0, metavar="S",
                    help="horizon of the peak-memory run [s]")
     p.add_argument("--json", metavar="FILE", help="also write the figures to this JSON file (default: none)")

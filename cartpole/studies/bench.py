@@ -3,24 +3,27 @@
 Rows (all measured in one run, interleaved, medians of ``repeat`` runs):
 
 - ``inprocess`` (a): the controller and plant library objects in one Python loop, no FMI;
-- ``fmpy`` (b): our master (:func:`cartpole.cosim.master.cosimulate`) on the two FMUs, the whole
-  run (checking, instantiating, initializing, stepping, freeing both FMUs), a later run in
-  the process: the master checks and extracts each FMU file once per process, so a later
-  run reuses that (the row b/a uses); ``fmpy_first``: the first run in a fresh process,
-  which checks and extracts both files and loads the slaves' modules (median of
-  ``repeat`` processes, one run each, after the interleaved pass); ``fmpy_stepping``: the
-  stepping inside the runs of ``fmpy``; ``setup_ms``: the medians of whole less stepping,
-  run by run, of both;
+- ``fmpy`` (b): our master (:func:`cartpole.cosim.master.cosimulate`) on the two FMUs as
+  ``cartpole simulate`` and ``reproduce`` run it (one ``cartpole_doStepIO`` per FMU and step
+  when the binaries export it: ``fmpy_path`` says which path ran), the whole run (checking,
+  instantiating, initializing, stepping, freeing both FMUs), a later run in the process: the
+  master checks and extracts each FMU file once per process, so a later run reuses that
+  (the row b/a uses); ``fmpy_standard``: the same with the three standard calls per FMU and
+  step (``batched=False``); ``fmpy_first``: the first run in a fresh process, which checks
+  and extracts both files and loads the slaves' modules (median of ``repeat`` processes,
+  one run each, after the interleaved pass); ``fmpy_stepping`` and
+  ``fmpy_standard_stepping``: the stepping inside the runs of ``fmpy`` and
+  ``fmpy_standard``; ``setup_ms``: the medians of whole less stepping, run by run;
 - ``ssp`` (c): FMPy's ``simulate_ssp`` on ``CartPole.ssp`` beside the controller FMU, the
   whole run;
 - ``libcosim`` (d): libcosim's fixed-step algorithm on the two FMUs, the whole run;
 - ``controller_fmu`` and ``plant_fmu``: one FMU alone (set inputs, step, get outputs).
 
-Plus the ratios b/a, c/b, d/b, the wall time of 10 s of the nominal ASTDTSMC case through
-the FMUs, the peak RSS of a 600 s streamed co-simulation (in a fresh process), and where a
-step through the FMUs goes (:func:`step_share`): how much of it runs in the slaves' Python
-(their ``do_step``) and how much in the FMI layer (ctypes, the shim and its call into
-Python).
+Plus the ratios b/a (and the standard calls' b/a beside it), c/b, d/b, the wall time of 10 s
+of the nominal ASTDTSMC case through the FMUs, the peak RSS of a 600 s streamed
+co-simulation (in a fresh process), and where a step through the FMUs goes, on each path
+(:func:`step_share`): how much of it runs in the slaves' Python (their ``do_step``) and how
+much in the FMI layer (ctypes, the shim and its call into Python).
 """
 from __future__ import annotations
 
@@ -32,6 +35,7 @@ import sys
 import tempfile
 import time
 from ctypes import c_double
+from functools import partial
 from pathlib import Path
 
 from cartpole.cosim import paths
@@ -40,7 +44,10 @@ from cartpole.cosim.inprocess import simulate_inprocess
 from cartpole.cosim.master import (CONTROLLER_INPUTS, CONTROLLER_OUTPUTS, PLANT_INPUTS,
                                    PLANT_OUTPUTS, CoSimulation, FmuInstance, cosimulate)
 
-__all__ = ["measure", "step_share", "timed_cosimulation", "first_run_s", "peak_rss_mb", "main", "LABELS"]
+PATHS = ("batched", "standard")    # one cartpole_doStepIO per FMU and step, or three calls
+
+__all__ = ["PATHS", "measure", "step_share", "timed_cosimulation", "first_run_s", "peak_rss_mb",
+           "main", "LABELS"]
 
 _RSS_SCRIPT = """
 import resource, sys
@@ -89,7 +96,7 @@ def _slave_class(inst: FmuInstance):
     raise RuntimeError(f"{inst.path.name}: its slave is not loaded in this process")
 
 
-def step_share(path, label, inputs, outputs, values, n, step) -> dict:
+def step_share(path, label, inputs, outputs, values, n, step, batched=False) -> dict:
     """Time each FMI call of ``n`` steps of one FMU alone, and the slave's ``do_step`` inside.
 
     The slave class's ``do_step`` is wrapped by a timer for this pass only, so the time
@@ -108,17 +115,23 @@ def step_share(path, label, inputs, outputs, values, n, step) -> dict:
     n : int
         Steps of ``step`` seconds each, on fixed inputs.
     step : float
+    batched : bool
+        Time the one ``cartpole_doStepIO`` call per step instead of the three standard
+        calls (the FMU must export it).
 
     Returns
     -------
     dict
-        Microseconds per step: ``set``, ``do_step``, ``get`` (the calls as the host sees
-        them), ``python`` (inside the slave's ``do_step``) and ``fmi`` (the calls less
-        ``python``).
+        Microseconds per step: ``set``, ``do_step``, ``get`` (the standard calls as the host
+        sees them) or ``step_io`` (batched), ``python`` (inside the slave's ``do_step``) and
+        ``fmi`` (the calls less ``python``).
     """
-    inst = FmuInstance(path, label, inputs, outputs, logging_on=False)
+    inst = FmuInstance(path, label, inputs, outputs, logging_on=False, batched=batched)
     cls = None
     try:
+        if inst.batched != batched:
+            raise RuntimeError(f"{label} FMU {path}: its binary does not export "
+                               "cartpole_doStepIO")
         inst.initialize(values, 0.0, n * step)
         for i, v in enumerate((0.05, 0.0, 0.0, 0.0)[:inst.n_in]):
             inst.in_values[i] = v
@@ -127,37 +140,48 @@ def step_share(path, label, inputs, outputs, values, n, step) -> dict:
         inside = [0.0]
         clock = time.perf_counter
 
-        def timed(self, *args):
+        def timed(self, current_time, step_size):      # the guard's own signature
             t0 = clock()
             try:
-                return original(self, *args)
+                return original(self, current_time, step_size)
             finally:
                 inside[0] += clock() - t0
         cls.do_step = timed
         c, n_in, n_out = inst._args
-        set_in, do_step, get_out = inst._set_in, inst._do_step, inst._get_out
+        set_in, do_step, get_out, step_io = inst._set_in, inst._do_step, inst._get_out, \
+            inst._step_io
+        in_vr, in_values, out_vr, out_values = inst.in_vr, inst.in_values, inst.out_vr, \
+            inst.out_values
         h = c_double(step)
         spent = [0.0, 0.0, 0.0]
         for k in range(n):
-            t0 = clock()
-            s1 = set_in(c, inst.in_vr, n_in, inst.in_values)
-            t1 = clock()
-            s2 = do_step(c, c_double(k * step), h, 1)
-            t2 = clock()
-            s3 = get_out(c, inst.out_vr, n_out, inst.out_values)
-            t3 = clock()
+            if batched:
+                t0 = clock()
+                s1 = step_io(c, in_vr, n_in, in_values, c_double(k * step), h, 1, out_vr, n_out,
+                             out_values)
+                spent[0] += clock() - t0
+                s2 = s3 = 0
+            else:
+                t0 = clock()
+                s1 = set_in(c, in_vr, n_in, in_values)
+                t1 = clock()
+                s2 = do_step(c, c_double(k * step), h, 1)
+                t2 = clock()
+                s3 = get_out(c, out_vr, n_out, out_values)
+                t3 = clock()
+                spent[0] += t1 - t0
+                spent[1] += t2 - t1
+                spent[2] += t3 - t2
             if max(s1, s2, s3) > 1:
                 raise RuntimeError(f"{label} FMU: a call failed at step {k}")
-            spent[0] += t1 - t0
-            spent[1] += t2 - t1
-            spent[2] += t3 - t2
     finally:
         if cls is not None:
             cls.do_step = original
         inst.close()
-    us = {key: v / n * 1e6 for key, v in zip(("set", "do_step", "get"), spent)}
+    keys = ("step_io",) if batched else ("set", "do_step", "get")
+    us = {key: v / n * 1e6 for key, v in zip(keys, spent)}
     us["python"] = inside[0] / n * 1e6
-    us["fmi"] = us["set"] + us["do_step"] + us["get"] - us["python"]
+    us["fmi"] = sum(us[key] for key in keys) - us["python"]
     return us
 
 
@@ -170,13 +194,15 @@ print(*timed_cosimulation(case, sys.argv[1], sys.argv[2]))
 """
 
 
-def timed_cosimulation(case, controller_fmu, plant_fmu) -> tuple[float, float]:
+def timed_cosimulation(case, controller_fmu, plant_fmu, batched=True) -> tuple[float, float]:
     """:func:`cosimulate` timed: the whole call and, inside it, the stepping [s].
 
     Parameters
     ----------
     case : Case
     controller_fmu, plant_fmu : str or Path
+    batched : bool
+        :class:`CoSimulation`'s ``batched`` (default, as :func:`cosimulate`).
 
     Returns
     -------
@@ -186,7 +212,7 @@ def timed_cosimulation(case, controller_fmu, plant_fmu) -> tuple[float, float]:
         a run is their difference, measured on the same run.
     """
     t0 = time.perf_counter()
-    with CoSimulation(case, controller_fmu, plant_fmu) as sim:      # cosimulate's body
+    with CoSimulation(case, controller_fmu, plant_fmu, batched=batched) as sim:  # cosimulate's
         t1 = time.perf_counter()
         sim.run()
         t2 = time.perf_counter()
@@ -216,7 +242,7 @@ def first_run_s(stop_time: float, controller_fmu, plant_fmu) -> tuple[float, flo
     return whole, stepping
 
 
-def measure(stop_time=10.0, repeat=5, controller_fmu=paths.CONTROLLER_FMU,
+def measure(stop_time=10.0, repeat=7, controller_fmu=paths.CONTROLLER_FMU,
             plant_fmu=paths.PLANT_FMU, ssp=None, rss_stop_time=600.0) -> dict:
     """All the figures as a dict (see the module docstring)."""
     from cartpole.cosim.engines import run_libcosim, run_simulate_ssp
@@ -235,9 +261,16 @@ def measure(stop_time=10.0, repeat=5, controller_fmu=paths.CONTROLLER_FMU,
             return time.perf_counter() - t0
         return seconds
 
+    # Every in-process run of row b is a later run: this one checks and extracts the FMUs,
+    # and says which path cosimulate takes on these files.
+    with CoSimulation(case, controller_fmu, plant_fmu) as sim:
+        path = "batched" if sim.batched else "standard"
+        sim.run()
     rows = {
         "inprocess": timed(lambda: simulate_inprocess(case)),
         "fmpy": lambda: timed_cosimulation(case, controller_fmu, plant_fmu),
+        "fmpy_standard": lambda: timed_cosimulation(case, controller_fmu, plant_fmu,
+                                                    batched=False),
         "ssp": timed(lambda: run_simulate_ssp(case, ssp)),
         "libcosim": timed(lambda: run_libcosim(case, controller_fmu, plant_fmu)),
         "controller_fmu": lambda: _alone(controller_fmu, "controller", CONTROLLER_INPUTS,
@@ -245,47 +278,55 @@ def measure(stop_time=10.0, repeat=5, controller_fmu=paths.CONTROLLER_FMU,
         "plant_fmu": lambda: _alone(plant_fmu, "plant", PLANT_INPUTS, PLANT_OUTPUTS,
                                     plant_values, n, case.step),
     }
-    shares = {
-        "controller": lambda: step_share(controller_fmu, "controller", CONTROLLER_INPUTS,
-                                         CONTROLLER_OUTPUTS, ctrl_values, n, case.step),
-        "plant": lambda: step_share(plant_fmu, "plant", PLANT_INPUTS, PLANT_OUTPUTS,
-                                    plant_values, n, case.step),
-    }
-    # Every in-process run of row b is a later run: this one checks and extracts the FMUs.
-    cosimulate(case, controller_fmu, plant_fmu)
+    shares = {}
+    for way in PATHS if path == "batched" else ("standard",):
+        batched = way == "batched"
+        shares[way, "controller"] = partial(step_share, controller_fmu, "controller",
+                                            CONTROLLER_INPUTS, CONTROLLER_OUTPUTS, ctrl_values,
+                                            n, case.step, batched)
+        shares[way, "plant"] = partial(step_share, plant_fmu, "plant", PLANT_INPUTS,
+                                       PLANT_OUTPUTS, plant_values, n, case.step, batched)
     seconds = {name: [] for name in rows}
-    measured = {name: [] for name in shares}
+    measured = {key: [] for key in shares}
     for _ in range(repeat):
         for name, run in rows.items():
             seconds[name].append(run())
-        for name, run in shares.items():
-            measured[name].append(run())
+        for key, run in shares.items():
+            measured[key].append(run())
     # The fresh processes run after the interleaved pass: an in-process run right after one
     # was measured 20-30 % slower here (the parent waited while the other loads took its core).
     seconds["fmpy_first"] = [first_run_s(stop_time, controller_fmu, plant_fmu)
                              for _ in range(repeat)]
     setup_ms = {key: statistics.median(w - s for w, s in seconds[name]) * 1e3
-                for key, name in (("later", "fmpy"), ("first", "fmpy_first"))}
-    seconds["fmpy_stepping"] = [s for _, s in seconds["fmpy"]]
-    for name in ("fmpy", "fmpy_first"):
+                for key, name in (("later", "fmpy"), ("first", "fmpy_first"),
+                                  ("standard", "fmpy_standard"))}
+    for name in ("fmpy", "fmpy_standard"):
+        seconds[f"{name}_stepping"] = [s for _, s in seconds[name]]
+    for name in ("fmpy", "fmpy_first", "fmpy_standard"):
         seconds[name] = [w for w, _ in seconds[name]]
     us = {name: statistics.median(seconds[name]) / n * 1e6 for name in LABELS}
-    share = {name: {key: statistics.median(m[key] for m in runs) for key in runs[0]}
-             for name, runs in measured.items()}
-    python = sum(s["python"] for s in share.values())
-    fmi = sum(s["fmi"] for s in share.values())
-    share["closed_loop"] = {"python": python, "fmi": fmi,
-                            "python_fraction": python / (python + fmi),
-                            "fmi_fraction": fmi / (python + fmi)}
+    share = {way: {} for way, _ in shares}
+    for (way, name), runs in measured.items():
+        share[way][name] = {key: statistics.median(m[key] for m in runs) for key in runs[0]}
+    for parts in share.values():
+        python = sum(s["python"] for s in parts.values())
+        fmi = sum(s["fmi"] for s in parts.values())
+        parts["closed_loop"] = {"python": python, "fmi": fmi,
+                                "python_fraction": python / (python + fmi),
+                                "fmi_fraction": fmi / (python + fmi)}
     wall_10s = (statistics.median(seconds["fmpy"]) * 10.0 / stop_time)
+    a = us["inprocess"]
     return {
         "us_per_step": us,
-        "ratios": {"b_over_a": us["fmpy"] / us["inprocess"],
+        "ratios": {"b_over_a": us["fmpy"] / a,
+                   "b_standard_over_a": us["fmpy_standard"] / a,
                    "c_over_b": us["ssp"] / us["fmpy"],
                    "d_over_b": us["libcosim"] / us["fmpy"],
-                   "b_stepping_over_a": us["fmpy_stepping"] / us["inprocess"],
-                   "b_first_over_a": us["fmpy_first"] / us["inprocess"]},
+                   "b_stepping_over_a": us["fmpy_stepping"] / a,
+                   "b_standard_stepping_over_a": us["fmpy_standard_stepping"] / a,
+                   "b_first_over_a": us["fmpy_first"] / a},
         "b_over_a_uses": "fmpy",
+        "fmpy_path": path,
         "setup_ms": setup_ms,
         "wall_s_10s_astdtsmc": wall_10s,
         "step_share_us": share,
@@ -301,13 +342,32 @@ def measure(stop_time=10.0, repeat=5, controller_fmu=paths.CONTROLLER_FMU,
 LABELS = {
     "inprocess": "(a) in-process loop, no FMI",
     "fmpy": "(b) our fmpy master, 2 FMUs, whole run",
-    "fmpy_first": "    the same, first run in a fresh process",
-    "fmpy_stepping": "    our fmpy master, stepping only",
+    "fmpy_stepping": "    (b) stepping only",
+    "fmpy_first": "    (b) first run in a fresh process",
+    "fmpy_standard": "    (b) standard calls, whole run",
+    "fmpy_standard_stepping": "    (b) standard calls, stepping only",
     "ssp": "(c) FMPy simulate_ssp, whole run",
     "libcosim": "(d) libcosim, whole run",
     "controller_fmu": "    controller FMU alone",
     "plant_fmu": "    plant FMU alone",
 }
+
+
+def _print_share(way: str, parts: dict) -> None:
+    print(f"  where a step through the FMUs goes, {way} "
+          f"({'one cartpole_doStepIO' if way == 'batched' else 'three calls'} per FMU; each "
+          "FMU alone, every call timed, the slave's do_step timed inside; medians):")
+    for name in ("controller", "plant"):
+        s = parts[name]
+        calls = (f"cartpole_doStepIO {s['step_io']:.2f} us" if way == "batched" else
+                 f"fmi2SetReal {s['set']:.2f} + fmi2DoStep {s['do_step']:.2f} + "
+                 f"fmi2GetReal {s['get']:.2f} us")
+        print(f"    {name:10s} {calls}: {s['python']:.2f} us in Python (do_step), "
+              f"{s['fmi']:.2f} us in the FMI layer")
+    loop = parts["closed_loop"]
+    print(f"    both: {loop['python']:.2f} us in Python ({loop['python_fraction']:.0%}), "
+          f"{loop['fmi']:.2f} us in the FMI layer ({loop['fmi_fraction']:.0%}: ctypes, the shim "
+          "and its call into Python)")
 
 
 def main(args) -> int:
@@ -317,26 +377,22 @@ def main(args) -> int:
     for name in LABELS:
         print(f"  {LABELS[name]:42s} {fig['us_per_step'][name]:8.2f} us/step")
     r = fig["ratios"]
-    print(f"  b/a = {r['b_over_a']:.2f} (stepping only {r['b_stepping_over_a']:.2f}), "
-          f"c/b = {r['c_over_b']:.2f}, d/b = {r['d_over_b']:.2f}")
+    path = fig["fmpy_path"]
+    print(f"  b/a = {r['b_over_a']:.2f} (stepping only {r['b_stepping_over_a']:.2f}; b is what "
+          f"cartpole simulate and reproduce run: here the {path} path, "
+          f"{'one cartpole_doStepIO' if path == 'batched' else 'three standard calls'} per FMU "
+          f"and step), c/b = {r['c_over_b']:.2f}, d/b = {r['d_over_b']:.2f}")
+    print(f"  standard calls (fmi2SetReal, fmi2DoStep, fmi2GetReal per FMU and step): "
+          f"b/a = {r['b_standard_over_a']:.2f} (stepping only "
+          f"{r['b_standard_stepping_over_a']:.2f})")
     setup = fig["setup_ms"]
     print(f"  b is a later run in the process (each FMU file checked and extracted once per "
           f"process): {setup['later']:.1f} ms beside the stepping; the first run in a fresh "
           f"process (checking, extracting, loading the slaves) {setup['first']:.1f} ms, "
           f"b/a = {r['b_first_over_a']:.2f}")
     print(f"  10 s of ASTDTSMC nominal through the FMUs: {fig['wall_s_10s_astdtsmc']:.3f} s wall")
-    share = fig["step_share_us"]
-    print("  where a step through the FMUs goes (each FMU alone, every call timed, the slave's "
-          "do_step timed inside; medians):")
-    for name in ("controller", "plant"):
-        s = share[name]
-        print(f"    {name:10s} fmi2SetReal {s['set']:.2f} + fmi2DoStep {s['do_step']:.2f} + "
-              f"fmi2GetReal {s['get']:.2f} us: {s['python']:.2f} us in Python (do_step), "
-              f"{s['fmi']:.2f} us in the FMI layer")
-    loop = share["closed_loop"]
-    print(f"    both: {loop['python']:.2f} us in Python ({loop['python_fraction']:.0%}), "
-          f"{loop['fmi']:.2f} us in the FMI layer ({loop['fmi_fraction']:.0%}: ctypes, the shim "
-          "and its call into Python)")
+    for way, parts in fig["step_share_us"].items():
+        _print_share(way, parts)
     print(f"  peak RSS of a {fig['rss_stop_time_s']:g} s streamed co-simulation: "
           f"{fig['peak_rss_mb_600s']:.1f} MB")
     if args.json:

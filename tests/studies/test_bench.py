@@ -18,17 +18,26 @@ def test_bench_writes_every_row_and_ratio(fmus, tmp_path):
                        capture_output=True, text=True, cwd=ROOT, timeout=300)
     assert p.returncode == 0, p.stderr
     fig = json.loads(out.read_text())
-    assert set(fig["us_per_step"]) >= {"inprocess", "fmpy", "fmpy_first", "ssp", "libcosim",
-                                       "controller_fmu", "plant_fmu"}
-    assert set(fig["ratios"]) >= {"b_over_a", "c_over_b", "d_over_b"}
+    assert set(fig["us_per_step"]) >= {"inprocess", "fmpy", "fmpy_first", "fmpy_standard",
+                                       "ssp", "libcosim", "controller_fmu", "plant_fmu"}
+    assert set(fig["ratios"]) >= {"b_over_a", "b_standard_over_a", "c_over_b", "d_over_b"}
     assert all(v > 0 for v in fig["us_per_step"].values())
     us, r = fig["us_per_step"], fig["ratios"]
     # Two FMUs behind FMI cost more per step than the same loop in-process, and the stepping
-    # alone less than the whole run (which extracts and instantiates both FMUs).
+    # alone less than the whole run (which extracts and instantiates both FMUs), on each path.
     assert r["b_over_a"] > 1 and us["fmpy_stepping"] < us["fmpy"]
+    assert r["b_standard_over_a"] > 1 and us["fmpy_standard_stepping"] < us["fmpy_standard"]
+    assert r["b_standard_over_a"] == pytest.approx(us["fmpy_standard"] / us["inprocess"])
+    # b is the path cartpole simulate runs: the shim's batched call on these FMUs.
+    assert fig["fmpy_path"] == "batched"
     # What the command prints is what the JSON holds.
-    assert (f"b/a = {r['b_over_a']:.2f} (stepping only {r['b_stepping_over_a']:.2f}), "
-            f"c/b = {r['c_over_b']:.2f}, d/b = {r['d_over_b']:.2f}") in p.stdout
+    assert (f"b/a = {r['b_over_a']:.2f} (stepping only {r['b_stepping_over_a']:.2f}; b is what "
+            "cartpole simulate and reproduce run: here the batched path, one cartpole_doStepIO "
+            f"per FMU and step), c/b = {r['c_over_b']:.2f}, d/b = {r['d_over_b']:.2f}"
+            ) in p.stdout
+    assert (f"standard calls (fmi2SetReal, fmi2DoStep, fmi2GetReal per FMU and step): "
+            f"b/a = {r['b_standard_over_a']:.2f} (stepping only "
+            f"{r['b_standard_stepping_over_a']:.2f})") in p.stdout
     for name, value in us.items():
         assert f"{value:8.2f} us/step" in p.stdout, name
     # Which run b is, and the first run in a fresh process beside it: the JSON's figures.
@@ -45,17 +54,25 @@ def test_bench_writes_every_row_and_ratio(fmus, tmp_path):
     assert us["fmpy_first"] > us["fmpy"]
     assert 10 < fig["peak_rss_mb_600s"] < 1000 and fig["wall_s_10s_astdtsmc"] > 0
     assert "(d) libcosim" in p.stdout and "peak RSS" in p.stdout
-    # Where a step goes: each figure printed is the JSON's, and they add up.
+    # Where a step goes, on each path: each figure printed is the JSON's, and they add up.
     share = fig["step_share_us"]
-    for name in ("controller", "plant"):
-        s = share[name]
-        assert 0 < s["python"] < s["do_step"]                 # Python runs inside the call
-        assert s["fmi"] == pytest.approx(s["set"] + s["do_step"] + s["get"] - s["python"])
-        assert (f"fmi2SetReal {s['set']:.2f} + fmi2DoStep {s['do_step']:.2f} + fmi2GetReal "
-                f"{s['get']:.2f} us: {s['python']:.2f} us in Python (do_step), {s['fmi']:.2f} us "
-                "in the FMI layer") in p.stdout, name
-    loop = share["closed_loop"]
-    assert loop["python"] == pytest.approx(share["controller"]["python"]
-                                           + share["plant"]["python"])
-    assert (f"both: {loop['python']:.2f} us in Python ({loop['python_fraction']:.0%}), "
-            f"{loop['fmi']:.2f} us in the FMI layer ({loop['fmi_fraction']:.0%}") in p.stdout
+    assert set(share) == {"batched", "standard"}
+    for way, parts in share.items():
+        for name in ("controller", "plant"):
+            s = parts[name]
+            calls = ("cartpole_doStepIO {s[step_io]:.2f} us" if way == "batched" else
+                     "fmi2SetReal {s[set]:.2f} + fmi2DoStep {s[do_step]:.2f} + "
+                     "fmi2GetReal {s[get]:.2f} us").format(s=s)
+            inner = s["step_io"] if way == "batched" else s["do_step"]
+            assert 0 < s["python"] < inner                 # Python runs inside the call
+            assert s["fmi"] + s["python"] == pytest.approx(
+                s["step_io"] if way == "batched" else s["set"] + s["do_step"] + s["get"])
+            assert (f"{name:10s} {calls}: {s['python']:.2f} us in Python (do_step), "
+                    f"{s['fmi']:.2f} us in the FMI layer") in p.stdout, (way, name)
+        loop = parts["closed_loop"]
+        assert loop["python"] == pytest.approx(parts["controller"]["python"]
+                                               + parts["plant"]["python"])
+        assert f"where a step through the FMUs goes, {way} (" in p.stdout
+        assert (f"both: {loop['python']:.2f} us in Python ({loop['python_fraction']:.0%}), "
+                f"{loop['fmi']:.2f} us in the FMI layer ({loop['fmi_fraction']:.0%}"
+                ) in p.stdout, way
