@@ -93,6 +93,17 @@ REFUSALS = (
      "`CALL: EXCEPTION: TEXT`"),
 )
 
+# The linux64 binary's one export beyond FMI 2.0 (the shim's cartpole_doStepIO).
+STEP_IO_NOTE = (
+    "Beyond FMI 2.0, the `linux64` binary exports `cartpole_doStepIO(c, in_vr, nin, in, t, h, "
+    "noSetPrior, out_vr, nout, out)`: `fmi2SetReal(c, in_vr, nin, in)`, "
+    "`fmi2DoStep(c, t, h, noSetPrior)` and `fmi2GetReal(c, out_vr, nout, out)` in one call, "
+    "each with its own checks, status and messages. It stops at the first status above "
+    "`fmi2Warning` and returns that status plus 8 times the place of its call (0 "
+    "`fmi2SetReal`, 1 `fmi2DoStep`, 2 `fmi2GetReal`), else the highest status of the three. "
+    "The project's master uses it to make one foreign call per FMU and step instead of three; "
+    "every other host uses the standard calls, which are unchanged.")
+
 # What the win64 binary lacks: it is pythonfmu 0.7.0's own, without the linux64 shim.
 WIN64_NOTE = (
     "The `win64` binary is pythonfmu 0.7.0's own, untested here, without the linux64 shim "
@@ -105,6 +116,8 @@ WIN64_NOTE = (
     "before initialization refused only by the slave);",
     "no shared memory: every get and set of an input or output enters Python (the results "
     "are the same, bit for bit);",
+    "no `cartpole_doStepIO`: the project's master steps it with the three standard calls "
+    "(the same results, bit for bit);",
     "no check that Python is still alive: a host that exits without freeing its instances "
     "may crash in its exit handlers;",
     "no check of state pointers: a pointer it did not hand out, or one freed already, reaches "
@@ -273,6 +286,7 @@ def documentation_html(model_name: str, description: str, version: str, guid: st
         "it finds a Python runtime when the host has none. It needs Linux x86_64 and a "
         "Python 3 runtime built with a shared <code>libpython</code> (see "
         "<code>externalDependencies.txt</code>).</p>",
+        f"<p>{_markdown(STEP_IO_NOTE)}</p>",
         f"<p>{_markdown(WIN64_NOTE[0])}</p>",
         "<ul>", *(f"<li>{_markdown(s)}</li>" for s in WIN64_NOTE[1:]), "</ul>",
         "</body></html>", ""])

@@ -12,7 +12,9 @@ So the force applied over a step comes from the state at its start, with no
 extra delay: the sampled-data loop of docs/reading.md, the same as
 :func:`cartpole.cosim.inprocess.simulate_inprocess`. Values move through prebuilt
 value-reference arrays, one ``fmi2SetReal`` and one ``fmi2GetReal`` per FMU
-per step, read from and written into the rows of the result.
+per step, read from and written into the rows of the result; when the FMUs' binary
+exports the shim's ``cartpole_doStepIO``, each FMU's three calls of a step are that one
+foreign call (the same calls inside the shim, the same results bit for bit).
 
 Each FMU file is checked and extracted once per process (:func:`loaded_fmu`): later
 instances of the same file content reuse its folder and its model description.
@@ -258,8 +260,8 @@ class FmuInstance:
         # step()'s setter and getter skip fmpy's argtypes, which convert every argument on
         # every call (~0.5 of ~0.9 us): a prototype without them, on ctypes objects built once.
         # fmi2DoStep likewise, its two reals passed as c_double (~0.3 us less a call).
-        # PYFUNCTYPE keeps the GIL over the call: CFUNCTYPE's drop and retake cost more
-        # than a get or set itself, and the shim takes the GIL again to run do_step.
+        # PYFUNCTYPE keeps the GIL over the call: a get or set never enters Python, and the
+        # shim takes the GIL anyway to run do_step, so CFUNCTYPE's drop and retake buy nothing.
         bare = ctypes.PYFUNCTYPE(ctypes.c_int)
         self._set_in = bare(ctypes.cast(self.set_real, ctypes.c_void_p).value)
         self._get_out = bare(ctypes.cast(self.get_real, ctypes.c_void_p).value)

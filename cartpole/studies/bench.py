@@ -19,6 +19,9 @@ Rows (all measured in one run, interleaved, medians of ``repeat`` runs):
 - ``libcosim`` (d): libcosim's fixed-step algorithm on the two FMUs, the whole run;
 - ``controller_fmu`` and ``plant_fmu``: one FMU alone (set inputs, step, get outputs).
 
+The rows are wall time; b/a and the standard calls' b/a are also given on this process's CPU
+time (``cpu_ratios``), which the load of other processes on a shared machine inflates less.
+
 Plus the ratios b/a (and the standard calls' b/a beside it), c/b, d/b, the wall time of 10 s
 of the nominal ASTDTSMC case through the FMUs, the peak RSS of a 600 s streamed
 co-simulation (in a fresh process), and where a step through the FMUs goes, on each path
@@ -194,7 +197,8 @@ print(*timed_cosimulation(case, sys.argv[1], sys.argv[2]))
 """
 
 
-def timed_cosimulation(case, controller_fmu, plant_fmu, batched=True) -> tuple[float, float]:
+def timed_cosimulation(case, controller_fmu, plant_fmu, batched=True
+                       ) -> tuple[float, float, float, float]:
     """:func:`cosimulate` timed: the whole call and, inside it, the stepping [s].
 
     Parameters
@@ -206,18 +210,20 @@ def timed_cosimulation(case, controller_fmu, plant_fmu, batched=True) -> tuple[f
 
     Returns
     -------
-    whole, stepping : float
+    whole, stepping, cpu_whole, cpu_stepping : float
         Seconds of the whole run (checking, instantiating, initializing, stepping,
-        reading the result, freeing both FMUs) and of its stepping alone: the set-up of
-        a run is their difference, measured on the same run.
+        reading the result, freeing both FMUs) and of its stepping alone, on the wall
+        clock and in this process's CPU time: the set-up of a run is their difference,
+        measured on the same run.
     """
-    t0 = time.perf_counter()
+    w0, c0 = time.perf_counter(), time.process_time()
     with CoSimulation(case, controller_fmu, plant_fmu, batched=batched) as sim:  # cosimulate's
-        t1 = time.perf_counter()
+        w1, c1 = time.perf_counter(), time.process_time()
         sim.run()
-        t2 = time.perf_counter()
+        w2, c2 = time.perf_counter(), time.process_time()
         sim.result()
-    return time.perf_counter() - t0, t2 - t1
+    w3, c3 = time.perf_counter(), time.process_time()
+    return w3 - w0, w2 - w1, c3 - c0, c2 - c1
 
 
 def first_run_s(stop_time: float, controller_fmu, plant_fmu) -> tuple[float, float]:
@@ -238,7 +244,7 @@ def first_run_s(stop_time: float, controller_fmu, plant_fmu) -> tuple[float, flo
     out = subprocess.run([sys.executable, "-c", _FIRST_RUN_SCRIPT, str(controller_fmu),
                           str(plant_fmu), str(stop_time)],
                          capture_output=True, text=True, check=True)
-    whole, stepping = map(float, out.stdout.split()[-2:])
+    whole, stepping = map(float, out.stdout.split()[-4:-2])
     return whole, stepping
 
 
@@ -253,12 +259,12 @@ def measure(stop_time=10.0, repeat=7, controller_fmu=paths.CONTROLLER_FMU,
     ctrl_values = case.controller_values()
     plant_values = case.plant_values()
 
-    def timed(run):                  # the whole call, set-up included
+    def timed(run):                  # the whole call, set-up included: wall, CPU
 
         def seconds():
-            t0 = time.perf_counter()
+            w0, c0 = time.perf_counter(), time.process_time()
             run()
-            return time.perf_counter() - t0
+            return time.perf_counter() - w0, time.process_time() - c0
         return seconds
 
     # Every in-process run of row b is a later run: this one checks and extracts the FMUs,
@@ -297,14 +303,21 @@ def measure(stop_time=10.0, repeat=7, controller_fmu=paths.CONTROLLER_FMU,
     # was measured 20-30 % slower here (the parent waited while the other loads took its core).
     seconds["fmpy_first"] = [first_run_s(stop_time, controller_fmu, plant_fmu)
                              for _ in range(repeat)]
-    setup_ms = {key: statistics.median(w - s for w, s in seconds[name]) * 1e3
+    setup_ms = {key: statistics.median(r[0] - r[1] for r in seconds[name]) * 1e3
                 for key, name in (("later", "fmpy"), ("first", "fmpy_first"),
                                   ("standard", "fmpy_standard"))}
+    # CPU time of the rows b/a compares (one thread in this process): the master's runs give
+    # (whole, stepping, cpu_whole, cpu_stepping), timed() (wall, cpu), _alone its wall time.
+    cpu = {"inprocess": [r[1] for r in seconds["inprocess"]]}
+    wall = {name: [r[0] if isinstance(r, tuple) else r for r in runs]
+            for name, runs in seconds.items()}
     for name in ("fmpy", "fmpy_standard"):
-        seconds[f"{name}_stepping"] = [s for _, s in seconds[name]]
-    for name in ("fmpy", "fmpy_first", "fmpy_standard"):
-        seconds[name] = [w for w, _ in seconds[name]]
+        cpu[name] = [r[2] for r in seconds[name]]
+        cpu[f"{name}_stepping"] = [r[3] for r in seconds[name]]
+        wall[f"{name}_stepping"] = [r[1] for r in seconds[name]]
+    seconds = wall
     us = {name: statistics.median(seconds[name]) / n * 1e6 for name in LABELS}
+    cpu_us = {name: statistics.median(runs) / n * 1e6 for name, runs in cpu.items()}
     share = {way: {} for way, _ in shares}
     for (way, name), runs in measured.items():
         share[way][name] = {key: statistics.median(m[key] for m in runs) for key in runs[0]}
@@ -325,6 +338,12 @@ def measure(stop_time=10.0, repeat=7, controller_fmu=paths.CONTROLLER_FMU,
                    "b_stepping_over_a": us["fmpy_stepping"] / a,
                    "b_standard_stepping_over_a": us["fmpy_standard_stepping"] / a,
                    "b_first_over_a": us["fmpy_first"] / a},
+        "cpu_us_per_step": cpu_us,
+        "cpu_ratios": {"b_over_a": cpu_us["fmpy"] / cpu_us["inprocess"],
+                       "b_standard_over_a": cpu_us["fmpy_standard"] / cpu_us["inprocess"],
+                       "b_stepping_over_a": cpu_us["fmpy_stepping"] / cpu_us["inprocess"],
+                       "b_standard_stepping_over_a":
+                           cpu_us["fmpy_standard_stepping"] / cpu_us["inprocess"]},
         "b_over_a_uses": "fmpy",
         "fmpy_path": path,
         "setup_ms": setup_ms,
@@ -385,6 +404,11 @@ def main(args) -> int:
     print(f"  standard calls (fmi2SetReal, fmi2DoStep, fmi2GetReal per FMU and step): "
           f"b/a = {r['b_standard_over_a']:.2f} (stepping only "
           f"{r['b_standard_stepping_over_a']:.2f})")
+    rc = fig["cpu_ratios"]
+    print(f"  on this process's CPU time (what other processes' load inflates least): b/a = "
+          f"{rc['b_over_a']:.2f} (stepping only {rc['b_stepping_over_a']:.2f}), standard calls "
+          f"b/a = {rc['b_standard_over_a']:.2f} (stepping only "
+          f"{rc['b_standard_stepping_over_a']:.2f})")
     setup = fig["setup_ms"]
     print(f"  b is a later run in the process (each FMU file checked and extracted once per "
           f"process): {setup['later']:.1f} ms beside the stepping; the first run in a fresh "

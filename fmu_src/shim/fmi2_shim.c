@@ -21,7 +21,7 @@
  * status warning and above always reach the host; others only with logging
  * on and their category enabled by fmi2SetDebugLogging.
  *
- * Three more jobs (README, "Wrong calls, exit safety and speed"):
+ * Four more jobs (README, "Wrong calls, exit safety and speed"):
  *   - wrong calls are refused with fmi2Error and a message naming the call, the
  *     variable and the rule, before Python sees them: a set of an output, of a
  *     fixed parameter after initialization, of an unknown value reference or of
@@ -31,7 +31,9 @@
  *   - the inputs and outputs live in memory this shim shares with the slave
  *     (cartpole_shim_attach): fmi2Get/Set of them never enter Python, and
  *     fmi2DoStep calls the slave's do_step itself, as pythonfmu would (statuses,
- *     messages and fmi2LastSuccessfulTime alike), without pythonfmu's bridge.
+ *     messages and fmi2LastSuccessfulTime alike), without pythonfmu's bridge;
+ *   - one export beyond FMI, cartpole_doStepIO: fmi2SetReal, fmi2DoStep and
+ *     fmi2GetReal in one call, for the project's master (see it below).
  * The variable table (CARTPOLE_VARIABLES, CARTPOLE_N_SHARED_*) comes from
  * plant/interface.py: build.py generates it per FMU and passes it with -include.
  */

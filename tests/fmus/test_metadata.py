@@ -174,6 +174,7 @@ def test_documentation_is_the_interface(fmus):
             assert html.unescape(re.sub(r"<[^>]+>", "", METADATA._markdown(row[0]))) in \
                 html.unescape(re.sub(r"<[^>]+>", "", page))
         assert "win64" in page and "no Python search" in page
+        assert METADATA._markdown(METADATA.STEP_IO_NOTE) in page
         assert "shared libpython" in external
 
 
@@ -182,7 +183,8 @@ def _flat(text):
 
 
 def test_readme_says_the_fmus_documentation(fmus):
-    """The README carries the parameter rule, the refusals and the win64 note word for word."""
+    """The README carries the parameter rule, the refusals, the win64 note and the note of the
+    batched step word for word."""
     readme = _flat(README)
     gains = next(s for s in METADATA.PARAMETER_RULE if "Table 1 gains" in s)
     assert re.findall(r"`(\w+)`", gains.split("come from")[0]) == ["gains",
@@ -192,6 +194,7 @@ def test_readme_says_the_fmus_documentation(fmus):
     assert METADATA.refusals_markdown() in README
     for line in METADATA.WIN64_NOTE:
         assert _flat(line) in readme, line
+    assert _flat(METADATA.STEP_IO_NOTE) in readme
 
 
 def test_validation_finds_no_problem(fmus):

@@ -140,6 +140,14 @@ def test_the_batched_call_returns_the_status_of_the_call_that_failed_and_which(f
     assert codes[0] == codes[1] == (which.split()[0], 3)          # fmi2Error at that call
 
 
+def test_the_fmus_documentation_says_what_the_batched_call_returns():
+    import build
+
+    note = build._load(build.METADATA).STEP_IO_NOTE
+    assert f"plus {STEP_IO_CALL} times the place of its call (" + ", ".join(
+        f"{i} `{call}`" for i, call in enumerate(STEP_IO_CALLS)) + ")" in note
+
+
 def test_a_binary_without_the_batched_call_runs_the_standard_calls(fmus, tmp_path):
     plain = [without_step_io(f, tmp_path) for f in fmus]
     case = Case("astdtsmc", "nominal", stop_time=0.5)

@@ -41,6 +41,13 @@ def test_bench_writes_every_row_and_ratio(fmus, tmp_path):
     for name, value in us.items():
         assert f"{value:8.2f} us/step" in p.stdout, name
     # Which run b is, and the first run in a fresh process beside it: the JSON's figures.
+    rc, cpu = fig["cpu_ratios"], fig["cpu_us_per_step"]
+    assert rc["b_over_a"] == pytest.approx(cpu["fmpy"] / cpu["inprocess"]) and rc["b_over_a"] > 1
+    assert cpu["fmpy_stepping"] < cpu["fmpy"]
+    assert (f"on this process's CPU time (what other processes' load inflates least): b/a = "
+            f"{rc['b_over_a']:.2f} (stepping only {rc['b_stepping_over_a']:.2f}), standard calls "
+            f"b/a = {rc['b_standard_over_a']:.2f} (stepping only "
+            f"{rc['b_standard_stepping_over_a']:.2f})") in p.stdout
     setup = fig["setup_ms"]
     assert fig["b_over_a_uses"] == "fmpy"
     assert r["b_first_over_a"] == pytest.approx(us["fmpy_first"] / us["inprocess"])
