@@ -227,6 +227,9 @@ class FmuInstance:
 
     def __init__(self, path, label: str, inputs, outputs, logging_on: bool = True,
                  batched: bool = True):
+        if not isinstance(batched, bool):
+            raise InvalidValueError(f"batched={batched!r} is not allowed: give True (the shim's "
+                                    "cartpole_doStepIO where exported) or False")
         self.path = Path(path)
         self.label = label
         self.closed = False

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from cartpole import Case, CoSimulation, CoSimulationError, cosimulate
+from cartpole.errors import InvalidValueError
 from cartpole.cosim.master import (CONTROLLER_INPUTS, CONTROLLER_OUTPUTS, PLANT_INPUTS,
                                    PLANT_OUTPUTS, STEP_IO, STEP_IO_CALL, STEP_IO_CALLS,
                                    FmuInstance)
@@ -164,3 +165,9 @@ def test_a_binary_without_the_batched_call_runs_the_standard_calls(fmus, tmp_pat
     assert np.array_equal(got.view("f8"), ref.view("f8"))
     assert np.array_equal(mixed.view("f8"), ref.view("f8"))
     shutil.rmtree(tmp_path, ignore_errors=True)
+
+
+@pytest.mark.parametrize("value", ["no", 0, None])
+def test_batched_must_be_a_bool(fmus, value):
+    with pytest.raises(InvalidValueError, match=f"batched={value!r} is not allowed: give True"):
+        CoSimulation(Case(stop_time=0.01), *fmus, batched=value)
