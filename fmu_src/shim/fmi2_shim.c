@@ -21,7 +21,7 @@
  * status warning and above always reach the host; others only with logging
  * on and their category enabled by fmi2SetDebugLogging.
  *
- * Three more jobs (README, "Wrong calls, exit safety and speed"):
+ * Four more jobs (README, "Wrong calls, exit safety and speed"):
  *   - wrong calls are refused with fmi2Error and a message naming the call, the
  *     variable and the rule, before Python sees them: a set of an output, of a
  *     fixed parameter after initialization, of an unknown value reference or of
@@ -31,7 +31,9 @@
  *   - the inputs and outputs live in memory this shim shares with the slave
  *     (cartpole_shim_attach): fmi2Get/Set of them never enter Python, and
  *     fmi2DoStep calls the slave's do_step itself, as pythonfmu would (statuses,
- *     messages and fmi2LastSuccessfulTime alike), without pythonfmu's bridge.
+ *     messages and fmi2LastSuccessfulTime alike), without pythonfmu's bridge;
+ *   - one export beyond FMI, cartpole_doStepIO: fmi2SetReal, fmi2DoStep and
+ *     fmi2GetReal in one call, for the project's master (see it below).
  * The variable table (CARTPOLE_VARIABLES, CARTPOLE_N_SHARED_*) comes from
  * plant/interface.py: build.py generates it per FMU and passes it with -include.
  */
@@ -840,6 +842,26 @@ EXPORT fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolea
     s->stepped = 1;
     s->last_successful = ok ? t + h : t;
     return honest(s, ok ? fmi2OK : fmi2Discard);
+}
+/* Not FMI: our master's one call per FMU per step (README, "Speed"). fmi2SetReal(in),
+ * fmi2DoStep(t, h), fmi2GetReal(out): the three exported calls themselves, in that order,
+ * so every check, status and message is theirs; a status above fmi2Warning stops the
+ * batch (the master stops there too). Returns the highest status of the three calls
+ * (fmi2OK or fmi2Warning), or that of the one that failed plus CARTPOLE_IO_CALL times
+ * its place (0 fmi2SetReal, 1 fmi2DoStep, 2 fmi2GetReal). Saves two foreign calls of the
+ * host's (~0.5 us each from Python's ctypes). */
+#define CARTPOLE_IO_CALL 8
+EXPORT int cartpole_doStepIO(fmi2Component c, const fmi2ValueReference in_vr[], size_t nin,
+                             const fmi2Real in[], fmi2Real t, fmi2Real h, fmi2Boolean noSetPrior,
+                             const fmi2ValueReference out_vr[], size_t nout, fmi2Real out[]) {
+    fmi2Status worst = fmi2SetReal(c, in_vr, nin, in);
+    if (worst > fmi2Warning) return worst;
+    fmi2Status status = fmi2DoStep(c, t, h, noSetPrior);
+    if (status > fmi2Warning) return status + CARTPOLE_IO_CALL;
+    if (status > worst) worst = status;
+    status = fmi2GetReal(c, out_vr, nout, out);
+    if (status > fmi2Warning) return status + 2 * CARTPOLE_IO_CALL;
+    return status > worst ? status : worst;
 }
 FORWARD(fmi2CancelStep, (fmi2Component c), (s->inner))
 FORWARD(fmi2GetStatus, (fmi2Component c, const fmi2StatusKind k, fmi2Status *v), (s->inner, k, v))
