@@ -23,6 +23,14 @@ CASES = {
                                    "t=nan"),
     "controller-doStep-huge-h": ("controller", "fmu.fmu.doStep(0.0, 1e9)",
                                  "samples of Ts=0.001 s, at most"),
+    # Parameters the issue found accepted, then a doStep that raised or never returned.
+    "controller-Ts-subnormal": ("controller", "reinit(fmu, Ts=5e-324)",
+                                "Ts=5e-324 is not allowed"),
+    "controller-Ts-tiny-then-doStep": ("controller", "reinit(fmu, Ts=1e-300); "
+                                       "fmu.fmu.doStep(0.0, 1e-3)",
+                                       "1e+297 samples of Ts=1e-300 s, at most"),
+    "plant-substeps-1e8": ("plant", "reinit(fmu, substeps=10 ** 8)",
+                           "substeps=100000000 is not allowed"),
     "garbage-state-bytes": ("controller", "fmu.fmu.deSerializeFMUstate(b'garbage'); "
                             "fmu.fmu.setFMUstate(fmu.fmu.deSerializeFMUstate(b'garbage'))",
                             "not a state of this FMU"),
@@ -64,6 +72,14 @@ from cartpole.cosim.master import (CONTROLLER_INPUTS, CONTROLLER_OUTPUTS, PLANT_
                              FmuInstance)
 
 ctrl_path, plant_path, which, action, needle = sys.argv[1:6]
+
+def reinit(fmu, **values):
+    # the instance reset and initialized again with these parameters
+    fmu.fmu.reset()
+    fmu.fmu.setupExperiment(startTime=0.0, stopTime=10.0)
+    fmu.fmu.enterInitializationMode()
+    fmu.set_start_values(values)
+    fmu.fmu.exitInitializationMode()
 
 def set_u(fmu, value):
     vr = (fmi2ValueReference * 1)(fmu.vars["u"].valueReference)

@@ -82,9 +82,15 @@ def _declared(path):
 def test_the_declared_range_is_the_accepted_range(fmus, which):
     """Each bound a host reads is accepted, and the next value beyond it refused."""
     index, inputs, outputs, _ = FMUS[which]
+    declared = _declared(fmus[index])
+    # Issue 11: a host reads a maximum for Ts and substeps (the work of one doStep) and for
+    # the physical constants.
+    bounded = {"controller": {"Ts", "m_p", "m_c", "L", "g"},
+               "plant": {"substeps", "m_p", "m_c", "L", "g"}}[which]
+    assert bounded <= {name for name, _, _, hi in declared if hi is not None}, declared
     fmu = FmuInstance(fmus[index], which, inputs, outputs, logging_on=False)
     cases = []
-    for name, kind, lo, hi in _declared(fmus[index]):
+    for name, kind, lo, hi in declared:
         for bound, outward in ((lo, -math.inf), (hi, math.inf)):
             if bound is None:
                 continue
