@@ -10,7 +10,6 @@ import argparse
 import contextlib
 import math
 import os
-import tempfile
 from pathlib import Path
 
 import controller
@@ -18,7 +17,8 @@ import plant.scenarios as plant_scenarios
 from plant import interface
 
 from cartpole.cosim import paths
-from cartpole.errors import FmuFileError, UsageError
+from cartpole.errors import FmuFileError, InvalidValueError, UsageError
+from cartpole.results.outputs import check_writable
 from cartpole.signals import deferred_signals
 
 __all__ = ["RESULTS", "USAGE_STATUS", "INCOMPLETE_STATUS",
@@ -122,18 +122,10 @@ def methods_argument(text: str) -> list:
 
 def _writable_ancestor(folder: Path, option: str, path) -> None:
     """The nearest existing ancestor of ``folder`` must be a folder we can create files in."""
-    ancestor = Path(os.path.abspath(folder))
-    while not ancestor.exists():
-        ancestor = ancestor.parent
-    if not ancestor.is_dir():
-        raise UsageError(f"{option} {str(path)!r} cannot be created: {str(ancestor)!r} is a "
-                         "file, not a folder")
-    try:                      # the real test (root passes os.access everywhere)
-        with tempfile.TemporaryFile(dir=ancestor):
-            pass
-    except OSError:
-        raise UsageError(f"{option} {str(path)!r} cannot be written: folder {str(ancestor)!r} "
-                         "is not writable") from None
+    try:
+        check_writable(folder, option, path)
+    except InvalidValueError as exc:
+        raise UsageError(str(exc)) from None
 
 
 def _given_path(text, option: str, what: str) -> Path:

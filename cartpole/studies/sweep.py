@@ -42,6 +42,7 @@ from tqdm import tqdm
 from cartpole.cosim import paths
 from cartpole.cosim.scratch import private_folder
 from cartpole.results.csvio import appender, read_rows, write_rows
+from cartpole.results.outputs import check_writable
 from cartpole.results.plotting import figure, pyplot, save
 from cartpole.errors import InvalidValueError, RunError
 
@@ -724,15 +725,16 @@ def run_on_cluster(runs: list[dict], study_dict: dict, out: Path, fields, fmu_fi
     todo = [r for r in runs if r["run"] not in done]
     if not todo:                          # resumed with nothing left: no cluster needed
         return
+    check_writable(out, "out")            # before a cluster starts: it would be left running
     client, cluster = _connect(scheduler, workers)
-    out.mkdir(parents=True, exist_ok=True)          # only once the study can start
-    if not resume and results.exists():
-        results.unlink()
-    (out / "study.json").write_text(json.dumps(study_dict, indent=2))
     bar = tqdm(total=len(runs), initial=len(done), unit="run", desc=desc,
                disable=not progress, file=sys.stderr)
     plugin = _new_plugin(blobs)
     try:
+        out.mkdir(parents=True, exist_ok=True)      # only once the study can start
+        if not resume and results.exists():
+            results.unlink()
+        (out / "study.json").write_text(json.dumps(study_dict, indent=2))
         client.register_plugin(plugin)
         flight = _Flight(client, todo, study_dict, plugin, task, failed)
         with appender(results, fields) as add:

@@ -97,6 +97,8 @@ WRONG = [
     ("sweep-unknown-method", ["sweep", "--methods", "dsmc,pid"], {}, "'pid'"),
     ("sweep-out-is-a-file", ["sweep", "--grid", "dist_amp=0", "--out", "{tmp}/notes.txt"],
      {"notes.txt": "hello"}, "notes.txt' is a file"),
+    ("sweep-out-unwritable", ["sweep", "--grid", "dist_amp=0", "--out", "/proc/cartpole-test"],
+     {}, "--out '/proc/cartpole-test' cannot be written: folder '/proc' is not writable"),
     ("bench-zero-repeat", ["bench", "--repeat", "0"], {}, "--repeat: '0'"),
     ("bench-json-is-a-folder", ["bench", "--stop-time", "0.01", "--repeat", "1",
                                 "--rss-stop-time", "0.01", "--json", "{tmp}/sub"],

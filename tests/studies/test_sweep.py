@@ -178,6 +178,30 @@ def test_map_axes_and_missing_fmus_are_refused_before_anything_is_written(fmus, 
     assert not out.exists()
 
 
+def test_a_mistyped_fmu_or_an_unwritable_out_destroys_nothing_and_leaves_no_cluster(
+        fmus, tmp_path):
+    """Issue 11: without --resume a mistyped --plant-fmu deleted the study's results."""
+    import psutil
+
+    study = Study(methods=["dtsmc"], grid={"theta0_deg": [-10.0]}, horizon=1.0, settle_s=0.5)
+    out = tmp_path / "study"
+    run_study(study, out, workers=1, controller_fmu=fmus[0], plant_fmu=fmus[1], progress=False)
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    assert "results.csv" in before
+    with pytest.raises(FileNotFoundError, match=r"plant FMU .*nope.fmu' not found"):
+        run_study(study, out, workers=1, controller_fmu=fmus[0],
+                  plant_fmu=tmp_path / "nope.fmu", progress=False)
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+    # A folder that cannot be written is refused before a cluster starts (one was left
+    # running in this process, its workers too).
+    children = {p.pid for p in psutil.Process().children(recursive=True)}
+    with pytest.raises(ValueError, match="out '/proc/cartpole-test/study' cannot be written: "
+                                         "folder '/proc' is not writable"):
+        run_study(study, "/proc/cartpole-test/study", workers=1, controller_fmu=fmus[0],
+                  plant_fmu=fmus[1], progress=False)
+    assert {p.pid for p in psutil.Process().children(recursive=True)} <= children
+
+
 def test_a_run_whose_fmus_run_other_values_is_an_error_row(fmus, monkeypatch):
     import cartpole.studies.sweep as sweep
 
