@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 import math
 import sys
-from pathlib import Path
 
 import controller
 
@@ -60,30 +59,13 @@ def _study_defaults() -> dict:
 
 
 def _load_study(path) -> dict:
-    """The fields of a study TOML file, each of the type of its :class:`Study` field."""
-    import tomllib
+    """The fields of the ``--study`` TOML file (:func:`cartpole.studies.sweep.read_study_file`)."""
+    from cartpole.studies.sweep import read_study_file
 
-    path = Path(path)
-    if not path.is_file():
-        raise UsageError(f"--study {str(path)!r} "
-                         + ("is a folder: give the TOML file" if path.is_dir() else "not found"))
     try:
-        data = tomllib.loads(path.read_text())
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise UsageError(f"--study {str(path)!r} is not valid TOML: {exc}") from None
-    defaults = _study_defaults()
-    for key, value in data.items():
-        if key not in defaults:
-            raise UsageError(f"--study {str(path)!r}: key {key!r} is not allowed: choose from "
-                             f"{', '.join(defaults)}")
-        kind = type(defaults[key])
-        ok = isinstance(value, kind) or (kind is float and isinstance(value, int))
-        if not ok or isinstance(value, bool):
-            expected = {list: "a list", dict: "a table", int: "an integer",
-                        float: "a number"}.get(kind, kind.__name__)
-            raise UsageError(f"--study {str(path)!r}: {key}={value!r} is not allowed: give "
-                             f"{expected}")
-    return data
+        return read_study_file(path, "--study")
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
 
 
 def _study_from_args(args):

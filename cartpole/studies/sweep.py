@@ -31,7 +31,8 @@ import tempfile
 import threading
 import time
 import tomllib
-from dataclasses import asdict, dataclass, field
+from dataclasses import MISSING, asdict, dataclass, field
+from dataclasses import fields as dataclass_fields
 from pathlib import Path
 
 import numpy as np
@@ -49,7 +50,7 @@ from cartpole.errors import InvalidValueError, RunError
 __all__ = ["AXES", "AXIS_UNITS", "FMU_FILES", "RESULT_FIELDS", "RETRIES", "FMUPlugin", "Study",
            "WorkerFMUs", "axes_that_ran", "axis_defaults", "bench", "case_for",
            "check_same_study", "check_workers", "done_runs", "local_cluster", "run_on_cluster", "plot_study",
-           "read_results", "run_one", "run_study", "score",
+           "read_results", "read_study_file", "run_one", "run_study", "score",
            "summarize"]
 
 AXES = ("theta0_deg", "m_p_err_pct", "m_c_err_pct", "L_err_pct", "dist_amp", "dist_freq")
@@ -108,6 +109,12 @@ class Study:
     settle_s: float = 2.0
 
     def __post_init__(self):
+        for name, kind in _FIELD_TYPES.items():
+            value = getattr(self, name)
+            ok = isinstance(value, {float: (float, int), list: (list, tuple)}.get(kind, kind))
+            if not ok or isinstance(value, bool):
+                raise InvalidValueError(f"{name}={value!r} is not allowed: give "
+                                        f"{_TYPE_WORDS[kind]}")
         for m in self.methods:
             if m not in controller.METHODS:
                 raise InvalidValueError(f"method {m!r} is not allowed: choose from "
@@ -172,10 +179,9 @@ class Study:
 
     @classmethod
     def from_file(cls, path) -> "Study":
-        """Read a study from a TOML file (keys as the fields of :class:`Study`)."""
-        with open(path, "rb") as f:
-            data = tomllib.load(f)
-        return cls(**data)
+        """Read a study from a TOML file (keys as the fields of :class:`Study`): see
+        :func:`read_study_file`."""
+        return cls(**read_study_file(path))
 
     def runs(self) -> list[dict]:
         """Every run, in a fixed order: ``{"run", "method", <axes>}``."""
@@ -196,6 +202,35 @@ class Study:
                 run["run"] = len(out)
                 out.append(run)
         return out
+
+
+# What each field of a Study holds, the type of its default (an int is a float too, a
+# tuple a list, a bool neither).
+_FIELD_TYPES = {f.name: type(f.default if f.default is not MISSING else f.default_factory())
+                for f in dataclass_fields(Study)}
+_TYPE_WORDS = {list: "a list", dict: "a table", int: "an integer", float: "a number"}
+
+
+def read_study_file(path, name: str = "study file") -> dict:
+    """The fields of a study TOML file, unchecked but for their names.
+
+    Raises InvalidValueError naming ``name`` (e.g. ``"--study"``) and the path when the
+    file is missing or a folder, is not TOML, or holds a key that is not a field of
+    :class:`Study`; the values are :class:`Study`'s to check.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise InvalidValueError(f"{name} {str(path)!r} " + (
+            "is a folder: give the TOML file" if path.is_dir() else "not found"))
+    try:
+        data = tomllib.loads(path.read_text())
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise InvalidValueError(f"{name} {str(path)!r} is not valid TOML: {exc}") from None
+    for key in data:
+        if key not in _FIELD_TYPES:
+            raise InvalidValueError(f"{name} {str(path)!r}: key {key!r} is not allowed: "
+                                    f"choose from {', '.join(_FIELD_TYPES)}")
+    return data
 
 
 _ERRORS = {"m_p": "m_p_err_pct", "m_c": "m_c_err_pct", "L": "L_err_pct"}

@@ -127,6 +127,20 @@ def test_study_validation_and_toml(tmp_path):
     s = Study.from_file(f)
     runs = s.runs()
     assert len(runs) == 6 and runs[5]["theta0_deg"] == 20.0 and runs[5]["dist_amp"] == 0.2
+    # Issue 11: what is not a study is a ValueError naming it (a TypeError from the
+    # dataclass before, or a method 'd' of methods = "dsmc").
+    for text, message in (("horizn = 5\n", r"s.toml': key 'horizn' is not allowed: choose "
+                                           "from methods, grid"),
+                          ('horizon = "ten"\n', "horizon='ten' is not allowed: give a number"),
+                          ('methods = "dsmc"\n', "methods='dsmc' is not allowed: give a list"),
+                          ("grid = 3\n", "grid=3 is not allowed: give a table"),
+                          ("samples = true\n", "samples=True is not allowed: give an integer"),
+                          ("methods = [dsmc\n", "s.toml' is not valid TOML")):
+        (tmp_path / "s.toml").write_text(text)
+        with pytest.raises(ValueError, match=message):
+            Study.from_file(tmp_path / "s.toml")
+    with pytest.raises(ValueError, match="nope.toml' not found"):
+        Study.from_file(tmp_path / "nope.toml")
 
 
 def test_zero_on_a_grid_runs_as_zero_and_rows_record_what_ran(fmus, tmp_path):
