@@ -141,3 +141,81 @@ def test_odd_call_is_fmi2error_ten_times_and_the_process_still_runs_right(fmus, 
     assert p.returncode == 0, p.stderr[-3000:]
     statuses = json.loads(p.stdout.strip().splitlines()[-1])
     assert statuses == [3] * 10, statuses                 # fmi2Error, never fmi2Fatal
+
+
+GUARD_SCRIPT = """
+import json, sys
+from pythonfmu import Fmi2Slave
+from pythonfmu.enums import Fmi2Status
+from cartpole.cosim.master import CONTROLLER_INPUTS, CONTROLLER_OUTPUTS, PLANT_OUTPUTS, FmuInstance
+
+held = [FmuInstance(sys.argv[1], "controller", CONTROLLER_INPUTS, CONTROLLER_OUTPUTS),
+        FmuInstance(sys.argv[2], "plant", ("u",), PLANT_OUTPUTS)]
+# Each FMU's slave class and its fmu_support, as the FMU loaded them.
+slaves = {}
+for module in list(sys.modules.values()):
+    for obj in list(vars(module).values()):
+        if isinstance(obj, type) and issubclass(obj, Fmi2Slave) and obj.__name__ in (
+                "CartPoleController", "CartPolePlant"):
+            package = obj.__module__.rsplit(".", 1)[0]
+            slaves[obj.__name__] = (obj, sys.modules[package + ".fmu_support"])
+ARGS = {"setup_experiment": (0.0, 1.0, None), "do_step": (0.0, 1e-3),
+        "get_integer": ([0],), "get_real": ([0],), "get_boolean": ([0],), "get_string": ([0],),
+        "set_integer": ([0], [1]), "set_real": ([0], [1.0]), "set_boolean": ([0], [True]),
+        "set_string": ([0], ["x"]), "_set_fmu_state": ({},)}
+out = {"pythonfmu_methods": sorted(n for n, v in vars(Fmi2Slave).items()
+                                   if callable(v) or isinstance(v, staticmethod))}
+
+
+def boom(name):
+    def method(self, *args):
+        raise RuntimeError(f"boom in {name}")
+    return method
+
+
+for name, (cls, support) in slaves.items():
+    # A subclass whose every callback raises: each call returns, with the error logged.
+    Boom = type("Boom", (cls,), {n: boom(n) for n in support.CALLBACKS})
+    slave = Boom(instance_name="guard", resources=None)
+    calls = {}
+    for n in support.CALLBACKS:
+        before = len(slave.log_queue)
+        result = getattr(slave, n)(*ARGS.get(n, ()))
+        errors = [m.msg for m in list(slave.log_queue)[before:] if m.status == Fmi2Status.error]
+        calls[n] = [repr(result), errors]
+    out[name] = {"callbacks": list(support.CALLBACKS), "calls": calls,
+                 "unguarded": [n for n in support.CALLBACKS
+                               if not hasattr(getattr(cls, n), "__wrapped__")]}
+print(json.dumps(out))
+"""
+
+# What pythonfmu's Fmi2Slave defines but is no callback an FMU call reaches with the host's
+# values: construction and metadata, the log, and the state's bytes (its reader guards
+# itself; its writer takes a state _get_fmu_state made).
+NOT_CALLBACKS = {"__init__", "_Fmi2Slave__apply_start_value", "register_variable", "to_xml",
+                 "log", "_get_log_queue", "_fmu_state_to_bytes", "_fmu_state_from_bytes"}
+
+
+# What a callback returns when it failed (repr), of the type its caller converts.
+NEUTRAL = {"do_step": "False", "_get_fmu_state": "{'invalid': True}", "get_integer": "[0]",
+           "get_real": "[0.0]", "get_boolean": "[False]", "get_string": "['']"}
+
+
+def test_every_callback_of_both_slaves_turns_an_exception_into_a_logged_error(fmus):
+    """Issue 11, part 2: one guard around every callback pythonfmu calls (stepping,
+    getters, setters, initialization, state): an exception in any returns a neutral value
+    with the error logged, never reaching pythonfmu."""
+    import json
+
+    p = subprocess.run([sys.executable, "-c", textwrap.dedent(GUARD_SCRIPT), str(fmus[0]),
+                        str(fmus[1])], capture_output=True, text=True, timeout=300, cwd=ROOT)
+    assert p.returncode == 0, p.stderr[-3000:]
+    got = json.loads(p.stdout.strip().splitlines()[-1])
+    for name in ("CartPoleController", "CartPolePlant"):
+        slave = got[name]
+        # every method pythonfmu calls is guarded
+        assert set(slave["callbacks"]) == set(got["pythonfmu_methods"]) - NOT_CALLBACKS
+        assert slave["unguarded"] == []
+        for call, (result, errors) in slave["calls"].items():
+            assert errors == [f"{call}: RuntimeError: boom in {call}"], (name, call, errors)
+            assert result == NEUTRAL.get(call, "None"), (name, call, result)
