@@ -71,6 +71,20 @@ class CartPoleController(support.Slave):
         return {"law": None if self._law is None else list(self._law.get_state()),
                 "samples": self._samples, "start": self._start}
 
+    def check_internal_state(self, internal):
+        if not (isinstance(internal, dict) and set(internal) == {"law", "samples", "start"}):
+            raise ValueError("the state's internal part is not this FMU's (wrong fields)")
+        samples, start, law = internal["samples"], internal["start"], internal["law"]
+        if isinstance(samples, bool) or not isinstance(samples, int) or samples < 0:
+            raise ValueError(f"the state's samples={samples!r} is not allowed: a whole "
+                             "number >= 0")
+        if isinstance(start, bool) or not support.finite(start):
+            raise ValueError(f"the state's start={start!r} is not allowed: a finite time")
+        # its length is the law's, which the restored parameters choose (set_state checks it)
+        if law is not None and not support.finite_numbers(law):
+            raise ValueError(f"the state's law state {str(law)[:200]} is not allowed: "
+                             "finite numbers")
+
     def restore_internal_state(self, state):
         self._samples, self._start = state["samples"], state["start"]
         self._law = None

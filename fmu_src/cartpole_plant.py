@@ -51,6 +51,12 @@ class CartPolePlant(support.Slave):
     def internal_state(self):
         return None if self._sim is None else list(self._sim.get_state())
 
+    def check_internal_state(self, internal):
+        if internal is not None and not (support.finite_numbers(internal)
+                                         and len(internal) == 5):
+            raise ValueError(f"the state's plant state {str(internal)[:200]} is not allowed: "
+                             "the time and the four states, five finite numbers")
+
     def restore_internal_state(self, state):
         self._sim = None
         if state is not None:

@@ -20,7 +20,7 @@ from . import fmu_metadata
 from .fmu_metadata import shared_layout
 
 __all__ = ["Slave", "RealVar", "IntegerVar", "shared_layout", "settle_instantiation", "finite",
-           "CALLBACKS"]
+           "finite_numbers", "CALLBACKS"]
 
 
 def _shared_memory(slave, resources, model_identifier: str, n_real: int, n_boolean: int):
@@ -423,6 +423,13 @@ class Slave(Fmi2Slave):
         if state["error_status"] not in {int(s) for s in Fmi2Status}:
             raise ValueError(f"the state's error_status={state['error_status']!r} is not an "
                              "FMI status")
+        self.check_internal_state(state["internal"])
+
+    def check_internal_state(self, internal) -> None:
+        """Raise ValueError unless ``internal`` is what :meth:`internal_state` could have
+        returned (override with :meth:`internal_state`)."""
+        if internal is not None:
+            raise ValueError("the state's internal part is not this FMU's")
 
     def _set_fmu_state(self, state):
         self._check_state(state)
@@ -465,3 +472,9 @@ for _name in CALLBACKS:                  # Slave's own and those it inherits fro
 
 def finite(value) -> bool:
     return isinstance(value, (int, float)) and math.isfinite(value)
+
+
+def finite_numbers(values) -> bool:
+    """True when ``values`` is a list of finite numbers (no bool): a restored state's."""
+    return isinstance(values, list) and all(
+        finite(v) and not isinstance(v, bool) for v in values)

@@ -35,6 +35,13 @@ CASES = {
                             "fmu.fmu.setFMUstate(fmu.fmu.deSerializeFMUstate(b'garbage'))",
                             "not a state of this FMU"),
     "crafted-state-sets-do_step": ("controller", "crafted(fmu)", "not this FMU's"),
+    # Field by field, the internal part too: a NaN there gave NaN outputs with fmi2OK.
+    "crafted-plant-state-nan": ("plant", "crafted(fmu, 'internal', 1, float('nan'))",
+                                "plant state [0.0, nan, 0.0, 0.0, 0.0] is not allowed"),
+    "crafted-controller-samples": ("controller", "crafted(fmu, 'internal', 'samples', 'x')",
+                                   "samples='x' is not allowed"),
+    "crafted-controller-law-nan": ("controller", "crafted(fmu, 'internal', 'law', 0, "
+                                   "float('nan'))", "law state [nan, "),
     "another-fmus-state": ("controller", "foreign(fmu, plant_path)", "not of"),
     # States are Python objects behind raw pointers: a wrong pointer must never reach them.
     "state-freed-twice": ("controller", "st = fmu.fmu.getFMUstate(); copy = fmi2FMUstate("
@@ -85,11 +92,17 @@ def set_u(fmu, value):
     vr = (fmi2ValueReference * 1)(fmu.vars["u"].valueReference)
     fmu.fmu.fmi2SetReal(fmu.component, vr, 1, (fmi2Real * 1)(value))
 
-def crafted(fmu):
+def crafted(fmu, *path_and_value):
+    # the instance's own state with one field set (default: a variable do_step = 1)
+    *path, value = path_and_value or ("vars", "do_step", 1)
     state = fmu.fmu.getFMUstate()
     data = json.loads(bytes(fmu.fmu.serializeFMUstate(state)))
-    data["vars"]["do_step"] = 1
+    inner = data
+    for key in path[:-1]:
+        inner = inner[key]
+    inner[path[-1]] = value
     fmu.fmu.setFMUstate(fmu.fmu.deSerializeFMUstate(json.dumps(data).encode()))
+    fmu.fmu.doStep(0.0, 1e-3)        # reached only when the state was taken
 
 def foreign(fmu, other_path):
     other = FmuInstance(other_path, "plant", ("u",), PLANT_OUTPUTS, logging_on=False)
