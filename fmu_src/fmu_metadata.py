@@ -59,7 +59,8 @@ REFUSALS = (
     ("a time or step that is not finite, `h <= 0` (plant) or `h < 0` (controller); more than "
      "1 000 000 samples in one controller `doStep`", "`fmi2Error`, nothing computed",
      "`fmi2DoStep`", "`doStep(t=..., h=...) is not allowed: ...` with the rule"),
-    ("a state that is not this FMU's (garbage bytes, another FMU's, unknown or mistyped fields)",
+    ("a state that is not this FMU's (garbage bytes, another FMU's, unknown or mistyped fields, "
+     "a value in its internal part that is not a finite number, e.g. a NaN pole angle)",
      "`fmi2Error`, the instance as it was", "`fmi2DeSerializeFMUstate`/`fmi2SetFMUstate`",
      "which field is wrong"),
     ("a state pointer this instance did not hand out, or freed already (another instance's, a "
