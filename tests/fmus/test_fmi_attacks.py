@@ -23,10 +23,25 @@ CASES = {
                                    "t=nan"),
     "controller-doStep-huge-h": ("controller", "fmu.fmu.doStep(0.0, 1e9)",
                                  "samples of Ts=0.001 s, at most"),
+    # Parameters the issue found accepted, then a doStep that raised or never returned.
+    "controller-Ts-subnormal": ("controller", "reinit(fmu, Ts=5e-324)",
+                                "Ts=5e-324 is not allowed"),
+    "controller-Ts-tiny-then-doStep": ("controller", "reinit(fmu, Ts=1e-300); "
+                                       "fmu.fmu.doStep(0.0, 1e-3)",
+                                       "1e+297 samples of Ts=1e-300 s, at most"),
+    "plant-substeps-1e8": ("plant", "reinit(fmu, substeps=10 ** 8)",
+                           "substeps=100000000 is not allowed"),
     "garbage-state-bytes": ("controller", "fmu.fmu.deSerializeFMUstate(b'garbage'); "
                             "fmu.fmu.setFMUstate(fmu.fmu.deSerializeFMUstate(b'garbage'))",
                             "not a state of this FMU"),
     "crafted-state-sets-do_step": ("controller", "crafted(fmu)", "not this FMU's"),
+    # Field by field, the internal part too: a NaN there gave NaN outputs with fmi2OK.
+    "crafted-plant-state-nan": ("plant", "crafted(fmu, 'internal', 1, float('nan'))",
+                                "plant state [0.0, nan, 0.0, 0.0, 0.0] is not allowed"),
+    "crafted-controller-samples": ("controller", "crafted(fmu, 'internal', 'samples', 'x')",
+                                   "samples='x' is not allowed"),
+    "crafted-controller-law-nan": ("controller", "crafted(fmu, 'internal', 'law', 0, "
+                                   "float('nan'))", "law state [nan, "),
     "another-fmus-state": ("controller", "foreign(fmu, plant_path)", "not of"),
     # States are Python objects behind raw pointers: a wrong pointer must never reach them.
     "state-freed-twice": ("controller", "st = fmu.fmu.getFMUstate(); copy = fmi2FMUstate("
@@ -65,15 +80,29 @@ from cartpole.cosim.master import (CONTROLLER_INPUTS, CONTROLLER_OUTPUTS, PLANT_
 
 ctrl_path, plant_path, which, action, needle = sys.argv[1:6]
 
+def reinit(fmu, **values):
+    # the instance reset and initialized again with these parameters
+    fmu.fmu.reset()
+    fmu.fmu.setupExperiment(startTime=0.0, stopTime=10.0)
+    fmu.fmu.enterInitializationMode()
+    fmu.set_start_values(values)
+    fmu.fmu.exitInitializationMode()
+
 def set_u(fmu, value):
     vr = (fmi2ValueReference * 1)(fmu.vars["u"].valueReference)
     fmu.fmu.fmi2SetReal(fmu.component, vr, 1, (fmi2Real * 1)(value))
 
-def crafted(fmu):
+def crafted(fmu, *path_and_value):
+    # the instance's own state with one field set (default: a variable do_step = 1)
+    *path, value = path_and_value or ("vars", "do_step", 1)
     state = fmu.fmu.getFMUstate()
     data = json.loads(bytes(fmu.fmu.serializeFMUstate(state)))
-    data["vars"]["do_step"] = 1
+    inner = data
+    for key in path[:-1]:
+        inner = inner[key]
+    inner[path[-1]] = value
     fmu.fmu.setFMUstate(fmu.fmu.deSerializeFMUstate(json.dumps(data).encode()))
+    fmu.fmu.doStep(0.0, 1e-3)        # reached only when the state was taken
 
 def foreign(fmu, other_path):
     other = FmuInstance(other_path, "plant", ("u",), PLANT_OUTPUTS, logging_on=False)
@@ -125,3 +154,81 @@ def test_odd_call_is_fmi2error_ten_times_and_the_process_still_runs_right(fmus, 
     assert p.returncode == 0, p.stderr[-3000:]
     statuses = json.loads(p.stdout.strip().splitlines()[-1])
     assert statuses == [3] * 10, statuses                 # fmi2Error, never fmi2Fatal
+
+
+GUARD_SCRIPT = """
+import json, sys
+from pythonfmu import Fmi2Slave
+from pythonfmu.enums import Fmi2Status
+from cartpole.cosim.master import CONTROLLER_INPUTS, CONTROLLER_OUTPUTS, PLANT_OUTPUTS, FmuInstance
+
+held = [FmuInstance(sys.argv[1], "controller", CONTROLLER_INPUTS, CONTROLLER_OUTPUTS),
+        FmuInstance(sys.argv[2], "plant", ("u",), PLANT_OUTPUTS)]
+# Each FMU's slave class and its fmu_support, as the FMU loaded them.
+slaves = {}
+for module in list(sys.modules.values()):
+    for obj in list(vars(module).values()):
+        if isinstance(obj, type) and issubclass(obj, Fmi2Slave) and obj.__name__ in (
+                "CartPoleController", "CartPolePlant"):
+            package = obj.__module__.rsplit(".", 1)[0]
+            slaves[obj.__name__] = (obj, sys.modules[package + ".fmu_support"])
+ARGS = {"setup_experiment": (0.0, 1.0, None), "do_step": (0.0, 1e-3),
+        "get_integer": ([0],), "get_real": ([0],), "get_boolean": ([0],), "get_string": ([0],),
+        "set_integer": ([0], [1]), "set_real": ([0], [1.0]), "set_boolean": ([0], [True]),
+        "set_string": ([0], ["x"]), "_set_fmu_state": ({},)}
+out = {"pythonfmu_methods": sorted(n for n, v in vars(Fmi2Slave).items()
+                                   if callable(v) or isinstance(v, staticmethod))}
+
+
+def boom(name):
+    def method(self, *args):
+        raise RuntimeError(f"boom in {name}")
+    return method
+
+
+for name, (cls, support) in slaves.items():
+    # A subclass whose every callback raises: each call returns, with the error logged.
+    Boom = type("Boom", (cls,), {n: boom(n) for n in support.CALLBACKS})
+    slave = Boom(instance_name="guard", resources=None)
+    calls = {}
+    for n in support.CALLBACKS:
+        before = len(slave.log_queue)
+        result = getattr(slave, n)(*ARGS.get(n, ()))
+        errors = [m.msg for m in list(slave.log_queue)[before:] if m.status == Fmi2Status.error]
+        calls[n] = [repr(result), errors]
+    out[name] = {"callbacks": list(support.CALLBACKS), "calls": calls,
+                 "unguarded": [n for n in support.CALLBACKS
+                               if not hasattr(getattr(cls, n), "__wrapped__")]}
+print(json.dumps(out))
+"""
+
+# What pythonfmu's Fmi2Slave defines but is no callback an FMU call reaches with the host's
+# values: construction and metadata, the log, and the state's bytes (its reader guards
+# itself; its writer takes a state _get_fmu_state made).
+NOT_CALLBACKS = {"__init__", "_Fmi2Slave__apply_start_value", "register_variable", "to_xml",
+                 "log", "_get_log_queue", "_fmu_state_to_bytes", "_fmu_state_from_bytes"}
+
+
+# What a callback returns when it failed (repr), of the type its caller converts.
+NEUTRAL = {"do_step": "False", "_get_fmu_state": "{'invalid': True}", "get_integer": "[0]",
+           "get_real": "[0.0]", "get_boolean": "[False]", "get_string": "['']"}
+
+
+def test_every_callback_of_both_slaves_turns_an_exception_into_a_logged_error(fmus):
+    """Issue 11, part 2: one guard around every callback pythonfmu calls (stepping,
+    getters, setters, initialization, state): an exception in any returns a neutral value
+    with the error logged, never reaching pythonfmu."""
+    import json
+
+    p = subprocess.run([sys.executable, "-c", textwrap.dedent(GUARD_SCRIPT), str(fmus[0]),
+                        str(fmus[1])], capture_output=True, text=True, timeout=300, cwd=ROOT)
+    assert p.returncode == 0, p.stderr[-3000:]
+    got = json.loads(p.stdout.strip().splitlines()[-1])
+    for name in ("CartPoleController", "CartPolePlant"):
+        slave = got[name]
+        # every method pythonfmu calls is guarded
+        assert set(slave["callbacks"]) == set(got["pythonfmu_methods"]) - NOT_CALLBACKS
+        assert slave["unguarded"] == []
+        for call, (result, errors) in slave["calls"].items():
+            assert errors == [f"{call}: RuntimeError: boom in {call}"], (name, call, errors)
+            assert result == NEUTRAL.get(call, "None"), (name, call, result)

@@ -127,6 +127,20 @@ def test_study_validation_and_toml(tmp_path):
     s = Study.from_file(f)
     runs = s.runs()
     assert len(runs) == 6 and runs[5]["theta0_deg"] == 20.0 and runs[5]["dist_amp"] == 0.2
+    # Issue 11: what is not a study is a ValueError naming it (a TypeError from the
+    # dataclass before, or a method 'd' of methods = "dsmc").
+    for text, message in (("horizn = 5\n", r"s.toml': key 'horizn' is not allowed: choose "
+                                           "from methods, grid"),
+                          ('horizon = "ten"\n', "horizon='ten' is not allowed: give a number"),
+                          ('methods = "dsmc"\n', "methods='dsmc' is not allowed: give a list"),
+                          ("grid = 3\n", "grid=3 is not allowed: give a table"),
+                          ("samples = true\n", "samples=True is not allowed: give an integer"),
+                          ("methods = [dsmc\n", "s.toml' is not valid TOML")):
+        (tmp_path / "s.toml").write_text(text)
+        with pytest.raises(ValueError, match=message):
+            Study.from_file(tmp_path / "s.toml")
+    with pytest.raises(ValueError, match="nope.toml' not found"):
+        Study.from_file(tmp_path / "nope.toml")
 
 
 def test_zero_on_a_grid_runs_as_zero_and_rows_record_what_ran(fmus, tmp_path):
@@ -176,6 +190,30 @@ def test_map_axes_and_missing_fmus_are_refused_before_anything_is_written(fmus, 
         run_study(Study(), out, controller_fmu=fmus[0], plant_fmu=tmp_path / "nope.fmu",
                   progress=False)
     assert not out.exists()
+
+
+def test_a_mistyped_fmu_or_an_unwritable_out_destroys_nothing_and_leaves_no_cluster(
+        fmus, tmp_path):
+    """Issue 11: without --resume a mistyped --plant-fmu deleted the study's results."""
+    import psutil
+
+    study = Study(methods=["dtsmc"], grid={"theta0_deg": [-10.0]}, horizon=1.0, settle_s=0.5)
+    out = tmp_path / "study"
+    run_study(study, out, workers=1, controller_fmu=fmus[0], plant_fmu=fmus[1], progress=False)
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    assert "results.csv" in before
+    with pytest.raises(FileNotFoundError, match=r"plant FMU .*nope.fmu' not found"):
+        run_study(study, out, workers=1, controller_fmu=fmus[0],
+                  plant_fmu=tmp_path / "nope.fmu", progress=False)
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+    # A folder that cannot be written is refused before a cluster starts (one was left
+    # running in this process, its workers too).
+    children = {p.pid for p in psutil.Process().children(recursive=True)}
+    with pytest.raises(ValueError, match="out '/proc/cartpole-test/study' cannot be written: "
+                                         "folder '/proc' is not writable"):
+        run_study(study, "/proc/cartpole-test/study", workers=1, controller_fmu=fmus[0],
+                  plant_fmu=fmus[1], progress=False)
+    assert {p.pid for p in psutil.Process().children(recursive=True)} <= children
 
 
 def test_a_run_whose_fmus_run_other_values_is_an_error_row(fmus, monkeypatch):
