@@ -779,7 +779,8 @@ def run_on_cluster(runs: list[dict], study_dict: dict, out: Path, fields, fmu_fi
     except KeyboardInterrupt:
         # Interrupted: the cluster's shutdown of cancelled runs is expected, not news.
         import logging
-        logging.getLogger("distributed").setLevel(logging.CRITICAL)
+        for name in ("distributed", "tornado"):     # tornado logs Dask's cancelled callbacks
+            logging.getLogger(name).setLevel(logging.CRITICAL)
         raise
     finally:
         bar.close()

@@ -337,8 +337,10 @@ def test_ctrl_c_at_a_terminal_ends_the_sweep_with_one_message_not_the_workers_tr
            "--grid", "theta0_deg=" + ",".join(str(v) for v in range(-40, 40, 4)),
            "--stop-time", "4", "--workers", "2", "--out", str(out),
            "--controller-fmu", str(fmus[0]), "--plant-fmu", str(fmus[1])]
+    # Its own Dask scratch folder: the machine's is shared by every process on it.
+    env = {**os.environ, "DASK_TEMPORARY_DIRECTORY": str(tmp_path / "dask")}
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                            start_new_session=True,
+                            start_new_session=True, env=env,
                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     results = out / "results.csv"
     deadline = time.monotonic() + 120
