@@ -264,7 +264,7 @@ def run_hil(cfg: HilConfig, progress=None, rig: Rig | None = None) -> dict:
             stats.stop_reason = f"controller FMU failed: {exc}"
         except Exception as exc:         # the run still ends safely and says why
             stats.stop_reason = f"exception: {type(exc).__name__}: {exc}"
-    return _finish(cfg, stats, guard.rig, ran, log_path, summary_path)
+    return _finish(cfg, stats, guard.rig, ran, log_path, summary_path, clock)
 
 
 def _rig_options(cfg: HilConfig, preset: Preset, clock, period: float) -> dict:
@@ -361,9 +361,10 @@ def _drive(rig: Rig, ctrl, clock, cfg: HilConfig, stats: Stats, log: LogWriter, 
 
 
 def _finish(cfg: HilConfig, stats: Stats, rig, ran, log_path: Path,
-            summary_path: Path | None) -> dict:
+            summary_path: Path | None, clock) -> dict:
     """The summary with its files: the log's metadata, the PNGs, the summary itself."""
     summary = stats.summary(rig)
+    summary["clock"] = "virtual" if clock.virtual else "real"   # a test's rig brings its own
     summary["controller_parameters"] = ran
     summary["files"] = {"log": str(log_path),
                         "metadata": str(write_file_metadata(
