@@ -130,6 +130,16 @@ class SimRig(Rig):
     def write_code(self, code: int):
         self._pending = int(code)
 
+    def hand(self, state=None, estop: bool | None = None) -> None:
+        """The operator's hand, for ``cartpole rig-check``'s tests (no HIL run calls it):
+        put the pole and cart at ``state`` (4 floats, as :attr:`RigPhysics.x`) now, press
+        (True) or release the emergency stop."""
+        if state is not None:
+            self._advance_to(self.clock.now())
+            self.physics.x = [float(v) for v in state]
+        if estop is not None:
+            self.faults.estop = bool(estop)
+
     def zero_output(self):
         self._pending = self._active = self._zero
 

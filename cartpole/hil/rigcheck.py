@@ -1,0 +1,339 @@
+"""``cartpole rig-check``: the guided bring-up of a rig before its first HIL run.
+
+Through the same :class:`~cartpole.hil.rig.Rig` as ``cartpole hil`` (any backend: ``sim``,
+``sim:RIGFILE``, ``nidaqmx:RIGFILE``, ``comedi:RIGFILE``), with the operator's hand:
+
+1. nothing pressed: no limit switch or e-stop reads on (a stuck switch stops the check);
+2. the pole encoder: the pole hanging at rest, then turned one turn by hand in the positive
+   sense: its counts per revolution and direction against the rig file;
+3. the cart encoder: moved a measured distance to the right by hand: metres per count and
+   direction;
+4. each limit switch and the e-stop: pressed, seen on (and only it), released, seen off;
+5. the pulse: the cart centred, the pole hanging, ``volts`` (small) on the output for
+   ``pulse_s``; the cart must move right (else the motor is reversed: the output is zeroed
+   at once and the check stops). The force per volt is fitted to the cart's position with
+   the model ``m_eff dv/dt = F_per_V amp_gain V - F_coulomb - c v`` from rest, where
+   ``m_eff`` is the cart's effective mass with the pole hanging (eq. (29) linearized at
+   rest: ``1 / b2``) and ``F_coulomb`` the rig file's; ``c`` (the back-EMF and viscous
+   damping) is fitted with it and reported.
+
+What it finds different from the rig file is written back (:func:`update_rig_file`, comments
+kept) only with the operator's yes or ``write=True``. The output is zeroed and the amplifier
+disabled on every way out: a finished check, a failed one, an exception, Ctrl-C.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from plant.model import drift_and_gain
+from plant.rig import dac_code, dac_volts
+
+from cartpole.errors import InvalidValueError, RunError
+from cartpole.hil.rig import RealClock, open_rig
+from cartpole.hil.rigfile import load_rig_file, update_rig_file
+
+__all__ = ["CheckConfig", "CheckFailed", "rig_check", "StdinOperator", "fit_pulse",
+           "ROLES", "POLE_TOLERANCE", "CART_TOLERANCE", "MAX_VOLTS_SHARE"]
+
+ROLES = {"limit_left": "the left limit switch", "limit_right": "the right limit switch",
+         "estop": "the emergency stop"}
+POLE_TOLERANCE = 0.01         # counts per turn within 1 %: the pole comes back to rest
+CART_TOLERANCE = 0.03         # a hand-measured distance within 3 %
+MAX_VOLTS_SHARE = 0.25        # the pulse: at most a quarter of the output's full scale
+MIN_TRAVEL_M = 1e-3           # the pulse must move the cart at least this far
+MAX_TRAVEL_M = 0.10           # ... and never further
+
+
+class CheckFailed(RunError):
+    """A step saw something unexpected: the check stopped, output zero, nothing written."""
+
+
+@dataclass(frozen=True)
+class CheckConfig:
+    """One ``cartpole rig-check``.
+
+    Attributes
+    ----------
+    rig : str
+        ``sim``, or ``SCHEME:RIGFILE`` (sim, nidaqmx, comedi).
+    distance : float
+        How far [m] the operator moves the cart by hand, measured (0.02 to 0.3).
+    volts : float
+        The pulse's output [V, before the amplifier's gain], at most a quarter of the
+        output's full scale.
+    pulse_s : float
+        The pulse's length [s] (0.05 to 1).
+    rate : float
+        Sampling during the pulse [Hz].
+    write : bool or None
+        Write the calibration back: True without asking, False never, None ask.
+    """
+
+    rig: str = "sim"
+    distance: float = 0.10
+    volts: float = 1.0
+    pulse_s: float = 0.3
+    rate: float = 500.0
+    write: bool | None = None
+
+    def __post_init__(self):
+        for name, low, high in (("distance", 0.02, 0.3), ("pulse_s", 0.05, 1.0),
+                                ("rate", 50.0, 5000.0), ("volts", 0.0, math.inf)):
+            v = getattr(self, name)
+            number = (not isinstance(v, bool) and isinstance(v, (int, float))
+                      and math.isfinite(v))
+            if not number or not (low < v if name == "volts" else low <= v <= high):
+                raise InvalidValueError(
+                    f"{name}={v!r} is not allowed: "
+                    + ("a finite number > 0" if name == "volts" else f"from {low:g} to {high:g}"))
+        if self.write not in (True, False, None):
+            raise InvalidValueError(f"write={self.write!r} is not allowed: True, False or None")
+
+    @property
+    def rig_file(self) -> str | None:
+        """The rig file's path in :attr:`rig`, if any."""
+        scheme, sep, rest = self.rig.partition(":")
+        return rest if sep and scheme != "udp" and rest else None
+
+
+class StdinOperator:
+    """The operator at a terminal: ``say`` prints, ``ask`` reads a line (end of input stops
+    the check)."""
+
+    def __init__(self, out=None, read=input):
+        import sys
+        self.out = out or sys.stdout
+        self.read = read
+
+    def say(self, text: str) -> None:
+        print(text, file=self.out, flush=True)
+
+    def ask(self, step: str, text: str) -> str:
+        try:
+            return self.read(f"{text} ")
+        except EOFError:
+            raise CheckFailed(f"no answer at step {step!r} (end of input)") from None
+
+
+def fit_pulse(t, x, m_eff: float):
+    """``(F0, c)``: the force at rest and the damping of ``m_eff dv/dt = F0 - c v`` from rest
+    at ``t = 0`` fitted to positions ``x`` (least squares; the time constant on a grid)."""
+    t, x = np.asarray(t, float), np.asarray(x, float)
+    best = None
+    for tau in np.geomspace(0.01, 5.0, 400):
+        # x = F0/c (t - tau (1 - e^(-t/tau))) = F0 * g(t), c = m_eff / tau
+        g = tau / m_eff * (t - tau * (1.0 - np.exp(-t / tau)))
+        f0 = float(g @ x / (g @ g))
+        err = float(np.sum((x - f0 * g) ** 2))
+        if best is None or err < best[0]:
+            best = (err, f0, m_eff / tau)
+    return best[1], best[2]
+
+
+def _on(sample) -> dict:
+    return {"limit_left": sample.limit_left, "limit_right": sample.limit_right,
+            "estop": sample.estop}
+
+
+def rig_check(cfg: CheckConfig, operator, rig=None, clock=None) -> dict:
+    """Run the check; returns what it measured and wrote (raises :class:`CheckFailed` when a
+    step saw something unexpected).
+
+    Parameters
+    ----------
+    cfg : CheckConfig
+    operator : object with ``say(text)`` and ``ask(step, text) -> str``
+        :class:`StdinOperator`, or a test's scripted hand.
+    rig : Rig, optional
+        An unopened rig to use instead of opening ``cfg.rig`` (tests).
+    clock : RealClock or VirtualClock, optional
+        Default: the rig's, else a RealClock.
+    """
+    from cartpole.signals import deferred_signals
+
+    path = cfg.rig_file
+    file = load_rig_file(path) if path else None
+    clock = clock or getattr(rig, "clock", None) or RealClock()
+    rig = rig if rig is not None else open_rig(cfg.rig, clock=clock)
+    p = rig.params
+    top = MAX_VOLTS_SHARE * p.dac_range
+    if cfg.volts > top:
+        raise InvalidValueError(f"volts={cfg.volts!r} is not allowed: at most {top:g} V, a "
+                                f"quarter of the output's +-{p.dac_range:g} V")
+    roles = [r for r in ROLES if file is None or getattr(file, r) is not None]
+    say = operator.say
+    report = {"rig": cfg.rig, "file": path, "updates": {}, "written": False}
+    updates = report["updates"]
+    # Ctrl-C and SIGTERM: the output is zeroed in the handler, then the with block unwinds.
+    with deferred_signals(defer=False, on_signal=rig.zero_output), rig:
+        rig.zero_output()
+        rig.disarm()
+        say(f"rig-check on {cfg.rig}: the amplifier is off and the output at zero until "
+            "the pulse step.")
+        _nothing_pressed(rig.read(), "at the start, with nothing pressed")
+
+        # 2. the pole encoder
+        operator.ask("pole_rest", "Let the pole hang at rest, then press Enter.")
+        rig.home()
+        operator.ask("pole_turn", "Turn the pole one full turn counter-clockwise (seen from "
+                     "the front) and let it hang at rest again; press Enter.")
+        n = rig.read().pole_counts
+        want = p.pole_counts_per_rev
+        report["pole_counts_per_turn"] = n
+        if abs(n) < want / 4:
+            raise CheckFailed(f"the pole counter moved {n} counts for one turn (the rig "
+                              f"file expects {want}): is the pole encoder connected and "
+                              "powered, on the channel the file names?")
+        say(f"pole: {n:+d} counts for one turn (the rig file: +{want}).")
+        if n < 0:
+            d = file.pole_encoder.direction if file else 1
+            updates["pole_encoder.direction"] = -d
+            say(f"  the pole encoder counts the other way: direction = {-d} fixes it.")
+        if abs(abs(n) - want) > POLE_TOLERANCE * want:
+            updates["pole_encoder.counts_per_rev"] = abs(n)
+            say(f"  wrong counts_per_rev: measured {abs(n)}, the file says {want}.")
+
+        # 3. the cart encoder
+        operator.ask("cart_start", "Put the cart near the centre of the track and press "
+                     "Enter.")
+        rig.home()
+        operator.ask("cart_move", f"Move the cart {cfg.distance * 1000:.0f} mm to the right "
+                     "by hand, measured, and press Enter.")
+        c = rig.read().cart_counts
+        want_c = cfg.distance / p.cart_m_per_count
+        report["cart_counts"] = c
+        if abs(c) < want_c / 4:
+            raise CheckFailed(f"the cart counter moved {c} counts for {cfg.distance:g} m "
+                              f"(expected about {want_c:.0f}): is the cart encoder connected?")
+        say(f"cart: {c:+d} counts for {cfg.distance * 1000:.0f} mm (the rig file: "
+            f"+{want_c:.0f}).")
+        if c < 0:
+            d = file.cart_encoder.direction if file else 1
+            updates["cart_encoder.direction"] = -d
+            say(f"  the cart encoder counts the other way: direction = {-d} fixes it.")
+        if abs(abs(c) - want_c) > CART_TOLERANCE * want_c:
+            updates["cart_encoder.m_per_count"] = cfg.distance / abs(c)
+            say(f"  m_per_count: measured {cfg.distance / abs(c):.4g}, the file says "
+                f"{p.cart_m_per_count:.4g}.")
+
+        # 4. the switches and the e-stop
+        for role in roles:
+            operator.ask(f"press_{role}", f"Press {ROLES[role]} (for a limit switch: push "
+                         "the cart onto it) and hold it; press Enter.")
+            on = _on(rig.read())
+            if not on[role]:
+                raise CheckFailed(f"{ROLES[role]} does not read on while pressed: check its "
+                                  "line and its active level in the rig file")
+            others = [r for r in roles if r != role and on[r]]
+            if others:
+                raise CheckFailed(f"pressing {ROLES[role]} also turned on "
+                                  f"{', '.join(ROLES[r] for r in others)}: lines swapped?")
+            operator.ask(f"release_{role}", "Release it (limit switch: move the cart back "
+                         "to the centre); press Enter.")
+            _nothing_pressed(rig.read(), f"after releasing {ROLES[role]}")
+            say(f"{ROLES[role]}: seen on, then off.")
+
+        # 5. the pulse
+        report.update(_pulse(cfg, rig, clock, operator, file))
+        k = report["force_per_volt"]
+        say(f"pulse: the cart moved {report['pulse_travel_m'] * 1000:.1f} mm right; "
+            f"force per volt {k:.3g} N/V (the rig file: {p.motor.force_per_volt:.3g}), "
+            f"damping {report['damping']:.3g} N s/m (back-EMF and viscous, reported only).")
+        if file is not None and abs(k - p.motor.force_per_volt) > 0.05 * p.motor.force_per_volt:
+            if hasattr(file.params.motor, "Kt"):     # motor constants: the measured pair
+                updates["motor"] = {"force_per_volt": round(k, 4),
+                                    "back_emf_damping": p.motor.back_emf_damping}
+            else:
+                updates["motor.force_per_volt"] = round(k, 4)
+    _write_back(cfg, path, updates, operator, report)
+    return report
+
+
+def _nothing_pressed(sample, when: str) -> None:
+    on = [r for r, v in _on(sample).items() if v]
+    if on:
+        raise CheckFailed(f"{' and '.join(ROLES[r] for r in on)} reads on {when}: a stuck "
+                          "switch, a broken wire or a wrong active level; the check stops")
+
+
+def _pulse(cfg, rig, clock, operator, file) -> dict:
+    """The pulse; the output zeroed and the amplifier off on every way out of it."""
+    p = rig.params
+    operator.ask("pulse", f"Centre the cart, let the pole hang at rest and keep clear of the "
+                 f"track: the output goes to {cfg.volts:g} V for {cfg.pulse_s:g} s (the cart "
+                 "should move right a few mm). Press Enter to start.")
+    rig.home()
+    _nothing_pressed(rig.read(), "before the pulse")
+    code = dac_code(cfg.volts, p)
+    volts = dac_volts(code, p)
+    period = 1.0 / cfg.rate
+    ts, xs = [], []
+    try:
+        rig.arm()
+        t0 = clock.now()
+        k = 0
+        while True:
+            clock.sleep_until(t0 + k * period)
+            s = rig.read()
+            if s is None:
+                raise CheckFailed("no sample from the rig during the pulse")
+            t = s.t - t0
+            if t > cfg.pulse_s:
+                break
+            if s.estop or s.limit_left or s.limit_right or not s.armed:
+                raise CheckFailed(f"the pulse stopped at t={t:.3f} s: "
+                                  + ("e-stop" if s.estop else "the amplifier went off"
+                                     if not s.armed else "a limit switch"))
+            if s.x < -MIN_TRAVEL_M:
+                raise CheckFailed(
+                    f"the cart moved left (x = {s.x * 1000:.1f} mm at t={t:.3f} s) under "
+                    f"+{volts:g} V: the motor or its amplifier is wired reversed (the "
+                    "encoder's direction was checked above); swap the motor leads"
+                    + (" or set [actuator] direction active the other way"
+                       if file is not None and file.actuator.kind == "pwm" else "")
+                    + "; output zeroed, nothing written")
+            if abs(s.x) > MAX_TRAVEL_M:
+                raise CheckFailed(f"the cart ran {s.x * 1000:.0f} mm in the pulse: stopped")
+            ts.append(t)
+            xs.append(s.x)
+            rig.write_code(code)
+            k += 1
+    finally:
+        rig.zero_output()
+        rig.disarm()
+    travel = xs[-1] if xs else 0.0
+    if travel < MIN_TRAVEL_M:
+        raise CheckFailed(f"the cart moved {travel * 1000:.2f} mm under {volts:g} V: too "
+                          "little to measure (friction holds it, or the amplifier is off); "
+                          "give more --volts")
+    cp = p.cart_pole
+    m_eff = 1.0 / drift_and_gain(math.pi, 0.0, cp)[3]       # 1/b2, the pole hanging at rest
+    f0, damping = fit_pulse(ts, xs, m_eff)
+    gain = p.motor.amp_gain
+    return {"pulse_volts": volts, "pulse_travel_m": travel, "m_eff": m_eff,
+            "force_per_volt": (f0 + p.F_coulomb) / (gain * volts), "damping": damping}
+
+
+def _write_back(cfg, path, updates, operator, report) -> None:
+    if not updates:
+        operator.say("The rig file matches the bench." if path else
+                     "The rig matches its calibration.")
+        return
+    if path is None:
+        operator.say("No rig file to write to (give --rig SCHEME:RIGFILE).")
+        return
+    lines = "\n".join(f"  {k} = {v!r}" for k, v in updates.items())
+    operator.say(f"To write into {path}:\n{lines}")
+    yes = cfg.write
+    if yes is None:
+        yes = operator.ask("write", f"Write these into {path}? [y/N]").strip().lower() in (
+            "y", "yes")
+    if yes:
+        update_rig_file(path, updates)
+        report["written"] = True
+        operator.say(f"Written: {path}.")
+    else:
+        operator.say("Not written.")

@@ -1,0 +1,214 @@
+"""cartpole rig-check with a scripted operator: against the sim rig and, through its real
+ctypes path, the Comedi backend on the simulated libcomedi, both on a virtual clock."""
+import io
+import math
+
+import pytest
+
+from plant.rig import MotorParams, RigParams, zero_code
+
+from cartpole.cli import main
+from cartpole.errors import InvalidValueError
+from cartpole.hil.rig import VirtualClock
+from cartpole.hil.rigcheck import CheckConfig, CheckFailed, rig_check
+from cartpole.hil.rigfile import load_rig_file
+from cartpole.hil.rigs import comedi
+from cartpole.hil.rigs.sim import SimRig
+
+import comedi_rigs
+from comedi_card import PCI1751_PWM, SimCard
+
+TRUE_K = MotorParams().force_per_volt            # 1.07 N/V: what the physics has
+EDGE = 0.385                                      # past the limit switches (0.38 m)
+
+
+class Hand:
+    """A scripted operator: at each prompt, does what a person would on the bench through
+    ``move(dtheta, dx)``, ``at(x)`` (the cart to ``x``, pole hanging), ``estop(on)``."""
+
+    def __init__(self, move, at, estop, answers=None, distance=0.10, turn=2 * math.pi):
+        self.move, self.at, self.estop = move, at, estop
+        self.answers = answers or {}
+        self.distance, self.turn = distance, turn
+        self.said, self.steps = [], []
+
+    def say(self, text):
+        self.said.append(text)
+
+    def ask(self, step, text):
+        self.steps.append(step)
+        act = self.answers.get(step)
+        if isinstance(act, BaseException):
+            raise act
+        if callable(act):
+            act()
+        elif step == "pole_turn":
+            self.move(self.turn, 0.0)
+        elif step == "cart_move":
+            self.move(0.0, self.distance)
+        elif step in ("cart_start", "pulse"):
+            self.at(0.0)
+        elif step in ("press_limit_left", "press_limit_right"):
+            self.at(-EDGE if step.endswith("left") else EDGE)
+        elif step in ("release_limit_left", "release_limit_right"):
+            self.at(0.0)
+        elif step in ("press_estop", "release_estop"):
+            self.estop(step == "press_estop")
+        return act if isinstance(act, str) else ""
+
+
+def sim_hand(rig, **kw):
+    def move(dtheta, dx):
+        x = rig.physics.x
+        rig.hand([x[0] + dtheta, 0.0, x[2] + dx, 0.0])
+    return Hand(move, lambda x: rig.hand([-math.pi, 0.0, x, 0.0]),
+                lambda on: rig.hand(estop=on), **kw)
+
+
+def card_hand(card, **kw):
+    def at(x):
+        card.advance()
+        card.physics.x = [-math.pi, 0.0, x, 0.0]
+
+    def estop(on):
+        card.estop = on
+    return Hand(card.move, at, estop, **kw)
+
+
+def test_the_sim_rig_passes_and_measures_its_force_per_volt():
+    rig = SimRig(VirtualClock())
+    hand = sim_hand(rig)
+    got = rig_check(CheckConfig(rig="sim"), hand, rig=rig)
+    assert got["pole_counts_per_turn"] == 4096
+    assert got["cart_counts"] == pytest.approx(0.10 / 22.75e-6, abs=1)
+    assert got["force_per_volt"] == pytest.approx(TRUE_K, rel=0.05)
+    assert got["updates"] == {} and not got["written"]
+    assert hand.steps == ["pole_rest", "pole_turn", "cart_start", "cart_move",
+                          "press_limit_left", "release_limit_left", "press_limit_right",
+                          "release_limit_right", "press_estop", "release_estop", "pulse"]
+    assert not rig.physics.armed and rig._pending == rig._active == zero_code(rig.params)
+
+
+@pytest.fixture
+def bench(libcomedi, tmp_path, monkeypatch):
+    """``make(text, **card)`` -> (rig file path, SimCard, unopened comedi rig)."""
+    monkeypatch.setenv(comedi.LIBRARY_ENV, str(libcomedi))
+
+    def make(text=comedi_rigs.PWM_DECODERS, **card):
+        path = comedi_rigs.write(tmp_path, text)
+        clock = VirtualClock()
+        sim = SimCard(libcomedi, load_rig_file(path), clock, layout=PCI1751_PWM, **card)
+        return path, sim, comedi.open_rig(f"comedi:{path}", clock=clock)
+    return make
+
+
+def check(path, rig, hand, **kw):
+    return rig_check(CheckConfig(rig=f"comedi:{path}", **kw), hand, rig=rig)
+
+
+def assert_safe(card):
+    assert card.volts() == 0.0 and not card.enabled and not card.is_open()
+    assert card.errors == []
+
+
+def test_a_right_way_bench_passes_and_writes_its_force_per_volt_back(bench):
+    # The file says 0.8 N/V; the motor gives 1.07.
+    text = comedi_rigs.PWM_DECODERS.replace(comedi_rigs._COMMON[:comedi_rigs._COMMON.index(
+        "[track]")], "[motor]  # measured by rig-check\nforce_per_volt = 0.8\n"
+                     "back_emf_damping = 4.81\n\n")
+    path, card, rig = bench(text, physics_params=RigParams())
+    hand = card_hand(card)
+    got = check(path, rig, hand, write=True)
+    assert set(got["updates"]) == {"motor.force_per_volt"} and got["written"]
+    new = load_rig_file(path)
+    assert new.params.motor.force_per_volt == pytest.approx(TRUE_K, rel=0.05)
+    assert "# measured by rig-check" in path.read_text()            # comments kept
+    assert_safe(card)
+
+
+def test_a_reversed_encoder_is_detected_and_fixed_by_the_write_back(bench):
+    path, card, rig = bench(pole_sign=-1)
+    hand = card_hand(card, answers={"write": "y"})
+    got = check(path, rig, hand)
+    assert got["pole_counts_per_turn"] == -4096
+    assert got["updates"] == {"pole_encoder.direction": -1} and got["written"]
+    assert "write" in hand.steps and load_rig_file(path).pole_encoder.direction == -1
+    assert_safe(card)
+    # The same bench with the fixed file passes with nothing to change.
+    card2 = SimCard(card.lib._name, load_rig_file(path), rig.clock, layout=PCI1751_PWM,
+                    pole_sign=-1)
+    again = check(path, comedi.open_rig(f"comedi:{path}", clock=rig.clock), card_hand(card2))
+    assert again["pole_counts_per_turn"] == 4096 and again["updates"] == {}
+
+
+def test_a_wrong_counts_per_rev_is_reported_and_not_written_without_a_yes(bench):
+    text = comedi_rigs.PWM_DECODERS.replace("counts_per_rev = 4096", "counts_per_rev = 4000")
+    path, card, rig = bench(text, physics_params=RigParams())     # the encoder has 4096
+    before = path.read_text()
+    hand = card_hand(card, answers={"write": "n"})
+    got = check(path, rig, hand)
+    assert got["updates"]["pole_encoder.counts_per_rev"] == 4096 and not got["written"]
+    assert any("wrong counts_per_rev: measured 4096, the file says 4000" in s
+               for s in hand.said)
+    assert path.read_text() == before
+    assert_safe(card)
+
+
+def test_a_stuck_switch_stops_the_check(bench):
+    path, card, rig = bench()
+    card.stuck["limit_right"] = False              # active low: reads hit all the time
+    before = path.read_text()
+    with pytest.raises(CheckFailed, match="the right limit switch reads on at the start, "
+                                          "with nothing pressed: a stuck switch"):
+        check(path, rig, card_hand(card), write=True)
+    assert path.read_text() == before
+    assert_safe(card)
+
+
+def test_a_switch_that_does_not_release_stops_the_check(bench):
+    path, card, rig = bench()
+    hand = card_hand(card, answers={"release_estop": lambda: None})     # still pressed
+    with pytest.raises(CheckFailed, match="the emergency stop reads on after releasing"):
+        check(path, rig, hand)
+    assert_safe(card)
+
+
+def test_the_pulse_on_a_reversed_motor_stops_with_zero_output(bench):
+    path, card, rig = bench(motor_sign=-1)
+    before = path.read_text()
+    with pytest.raises(CheckFailed, match="the cart moved left .* wired reversed .* swap the "
+                                          "motor leads or set \\[actuator\\] direction"):
+        check(path, rig, card_hand(card), write=True)
+    assert abs(card.physics.x[2]) < 0.002          # stopped within a millimetre or two
+    assert path.read_text() == before
+    assert_safe(card)
+
+
+def test_ctrl_c_at_a_prompt_leaves_the_output_zero_and_the_rig_closed(bench):
+    path, card, rig = bench()
+    hand = card_hand(card, answers={"press_estop": KeyboardInterrupt()})
+    with pytest.raises(KeyboardInterrupt):
+        check(path, rig, hand)
+    assert_safe(card)
+
+
+def test_bad_settings_are_refused_naming_them(bench):
+    for kw, message in (({"volts": 3.0}, "volts=3.0 is not allowed: at most 2.5 V"),
+                        ({"distance": 0.5}, "distance=0.5 is not allowed: from 0.02 to 0.3"),
+                        ({"volts": float("nan")}, "volts=nan is not allowed")):
+        with pytest.raises(InvalidValueError, match=message):
+            path, card, rig = bench()
+            check(path, rig, card_hand(card), **kw)
+
+
+def test_the_cli_refuses_a_pulse_above_the_limit_and_stops_safely(capsys, monkeypatch):
+    assert main(["rig-check", "--rig", "sim", "--volts", "4"]) == 2
+    assert "volts=4.0 is not allowed: at most 2.5 V" in capsys.readouterr().err
+    # Enter at every prompt, but no hand at the sim rig: the pole never turns.
+    monkeypatch.setattr("sys.stdin", io.StringIO("\n\n"))
+    assert main(["rig-check", "--rig", "sim", "--no-write"]) == 3
+    assert "rig-check: stopped: the pole counter moved 0 counts for one turn (the rig file " \
+           "expects 4096)" in capsys.readouterr().err
+    monkeypatch.setattr("sys.stdin", io.StringIO(""))              # end of input
+    assert main(["rig-check", "--rig", "sim"]) == 3
+    assert "no answer at step 'pole_rest' (end of input)" in capsys.readouterr().err
