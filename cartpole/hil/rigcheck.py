@@ -129,7 +129,7 @@ def fit_pulse(t, x, m_eff: float):
         f0 = float(g @ x / (g @ g))
         err = float(np.sum((x - f0 * g) ** 2))
         if best is None or err < best[0]:
-            best = (err, f0, m_eff / tau)
+            best = (err, f0, float(m_eff / tau))
     return best[1], best[2]
 
 

@@ -193,6 +193,11 @@ class Actuator:
         PWM only: the direction line.
     pwm_frequency : float or None
         PWM only [Hz].
+    pwm_period_channel : str or None
+        PWM from two counters of an 8254 (Comedi, e.g. the PCI-1751): the counter whose
+        rate sets the period; ``channel`` is then the pulse counter, gated by it.
+    pwm_clock : float or None
+        With ``pwm_period_channel``: the counters' input clock [Hz].
     """
 
     kind: str
@@ -204,6 +209,8 @@ class Actuator:
     enable: Line | None = None
     direction: Line | None = None
     pwm_frequency: float | None = None
+    pwm_period_channel: str | None = None
+    pwm_clock: float | None = None
 
 
 @dataclass(frozen=True)
@@ -287,7 +294,8 @@ def _actuator(source, data):
     got = where.table(data, {"kind": _text, "channel": _channel, "volts": _positive,
                              "bits": _bits, "amp_gain": _positive, "safe_volts": _finite,
                              "enable": _line, "direction": _line,
-                             "pwm_frequency": _positive}, required=("kind", "channel"))
+                             "pwm_frequency": _positive, "pwm_period_channel": _channel,
+                             "pwm_clock": _positive}, required=("kind", "channel"))
     kind = got["kind"]
     if kind not in ACTUATOR_KINDS:
         where.fail("kind", kind, "analog or pwm")
@@ -295,8 +303,11 @@ def _actuator(source, data):
         for key in ("direction", "pwm_frequency"):
             if key not in got:
                 raise InvalidValueError(f"{source}: [actuator] kind = 'pwm' needs {key!r}")
+        if ("pwm_period_channel" in got) != ("pwm_clock" in got):
+            raise InvalidValueError(f"{source}: [actuator] pwm_period_channel and pwm_clock "
+                                    "go together (PWM from two counters of an 8254)")
     else:
-        for key in ("direction", "pwm_frequency"):
+        for key in ("direction", "pwm_frequency", "pwm_period_channel", "pwm_clock"):
             if key in got:
                 where.fail(key, data[key], "only with kind = 'pwm'")
     act = Actuator(**got)
@@ -361,10 +372,12 @@ def parse_rig_file(data: dict, source: str = "<rig file>") -> RigFile:
             raise InvalidValueError(f"{source}: {role} and {used[line.line]} both use line "
                                     f"{line.line!r}: every role needs its own line")
         used[line.line] = role
-    channels = [pole.channel, cart.channel, act.channel]
-    if len(set(channels)) != 3:
+    channels = [pole.channel, cart.channel, act.channel] + (
+        [act.pwm_period_channel] if act.pwm_period_channel else [])
+    if len(set(channels)) != len(channels):
         raise InvalidValueError(f"{source}: the pole encoder, the cart encoder and the "
-                                f"actuator need three different channels, got {channels}")
+                                f"actuator need {('three', 'four')[len(channels) - 3]} "
+                                f"different channels, got {channels}")
     return rig
 
 
@@ -423,6 +436,8 @@ def require_channels(rig: RigFile, backend: str, check) -> None:
     named = {"pole_encoder.channel": rig.pole_encoder.channel,
              "cart_encoder.channel": rig.cart_encoder.channel,
              "actuator.channel": rig.actuator.channel,
+             **({"actuator.pwm_period_channel": rig.actuator.pwm_period_channel}
+                if rig.actuator.pwm_period_channel else {}),
              **{f"{role}.line": line.line for role, line in rig.lines.items()}}
     for key, name in named.items():
         problem = check(name)

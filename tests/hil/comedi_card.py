@@ -17,7 +17,8 @@ from pathlib import Path
 from plant.rig import Encoders, RigPhysics
 
 from cartpole.hil.rigs.comedi import (SUBD_AO, SUBD_COUNTER, SUBD_DIO, SUBD_PWM,
-                                      INSN_CONFIG_PWM_SET_PERIOD, parse_channel)
+                                      I8254_MODE1, I8254_MODE2, INSN_CONFIG_PWM_SET_PERIOD,
+                                      INSN_CONFIG_SET_COUNTER_MODE, parse_channel)
 
 SOURCE = Path(__file__).parent / "comedi_sim" / "comedi_sim.c"
 
@@ -90,6 +91,7 @@ class SimCard:
         self.latch = {}                       # (s, c): level of the output lines
         self.ao = {}                          # (s, c): code
         self.pwm_period_ns = None
+        self.modes, self.loaded = {}, {}      # 8254 counters: mode, count written since
         self.duty_code = 0
         self.estop = False
         self.stuck = {}                       # role: level held whatever happens
@@ -188,16 +190,26 @@ class SimCard:
         kind = self.layout[s][0]
         if kind == SUBD_PWM:
             self.duty_code = data
+        elif kind == SUBD_COUNTER:
+            self.loaded[(s, c)] = data
         else:
             self.ao[(s, c)] = data
         self.writes.append(("data", kind, data))
         return 0
 
     def _insn_config(self, s, c, n, data):
-        if self.layout[s][0] != SUBD_PWM or data[0] != INSN_CONFIG_PWM_SET_PERIOD or n != 2:
-            return -errno.EINVAL
-        self.pwm_period_ns = data[1]
-        return 0
+        kind = self.layout[s][0]
+        if kind == SUBD_PWM and data[0] == INSN_CONFIG_PWM_SET_PERIOD and n == 2:
+            self.pwm_period_ns = data[1]
+            return 0
+        if kind == SUBD_COUNTER and data[0] == INSN_CONFIG_SET_COUNTER_MODE and n == 2 \
+                and data[1] <= 11:                # comedi_8254_set_mode's check
+            self.advance()
+            self.modes[(s, c)] = data[1]
+            self.loaded[(s, c)] = None            # a control word: unarmed until a count
+            self.writes.append(("mode", (s, c), data[1]))
+            return 0
+        return -errno.EINVAL
 
     # -- the rig behind the card ---------------------------------------------------------
     def on(self, role) -> bool:
@@ -213,9 +225,17 @@ class SimCard:
         """The amplifier input now [V], the motor's wiring applied."""
         act = self.rig.actuator
         if act.kind == "pwm":
-            maxdata = next(v[2] for v in self.layout.values() if v[0] == SUBD_PWM)
             sign = 1.0 if self.on("direction") else -1.0
-            v = sign * self.duty_code / maxdata * act.volts
+            s, c = parse_channel(act.channel)
+            if self.layout[s][0] == SUBD_COUNTER:
+                # the period counter's rate gates the pulse counter's one-shot
+                period = parse_channel(act.pwm_period_channel)
+                n = self.loaded.get(period) if self.modes.get(period) == I8254_MODE2 else None
+                m = self.loaded.get((s, c)) if self.modes.get((s, c)) == I8254_MODE1 else None
+                duty = min(m, n) / n if n and m else 0.0
+            else:
+                duty = self.duty_code / self.layout[s][2]
+            v = sign * duty * act.volts
         else:
             s, c = parse_channel(act.channel)
             _, _, maxdata, (lo, hi), _ = self.layout[s]

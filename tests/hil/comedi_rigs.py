@@ -48,6 +48,11 @@ estop = {{ line = "0/22", active = "low" }}
 
 {_COMMON}'''
 
+# The paper's PCI-1751 as far as the card goes: PWM from two 8254 counters.
+PCI1751_8254 = PWM_DECODERS.replace(
+    'channel = "3/0"', 'channel = "2/1"\npwm_period_channel = "2/0"\npwm_clock = 10.0e6').replace(
+    "with a PWM subdevice", "PWM from its 8254")
+
 # Counters for the encoders, an analog output, the lines on a plain DIO subdevice.
 COUNTERS_AO = f'''name = "IP02 on a simulated card with counters and a DAC"
 device = "/dev/comedi1"

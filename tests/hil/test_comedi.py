@@ -26,7 +26,7 @@ def bench(libcomedi, tmp_path, monkeypatch):
     backend finding the simulated library through its environment variable."""
     monkeypatch.setenv(comedi.LIBRARY_ENV, str(libcomedi))
 
-    def make(text=comedi_rigs.PWM_DECODERS, layout=PCI1751_PWM, placed=None, **card):
+    def make(text=comedi_rigs.PCI1751_8254, layout=PCI1751_PWM, placed=None, **card):
         path = comedi_rigs.write(tmp_path, text)
         clock = VirtualClock()
         sim = SimCard(libcomedi, load_rig_file(path), clock, layout=layout, placed=placed,
@@ -52,7 +52,7 @@ CATCH = PRESETS["catch"].placed
 
 
 @pytest.mark.parametrize("text, layout, card", [
-    (comedi_rigs.PWM_DECODERS, PCI1751_PWM, {}),
+    (comedi_rigs.PCI1751_8254, PCI1751_PWM, {}),
     (comedi_rigs.COUNTERS_AO, COUNTERS_AO, {"cart_sign": -1}),     # the file says -1
 ])
 def test_catch_balances_through_the_ctypes_path(fmus, tmp_path, bench, text, layout, card):
@@ -65,8 +65,9 @@ def test_catch_balances_through_the_ctypes_path(fmus, tmp_path, bench, text, lay
     # What the loop saw is the card's physics, through the decoders or counters.
     assert abs(cols["theta"][0] - CATCH[0]) <= 2 * rig.params.pole_rad_per_count
     assert abs(cols["x"][-1] - sim.physics.x[2]) < 0.01
-    if text is comedi_rigs.PWM_DECODERS:
-        assert sim.pwm_period_ns == 50_000                      # 20 kHz
+    if text is comedi_rigs.PCI1751_8254:
+        # 10 MHz / 20 kHz: the period counter a rate generator of 500 counts
+        assert sim.modes[(2, 0)] == 4 and sim.loaded[(2, 0)] == 500
     assert_safe(sim)
 
 
@@ -147,6 +148,35 @@ def test_the_limit_switch_line_stops_the_run(fmus, tmp_path, bench):
     assert_safe(sim)
 
 
+def test_8254_pwm_writes_the_pulse_after_the_direction_and_is_off_unarmed(bench):
+    path, sim, rig = bench()
+    with rig:
+        assert sim.writes[-1] == ("dio", "enable", False) and sim.volts() == 0.0
+        rig.arm()
+        sim.writes.clear()
+        applied = rig.write(-2.0)                  # N
+        volts = applied / rig.params.motor.force_per_volt       # after the 12-bit step
+        assert volts == pytest.approx(-1.87, abs=0.01)
+        assert sim.writes[0] == ("dio", "direction", False)
+        counts = round(-volts / 10.0 * 500)        # of the 500 a period (10 MHz, 20 kHz)
+        assert sim.writes[1] == ("data", comedi.SUBD_COUNTER, counts)
+        assert sim.volts() == pytest.approx(-counts / 50, abs=1e-12)
+        rig.zero_output()                          # the one-shot's mode again, no count
+        assert sim.writes[-1] == ("mode", (2, 1), 2) and sim.volts() == 0.0
+    assert_safe(sim)
+
+
+def test_the_pwm_subdevice_gets_its_period_and_a_share_of_maxdata(bench):
+    path, sim, rig = bench(comedi_rigs.PWM_DECODERS)
+    with rig:
+        rig.arm()
+        volts = rig.write(2.0) / rig.params.motor.force_per_volt
+        assert sim.pwm_period_ns == 50_000 and sim.writes[-1] == ("data", comedi.SUBD_PWM,
+                                                                   round(volts / 10 * 4095))
+        assert sim.volts() == pytest.approx(round(volts / 10 * 4095) / 4095 * 10)
+    assert_safe(sim)
+
+
 # -- opening: every refusal names what is wrong ---------------------------------------------
 def test_a_missing_library_is_refused_naming_the_package(tmp_path, monkeypatch):
     monkeypatch.setenv(comedi.LIBRARY_ENV, str(tmp_path / "nothing.so"))
@@ -171,7 +201,12 @@ def test_a_wrong_device_file_is_refused_with_strerror(bench):
     (('enable = { line = "0/17"', 'enable = { line = "0/23"'),
      "limit_left = '0/20' should be an input but the card made it an output: .* give inputs "
      "and outputs separate ports"),
-    (('channel = "3/0"', 'channel = "2/0"'), "is a counter subdevice: Comedi's 8254"),
+    (('channel = "3/0"', 'channel = "2/0"'), "is a counter subdevice \\(an 8254.*give "
+     "\\[actuator\\] pwm_period_channel and pwm_clock"),
+    (('channel = "3/0"', 'channel = "2/1"\npwm_period_channel = "2/0"\npwm_clock = 1e10'),
+     "= 500000 counts a period: an 8254 counter takes 2 to 65535"),
+    (('channel = "3/0"', 'channel = "2/1"\npwm_period_channel = "0/5"\npwm_clock = 1e7'),
+     "actuator.pwm_period_channel = '0/5' is a digital I/O subdevice; it needs counter"),
     (('channel = "3/0"', 'channel = "0/5"'), "actuator.channel = '0/5' is a digital I/O "
      "subdevice; it needs PWM"),
     (('"0/15"]', '"0/24"]'), "subdevice 0 of /dev/comedi0 has channels 0 to 23"),

@@ -82,6 +82,8 @@ def test_the_sim_rig_passes_and_measures_its_force_per_volt():
     assert got["pole_counts_per_turn"] == 4096
     assert got["cart_counts"] == pytest.approx(0.10 / 22.75e-6, abs=1)
     assert got["force_per_volt"] == pytest.approx(TRUE_K, rel=0.05)
+    # the README's figures (Bring-up: cartpole rig-check)
+    assert (round(got["force_per_volt"], 2), round(TRUE_K, 2)) == (1.06, 1.07)
     assert got["updates"] == {} and not got["written"]
     assert hand.steps == ["pole_rest", "pole_turn", "cart_start", "cart_move",
                           "press_limit_left", "release_limit_left", "press_limit_right",

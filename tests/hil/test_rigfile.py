@@ -103,3 +103,22 @@ def test_a_calibration_written_back_keeps_the_comments_and_is_validated_first(tm
         update_rig_file(path, {"motor.force_per_volt": -2.0})
     assert path.read_text() == before                   # nothing written
     assert [p.name for p in tmp_path.iterdir()] == ["rig.toml"]
+
+
+def test_pwm_from_two_8254_counters_takes_the_period_counter_and_the_clock_together():
+    rig = load_rig_file(EXAMPLES / "pci1751_comedi.toml")
+    assert (rig.actuator.channel, rig.actuator.pwm_period_channel) == ("2/1", "2/0")
+    assert rig.actuator.pwm_clock == 10.0e6
+    data = example("pci1751_comedi")
+    del data["actuator"]["pwm_clock"]
+    with pytest.raises(ValueError, match="pwm_period_channel and pwm_clock go together"):
+        parse_rig_file(data, "bench.toml")
+    data = example("pci1751_comedi")
+    data["actuator"]["pwm_period_channel"] = "2/1"
+    with pytest.raises(ValueError, match="need four different channels"):
+        parse_rig_file(data, "bench.toml")
+    data = example("ni_pcie6321")
+    data["actuator"]["pwm_clock"] = 1e7
+    with pytest.raises(ValueError, match="pwm_clock = 10000000.0 is not allowed: only with "
+                                         "kind = 'pwm'"):
+        parse_rig_file(data, "bench.toml")

@@ -8,9 +8,10 @@ and every channel as ``SUBDEVICE/CHANNEL``. What this backend drives:
   parallel word on digital lines (``kind = "decoder"``: ``comedi_dio_bitfield2``, 32
   lines a call);
 - the actuator on an analog output (``comedi_find_range`` for a range covering
-  ``+-volts``, ``comedi_from_phys``, ``comedi_data_write``), or a PWM subdevice
-  (``INSN_CONFIG_PWM_SET_PERIOD`` at ``pwm_frequency``, the duty written as a share of
-  the channel's maxdata) plus the direction line;
+  ``+-volts``, ``comedi_from_phys``, ``comedi_data_write``), or PWM plus the direction
+  line: on a PWM subdevice (``INSN_CONFIG_PWM_SET_PERIOD`` at ``pwm_frequency``, the duty
+  written as a share of the channel's maxdata), or from two counters of an 8254 (the
+  PCI-1751's: :meth:`ComediIO._setup_8254`);
 - the switches, the e-stop (inputs) and the enable and direction lines (outputs) on
   digital lines, each configured with ``comedi_dio_config`` and read back with
   ``comedi_dio_get_config``: a card that configures lines by port (an 8255 sets 8 or 4
@@ -23,9 +24,11 @@ goes through :meth:`ComediIO._call`, which turns a failure into a RunError with
 The library: ``$CARTPOLE_LIBCOMEDI`` (a path; the tests point it at their simulated
 libcomedi) or ``ctypes.util.find_library("comedi")``.
 
-A counter subdevice for PWM (the 8254 of the PCI-1751's ``adv_pci_dio`` driver) is
-refused: Comedi's 8254 takes only ``INSN_CONFIG_SET_COUNTER_MODE``, ``INSN_CONFIG_RESET``
-and ``INSN_CONFIG_8254_READ_STATUS``, none of which gives a duty cycle by itself.
+Comedi's 8254 (``comedi_8254.c``, used by ``adv_pci_dio``) takes only
+``INSN_CONFIG_SET_COUNTER_MODE``, ``INSN_CONFIG_RESET`` and ``INSN_CONFIG_8254_READ_STATUS``
+and a count: no duty cycle. So PWM on it takes two counters, the period counter's output
+wired to the pulse counter's gate on the card's connector (``pwm_period_channel``,
+``pwm_clock`` in the rig file).
 """
 from __future__ import annotations
 
@@ -52,6 +55,8 @@ AREF_GROUND = 0
 UNIT_VOLT = 0
 INSN_CONFIG = 3 | 0x8000000 | 0x4000000          # INSN_MASK_WRITE | INSN_MASK_READ
 INSN_CONFIG_PWM_SET_PERIOD = 5000
+INSN_CONFIG_SET_COUNTER_MODE = 4097
+I8254_MODE1, I8254_MODE2, I8254_BINARY = 1 << 1, 2 << 1, 0     # comedi_8254.h
 
 lsampl_t = ctypes.c_uint
 
@@ -270,21 +275,51 @@ class ComediIO(DaqIO):
                              what=f": no range of the output covers +-{act.volts:g} V")
             self._range = self._call("comedi_get_range", s, c, rng, fail=lambda r: not r)
         else:
-            kinds = (SUBD_PWM,)
             s, c = parse_channel(act.channel)
-            if (s < self._n_subdevices
-                    and self._call("comedi_get_subdevice_type", s) == SUBD_COUNTER):
-                raise RunError(
-                    f"{self.rig.source}: actuator.channel = {act.channel!r} is a counter "
-                    "subdevice: Comedi's 8254 counters (adv_pci_dio's) take no duty cycle "
-                    "(only SET_COUNTER_MODE, RESET, READ_STATUS), so this backend cannot "
-                    "drive PWM from it; give a PWM subdevice, or an analog output")
-            s, c, _ = self._subdevice("actuator.channel", act.channel, kinds)
+            counter = (s < self._n_subdevices
+                       and self._call("comedi_get_subdevice_type", s) == SUBD_COUNTER)
+            if counter:
+                self._setup_8254(act)
+                return
+            s, c, _ = self._subdevice("actuator.channel", act.channel, (SUBD_PWM,))
             period_ns = int(round(1e9 / act.pwm_frequency))
             self._insn_config(s, c, [INSN_CONFIG_PWM_SET_PERIOD, period_ns],
                               f"INSN_CONFIG_PWM_SET_PERIOD {period_ns} ns")
+            self._period_counts = None
         self._out = (s, c)
         self._maxdata = self._call("comedi_get_maxdata", s, c, fail=lambda r: r == 0)
+
+    def _setup_8254(self, act) -> None:
+        """PWM from two 8254 counters: the period counter as a rate generator (mode 2) at
+        ``pwm_frequency``, its output wired to the pulse counter's gate; the pulse counter
+        (``channel``) a retriggerable one-shot (mode 1) whose count is the pulse's length.
+        Its output is low during the pulse (the 8254's mode 1). Off: the mode written again
+        with no count, which leaves the one-shot unarmed and its output high."""
+        where = self.rig.source
+        if act.pwm_period_channel is None:
+            raise RunError(
+                f"{where}: actuator.channel = {act.channel!r} is a counter subdevice (an "
+                "8254, as on adv_pci_dio's cards): its PWM needs a second counter for the "
+                "period, its output wired to this one's gate: give [actuator] "
+                "pwm_period_channel and pwm_clock (the counters' input clock [Hz])")
+        s, c, _ = self._subdevice("actuator.channel", act.channel, (SUBD_COUNTER,))
+        ps, pc, _ = self._subdevice("actuator.pwm_period_channel", act.pwm_period_channel,
+                                    (SUBD_COUNTER,))
+        n = int(round(act.pwm_clock / act.pwm_frequency))
+        if not 2 <= n <= 0xFFFF:
+            raise RunError(f"{where}: pwm_clock / pwm_frequency = {act.pwm_clock:g} / "
+                           f"{act.pwm_frequency:g} = {n} counts a period: an 8254 counter "
+                           "takes 2 to 65535")
+        self._mode(s, c, I8254_MODE1)          # unarmed: output high, no pulse
+        self._mode(ps, pc, I8254_MODE2)
+        self._call("comedi_data_write", ps, pc, 0, AREF_GROUND, n,
+                   what=" (the PWM period counter's count)")
+        self._out = (s, c)
+        self._period_counts = n
+
+    def _mode(self, s: int, c: int, mode: int) -> None:
+        self._insn_config(s, c, [INSN_CONFIG_SET_COUNTER_MODE, mode | I8254_BINARY],
+                          f"INSN_CONFIG_SET_COUNTER_MODE {mode}")
 
     def _insn_config(self, s: int, c: int, words: list, what: str) -> None:
         data = (lsampl_t * len(words))(*words)
@@ -345,8 +380,17 @@ class ComediIO(DaqIO):
     def write_pwm(self, duty: float) -> None:
         s, c = self._out
         duty = min(1.0, max(0.0, float(duty)))
-        self._call("comedi_data_write", s, c, 0, AREF_GROUND,
-                   int(round(duty * self._maxdata)))
+        n = self._period_counts
+        if n is None:                           # a PWM subdevice
+            self._call("comedi_data_write", s, c, 0, AREF_GROUND,
+                       int(round(duty * self._maxdata)))
+            return
+        counts = int(round(duty * n))
+        if counts == 0:
+            self._mode(s, c, I8254_MODE1)       # unarmed: no pulse at all
+        else:
+            self._call("comedi_data_write", s, c, 0, AREF_GROUND, counts,
+                       what=" (the PWM pulse counter's count)")
 
 
 def check_url(url: str) -> None:
