@@ -177,6 +177,19 @@ def test_the_pwm_subdevice_gets_its_period_and_a_share_of_maxdata(bench):
     assert_safe(sim)
 
 
+def test_a_16_bit_counter_is_unwrapped_past_its_width(bench):
+    layout = {**COUNTERS_AO, 1: (comedi.SUBD_COUNTER, 2, 0xFFFF, (0.0, 0.0), False)}
+    path, sim, rig = bench(comedi_rigs.COUNTERS_AO, layout, cart_sign=-1)
+    with rig:
+        rig.home()
+        for turn in range(10):                      # 40960 counts: past 2**15 and 2**16
+            sim.move(dtheta=2 * math.pi)
+            assert rig.read().pole_counts == 4096 * (turn + 1)
+        sim.move(dtheta=-20 * math.pi / 4)          # back by 2.5 turns at once
+        assert rig.read().pole_counts == 4096 * 10 - 10240
+    assert_safe(sim)
+
+
 # -- opening: every refusal names what is wrong ---------------------------------------------
 def test_a_missing_library_is_refused_naming_the_package(tmp_path, monkeypatch):
     monkeypatch.setenv(comedi.LIBRARY_ENV, str(tmp_path / "nothing.so"))

@@ -3,8 +3,8 @@
 The rig file (:mod:`cartpole.hil.rigfile`) names the device (``device = "/dev/comedi0"``)
 and every channel as ``SUBDEVICE/CHANNEL``. What this backend drives:
 
-- encoders on a counter subdevice (``kind = "counter"``: ``comedi_data_read``, the value
-  taken as signed in the counter's width), or an external quadrature decoder read as a
+- encoders on a counter subdevice (``kind = "counter"``: ``comedi_data_read``, unwrapped
+  at the counter's width, its first value taken as signed), or an external quadrature decoder read as a
   parallel word on digital lines (``kind = "decoder"``: ``comedi_dio_bitfield2``, 32
   lines a call);
 - the actuator on an analog output (``comedi_find_range`` for a range covering
@@ -37,7 +37,7 @@ import ctypes.util
 import os
 
 from cartpole.errors import InvalidValueError, RunError
-from cartpole.hil.daq import DaqIO, DaqRig
+from cartpole.hil.daq import DaqIO, DaqRig, unwrap
 from cartpole.hil.rigfile import RigFile, load_rig_file, require_channels
 
 __all__ = ["ComediIO", "open_rig", "check_url", "load_library", "parse_channel",
@@ -257,6 +257,7 @@ class ComediIO(DaqIO):
 
     def _setup_encoders(self) -> None:
         self._encoders = []
+        self._last, self._count = [None, None], [0, 0]      # counters: raw, unwrapped
         for role, enc in (("pole_encoder", self.rig.pole_encoder),
                           ("cart_encoder", self.rig.cart_encoder)):
             if enc.kind == "decoder":
@@ -351,16 +352,22 @@ class ComediIO(DaqIO):
         words = None
         out = []
         data = lsampl_t()
-        for kind, where, maxdata in self._encoders:
+        for i, (kind, where, maxdata) in enumerate(self._encoders):
             if kind == "decoder":
                 if words is None:
                     words = self._read_words()
-                out.append(sum(self._level(words, w) << i for i, w in enumerate(where)))
-            else:
-                s, c = where
-                self._call("comedi_data_read", s, c, 0, AREF_GROUND, ctypes.byref(data))
-                v = data.value
-                out.append(v - (maxdata + 1) if v > maxdata // 2 else v)   # signed
+                out.append(sum(self._level(words, w) << b for b, w in enumerate(where)))
+                continue
+            s, c = where
+            self._call("comedi_data_read", s, c, 0, AREF_GROUND, ctypes.byref(data))
+            raw, last = data.value, self._last[i]
+            # A counter wraps at its width (an 8254's 16 bits: 0.75 m of an IP02 cart):
+            # unwrapped here, its first value taken as signed.
+            self._count[i] = (unwrap(self._count[i], last, raw, maxdata.bit_length())
+                              if last is not None
+                              else raw - (maxdata + 1) if raw > maxdata // 2 else raw)
+            self._last[i] = raw
+            out.append(self._count[i])
         return out[0], out[1]
 
     def read_lines(self) -> dict:
