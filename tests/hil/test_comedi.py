@@ -182,11 +182,11 @@ def test_a_16_bit_counter_is_unwrapped_past_its_width(bench):
     path, sim, rig = bench(comedi_rigs.COUNTERS_AO, layout, cart_sign=-1)
     with rig:
         rig.home()
-        for turn in range(10):                      # 40960 counts: past 2**15 and 2**16
+        for turn in range(20):                      # 81920 counts: past 2**15 and 2**16
             sim.move(dtheta=2 * math.pi)
             assert rig.read().pole_counts == 4096 * (turn + 1)
-        sim.move(dtheta=-20 * math.pi / 4)          # back by 2.5 turns at once
-        assert rig.read().pole_counts == 4096 * 10 - 10240
+        sim.move(dtheta=-5 * math.pi)               # back by 2.5 turns at once
+        assert rig.read().pole_counts == 4096 * 20 - 10240
     assert_safe(sim)
 
 
