@@ -30,7 +30,7 @@ def add_parser(sub, **fmt) -> None:
     write.add_argument("--write", action="store_true", default=None,
                        help="write the calibration into the rig file without asking "
                        "(default: ask)")
-    write.add_argument("--no-write", dest="write", action="store_false",
+    write.add_argument("--no-write", dest="write", action="store_false", default=None,
                        help="never write the rig file (default: ask)")
     p.set_defaults(func=run)
 
