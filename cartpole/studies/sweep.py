@@ -510,21 +510,28 @@ def local_cluster(workers: int | None = None):
     import dask
     from dask.distributed import LocalCluster
 
-    # The worker processes ignore SIGINT (they inherit the disposition and Python keeps it):
-    # a terminal's Ctrl-C reaches the whole process group, and only this process should act
-    # on it, by closing the cluster, instead of every worker printing its traceback.
-    main_thread = threading.current_thread() is threading.main_thread()
-    old = signal.signal(signal.SIGINT, signal.SIG_IGN) if main_thread else None
-    try:
-        with dask.config.set({"distributed.worker.profile.enabled": False}):
-            # Loopback only: the scheduler, the workers and the dashboard take commands from
-            # whoever reaches them, so nothing listens beyond this machine.
-            return LocalCluster(n_workers=workers or os.cpu_count() or 1,
-                                threads_per_worker=1, processes=True, host="127.0.0.1",
-                                dashboard_address="127.0.0.1:0")
-    finally:
-        if main_thread:
-            signal.signal(signal.SIGINT, old)
+    with dask.config.set({"distributed.worker.profile.enabled": False}):
+        # Loopback only: the scheduler, the workers and the dashboard take commands from
+        # whoever reaches them, so nothing listens beyond this machine.
+        return LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1,
+                            processes=True, host="127.0.0.1", dashboard_address="127.0.0.1:0")
+
+
+def _ignore_interrupts_plugin():
+    """A worker plugin for our own LocalCluster's workers: they ignore SIGINT. A terminal's
+    Ctrl-C reaches the whole process group, and only the command should act on it (by
+    closing the cluster), not every worker with its traceback. A plugin, so that a
+    restarted worker ignores it too."""
+    from dask.distributed import WorkerPlugin
+
+    class IgnoreInterrupts(WorkerPlugin):
+        name = "cartpole-ignore-sigint"
+
+        def setup(self, worker):
+            if threading.current_thread() is threading.main_thread():
+                signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+    return IgnoreInterrupts()
 
 
 def check_same_study(path: Path, study_dict: dict) -> None:
@@ -618,7 +625,9 @@ def _connect(scheduler: str | None, workers: int | None):
         if scheduler:
             return Client(scheduler, timeout="10s"), None
         cluster = local_cluster(workers)
-        return Client(cluster), cluster
+        client = Client(cluster)
+        client.register_plugin(_ignore_interrupts_plugin())
+        return client, cluster
     except (OSError, ValueError, TimeoutError) as exc:
         if cluster is not None:
             cluster.close()
