@@ -19,7 +19,7 @@ estimators were chosen against (``cartpole.hil.presets.SWINGUP_GAINS``),
 computed from the quantized angle and position and the estimated velocities;
 ``S1 err`` is the RMS of its difference from the true ``S1`` (what the law sees).
 
-``python -m cartpole.studies.estimation [--stop-time S]`` prints the table;
+``cartpole estimation [--stop-time S]`` prints the table;
 :func:`study` returns its rows and :func:`table` formats them. ``--hil`` prints
 instead what each estimator does in the closed loop: :func:`hil_rows` runs the HIL
 master (virtual clock, the controller FMU) for LQR and ASTDTSMC with each estimator,
@@ -28,7 +28,6 @@ issue 14's measures from each log.
 """
 from __future__ import annotations
 
-import argparse
 import math
 import random
 
@@ -41,7 +40,7 @@ from plant.rig import Encoders, RigParams, RigPhysics, dac_code, dac_volts, jitt
 
 from cartpole.hil.presets import RIG_MODEL, SWINGUP_GAINS
 
-__all__ = ["RATES", "DRIVERS", "CANDIDATES", "force_measures", "hil_rows", "hil_table", "trajectory", "lag_and_noise", "study", "table", "main"]
+__all__ = ["RATES", "DRIVERS", "CANDIDATES", "force_measures", "hil_rows", "hil_table", "trajectory", "lag_and_noise", "study", "table"]
 
 RATES = (1000.0, 200.0)
 SKIP_S = 1.0                    # the first second: the estimators start from rest
@@ -234,36 +233,3 @@ def hil_table(rows) -> str:
                      f"{r['sign_changes']:.1%} | {r['rms_above_average']:.3f} | "
                      f"{r['at_limit']} | {r['max_theta_last_10s']:.2f} | {r['max_x']:.3f} |")
     return "\n".join(lines)
-
-
-def main(argv=None) -> int:
-    """``python -m cartpole.studies.estimation``: print the table."""
-    ap = argparse.ArgumentParser(prog="python -m cartpole.studies.estimation",
-                                 description=__doc__.split("\n\n")[0])
-    ap.add_argument("--stop-time", type=float, default=10.0, metavar="S",
-                    help="length of each rate's trajectory [s] (default %(default)s)")
-    ap.add_argument("--seed", type=int, default=0, help="seed of the sampling jitter "
-                    "(default %(default)s)")
-    ap.add_argument("--hil", action="store_true", help="the closed-loop table instead: HIL "
-                    "runs of LQR and ASTDTSMC with each estimator (about 3 min)")
-    ap.add_argument("--controller-fmu", default="dist/CartPoleController.fmu",
-                    help="for --hil (default %(default)s)")
-    args = ap.parse_args(argv)
-    if args.hil:
-        from cartpole.cosim.paths import check_fmu
-        from cartpole.errors import CartpoleError
-
-        try:
-            check_fmu(args.controller_fmu, "controller")
-        except CartpoleError as exc:
-            ap.error(str(exc))
-        print(hil_table(hil_rows(args.controller_fmu)))
-        return 0
-    if not (math.isfinite(args.stop_time) and args.stop_time > SKIP_S + MAX_LAG_S):
-        ap.error(f"--stop-time {args.stop_time!r} is not allowed: it must be > {SKIP_S} s")
-    print(table(study(stop_time=args.stop_time, seed=args.seed)))
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

@@ -7,7 +7,7 @@ import pytest
 
 import controller
 from controller import estimators as E
-from cartpole import Case, cosimulate, simulate_inprocess
+from cartpole import Case, cli, cosimulate, simulate_inprocess
 from cartpole.studies import estimation
 
 
@@ -123,17 +123,24 @@ def test_the_study_prints_numbers_computed_from_its_trajectory(capsys):
     # The Kalman filter the study recommends is quieter on S1 and lags less than today's.
     default = next(r for r in rows if r["name"] == "kalman")
     assert default["s1_err"] < rows[0]["s1_err"] and default["omega_lag_ms"] < rows[0]["omega_lag_ms"]
-    assert estimation.main(["--stop-time", "1.5"]) == 0
+    assert cli.main(["estimation", "--stop-time", "1.5"]) == 0
     out = capsys.readouterr().out
     assert out.count("\n") == 2 + len(estimation.CANDIDATES) * 4
 
 
-def test_the_study_refuses_a_bad_stop_time(capsys):
-    with pytest.raises(SystemExit) as exc:
-        estimation.main(["--stop-time", "0.5"])
-    assert exc.value.code == 2
+@pytest.mark.parametrize("stop", ["0.5", "1.02"])
+def test_the_study_refuses_a_bad_stop_time(capsys, stop):
+    assert cli.main(["estimation", "--stop-time", stop]) == 2
     err = capsys.readouterr().err.strip().splitlines()[-1]
-    assert "--stop-time 0.5 is not allowed: it must be > 1.0 s" in err
+    assert (f"cartpole estimation: error: --stop-time {float(stop)!r} is not allowed: it must "
+            "be > 1.03 s") in err
+
+
+def test_the_closed_loop_study_refuses_a_missing_fmu_before_it_runs(capsys, tmp_path):
+    missing = tmp_path / "none.fmu"
+    assert cli.main(["estimation", "--hil", "--controller-fmu", str(missing)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert err.startswith("cartpole estimation: error: ") and str(missing) in err
 
 
 def test_the_readme_quotes_the_study():

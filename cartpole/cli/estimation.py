@@ -1,0 +1,42 @@
+"""``cartpole estimation``: how well each velocity estimator serves the laws (the table of
+:mod:`cartpole.studies.estimation`), or with ``--hil`` what each does in the closed loop."""
+from __future__ import annotations
+
+import math
+
+from cartpole.cli.common import UsageError, add_fmu_options, check_fmu, positive
+
+__all__ = ["add_parser", "run"]
+
+
+def add_parser(sub, **fmt) -> None:
+    """The ``estimation`` subcommand and its options."""
+    p = sub.add_parser("estimation", help="the velocity estimators' study on the sim rig's "
+                       "physics (noise on S1 and lag), or with --hil their closed-loop runs",
+                       **fmt)
+    p.add_argument("--stop-time", type=positive, default=10.0, metavar="S",
+                   help="length of each rate's trajectory [s]")
+    p.add_argument("--seed", type=int, default=0, metavar="N",
+                   help="seed of the sampling jitter (default: %(default)s)")
+    p.add_argument("--hil", action="store_true", help="the closed-loop table instead: HIL "
+                   "runs of LQR and ASTDTSMC with each estimator (virtual clock)")
+    add_fmu_options(p, plant=False)
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    """Print :func:`cartpole.studies.estimation.table` of a fresh study, or with ``--hil``
+    :func:`~cartpole.studies.estimation.hil_table`."""
+    from cartpole.studies import estimation
+
+    if args.hil:
+        check_fmu(args.controller_fmu, "controller")
+        print(estimation.hil_table(estimation.hil_rows(args.controller_fmu)))
+        return 0
+    shortest = estimation.SKIP_S + estimation.MAX_LAG_S
+    if not (math.isfinite(args.stop_time) and args.stop_time > shortest):
+        raise UsageError(f"--stop-time {args.stop_time!r} is not allowed: it must be > "
+                         f"{shortest:g} s (the first {estimation.SKIP_S:g} s is skipped, lags "
+                         f"up to {estimation.MAX_LAG_S * 1e3:g} ms are fitted)")
+    print(estimation.table(estimation.study(stop_time=args.stop_time, seed=args.seed)))
+    return 0
