@@ -300,7 +300,7 @@ def run_rig_study(study: RigStudy, out, workers: int | None = None,
     check_fmu(controller_fmu, "controller")
     sweep.check_workers(workers)
     sweep.run_on_cluster(study.runs(), asdict(study), out, RESULT_FIELDS,
-                         {"CartPoleController.fmu": controller_fmu}, workers=workers,
+                         {sweep.FMU_FILES[0]: controller_fmu}, workers=workers,
                          scheduler=scheduler, resume=resume, progress=progress,
                          desc="rig-study", task=TASK, failed=_failed,
                          names=IDENTITY, numbers=VARIANT_AXES)

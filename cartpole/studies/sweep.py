@@ -56,7 +56,7 @@ AXES = ("theta0_deg", "m_p_err_pct", "m_c_err_pct", "L_err_pct", "dist_amp", "di
 MAX_RUNS = 1_000_000
 AXIS_UNITS = {"theta0_deg": "deg", "m_p_err_pct": "%", "m_c_err_pct": "%", "L_err_pct": "%",
               "dist_amp": "rad/s2 and m/s2", "dist_freq": "rad/s"}
-FMU_FILES = ("CartPoleController.fmu", "CartPolePlant.fmu")
+FMU_FILES = (paths.FILES["controller"], paths.FILES["plant"])   # the workers' file names
 RESULT_FIELDS = ("run", "method", *AXES, "ok", "balanced", "iae_x1", "iae_x3",
                  "max_abs_theta_deg", "max_abs_x_m", "final_theta_deg", "final_x_m", "reason")
 
@@ -694,7 +694,7 @@ def run_study(study: Study, out, workers: int | None = None, scheduler: str | No
     out = Path(out)
     _check_request(map_axes, workers, controller_fmu, plant_fmu)
     run_on_cluster(study.runs(), asdict(study), out, RESULT_FIELDS,
-                   {"CartPoleController.fmu": controller_fmu, "CartPolePlant.fmu": plant_fmu},
+                   dict(zip(FMU_FILES, (controller_fmu, plant_fmu))),
                    workers=workers, scheduler=scheduler, resume=resume, progress=progress,
                    desc="sweep")
     return summarize(out, study, map_axes)
