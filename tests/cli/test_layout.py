@@ -1,0 +1,74 @@
+"""Issue 12's "done when", held to the tree: short functions, one command-line parser, the
+FMU files named in one place, a layout section that names every module."""
+import ast
+import re
+import subprocess
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+MAX_LINES = 80
+
+
+def sources():
+    """Every tracked Python file outside tests/, with its syntax tree."""
+    names = subprocess.run(["git", "ls-files", "*.py"], capture_output=True, text=True,
+                           cwd=ROOT, check=True).stdout.split()
+    for name in names:
+        if not name.startswith("tests/") and (ROOT / name).is_file():
+            yield name, ast.parse((ROOT / name).read_text(), name)
+
+
+def docstrings(tree) -> set:
+    """The ids of the docstring nodes of a module, its classes and its functions."""
+    found = set()
+    for node in ast.walk(tree):
+        if isinstance(node, (ast.Module, ast.ClassDef, ast.FunctionDef, ast.AsyncFunctionDef)):
+            body = node.body
+            if (body and isinstance(body[0], ast.Expr) and isinstance(body[0].value, ast.Constant)
+                    and isinstance(body[0].value.value, str)):
+                found.add(id(body[0].value))
+    return found
+
+
+def test_no_function_outside_tests_is_over_80_lines():
+    long = [f"{name}::{node.name} ({node.end_lineno - node.lineno + 1} lines)"
+            for name, tree in sources() for node in ast.walk(tree)
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef))
+            and node.end_lineno - node.lineno + 1 > MAX_LINES]
+    assert not long, "\n".join(long)
+
+
+def test_only_the_cli_and_the_build_script_parse_arguments():
+    parsers = [f"{name}:{node.lineno}" for name, tree in sources()
+               if not name.startswith("cartpole/cli/") and name != "build.py"
+               for node in ast.walk(tree)
+               if (isinstance(node, ast.Attribute) and node.attr == "ArgumentParser")
+               or (isinstance(node, ast.Name) and node.id == "ArgumentParser")]
+    assert not parsers, ("an argument parser beside the `cartpole` command: "
+                         + ", ".join(parsers))
+
+
+def test_the_fmu_files_are_named_only_in_cosim_paths():
+    """Code names the FMU and SSP files through :mod:`cartpole.cosim.paths` (docstrings may
+    mention them)."""
+    pattern = re.compile(r"CartPole\w*\.(fmu|ssp)\b")
+    found = []
+    for name, tree in sources():
+        if not name.startswith("cartpole/") or name == "cartpole/cosim/paths.py":
+            continue
+        docs = docstrings(tree)
+        found += [f"{name}:{node.lineno}: {node.value!r}" for node in ast.walk(tree)
+                  if isinstance(node, ast.Constant) and isinstance(node.value, str)
+                  and id(node) not in docs and pattern.search(node.value)]
+    assert not found, "\n".join(found)
+
+
+def test_the_layout_section_names_every_module():
+    """Every module of cartpole/ but the subcommands' (cli/: one module per subcommand) is
+    named in the README's layout block."""
+    block = (ROOT / "README.md").read_text().split("## Layout", 1)[1].split("```", 2)[1]
+    words = set(re.findall(r"[A-Za-z_]\w*", block))
+    missing = sorted(str(p.relative_to(ROOT)) for p in (ROOT / "cartpole").rglob("*.py")
+                     if p.stem not in ("__init__", "__main__") and "cli" not in p.parts
+                     and p.stem not in words)
+    assert not missing, "the README's Layout section does not name " + ", ".join(missing)
