@@ -167,6 +167,31 @@ def test_default_criterion_counts_the_papers_own_cases_as_balanced():
             assert score(result, study)["balanced"], (scenario, method)
 
 
+@pytest.mark.parametrize("nominal", ["as shipped", "moved"])
+def test_a_run_at_the_default_axes_is_the_nominal_case(monkeypatch, nominal):
+    """A study's axes default to the plant's nominal scenario and its masses to the nominal
+    plant: no copy of either, so a run with no axis set is the nominal case, also after the
+    nominal scenario changes."""
+    import dataclasses
+
+    import numpy as np
+    import plant.scenarios
+
+    from cartpole.cosim.case import Case
+    from cartpole.cosim.inprocess import simulate_inprocess
+    from cartpole.studies.sweep import case_for
+
+    if nominal == "moved":
+        sc = plant.scenarios.SCENARIOS["nominal"]
+        moved = dataclasses.replace(sc, x0=(-0.5, *sc.x0[1:]), perturbation=dataclasses.replace(
+            sc.perturbation, d1_amp=0.3, d2_amp=0.3, d_freq=2.0))
+        monkeypatch.setitem(plant.scenarios.SCENARIOS, "nominal", moved)
+    run = Study(methods=["astdtsmc"], horizon=2.0, settle_s=1.0).runs()[0]
+    got = simulate_inprocess(case_for(run, 2.0))
+    want = simulate_inprocess(Case("astdtsmc", "nominal", stop_time=2.0))
+    np.testing.assert_allclose(got.view("f8"), want.view("f8"), rtol=0, atol=1e-12)
+
+
 def test_map_axes_and_missing_fmus_are_refused_before_anything_is_written(fmus, tmp_path):
     out = tmp_path / "never"
     with pytest.raises(ValueError, match=r"map axis 'mass' is not allowed"):
