@@ -92,6 +92,18 @@ def test_fmu_runs_its_own_code_not_the_hosts(fmus, monkeypatch):
     assert any(m.endswith("_lib.controller") for m in sys.modules)
 
 
+def test_the_bundled_laws_use_the_bundled_model(fmus):
+    # Inside an FMU the control layer imports the plant layer bundled beside it, never the
+    # host's (which here is importable: the repository is on sys.path).
+    cosimulate(Case("astdtsmc", "nominal", stop_time=0.01), *fmus)
+    laws = [m for name, m in sys.modules.items() if name.endswith("_lib.controller.laws")]
+    assert laws
+    for module in laws:
+        lib = module.__name__.split(".")[0]
+        assert module.drift_and_gain.__module__ == f"{lib}.plant.model"
+        assert module.interface.__name__ == f"{lib}.plant.interface"
+
+
 def run_controller_with(path, values):
     fmu = FmuInstance(path, "controller", CONTROLLER_INPUTS, CONTROLLER_OUTPUTS)
     try:
