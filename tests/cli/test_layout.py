@@ -72,3 +72,59 @@ def test_the_layout_section_names_every_module():
                      if p.stem not in ("__init__", "__main__") and "cli" not in p.parts
                      and p.stem not in words)
     assert not missing, "the README's Layout section does not name " + ", ".join(missing)
+
+
+def imports(name: str, tree, top_level_only: bool) -> set:
+    """The project's modules that ``name`` (a tracked file) imports, relative imports
+    resolved; with ``top_level_only``, only those its module body imports at import time."""
+    package = name[:-3].replace("/", ".").removesuffix(".__init__").split(".")
+    if not name.endswith("__init__.py"):
+        package = package[:-1]
+    nodes = tree.body if top_level_only else ast.walk(tree)
+    found = set()
+    for node in nodes:
+        if isinstance(node, ast.Import):
+            found |= {a.name for a in node.names}
+        elif isinstance(node, ast.ImportFrom):
+            base = package[:len(package) - node.level + 1] if node.level else []
+            found.add(".".join(base + ([node.module] if node.module else [])))
+        elif top_level_only and isinstance(node, ast.Try):     # try: a; except ImportError: b
+            found |= imports(name, ast.Module(body=node.body + [h for x in node.handlers
+                                                                for h in x.body],
+                                              type_ignores=[]), True)
+    return {m for m in found if m.split(".")[0] in ("plant", "controller", "fmu_src",
+                                                     "cartpole", "build")}
+
+
+# What each layer may import of the project (the README's "What depends on what"): a layer
+# never imports one above it. cartpole.results.columns reads the writers' column lists
+# inside tables(), when called: the one exception, so results is held at import time only.
+MAY_IMPORT = {
+    "plant": ("plant",),
+    "controller": ("controller", "plant"),
+    "fmu_src": ("fmu_src",),                        # and, bundled beside it, the two above
+    "cartpole.cosim": ("plant", "controller", "cartpole.errors", "cartpole.signals",
+                       "cartpole.results", "cartpole.cosim"),
+    "cartpole.results": ("plant", "controller", "cartpole.errors", "cartpole.results"),
+    "cartpole.hil": ("plant", "controller", "cartpole.errors", "cartpole.signals",
+                     "cartpole.cosim", "cartpole.results", "cartpole.hil"),
+    "cartpole.studies": ("plant", "controller", "cartpole.errors", "cartpole.signals",
+                         "cartpole.cosim", "cartpole.results", "cartpole.hil",
+                         "cartpole.studies"),
+}
+
+
+def test_imports_flow_one_way_down_the_layers():
+    wrong = []
+    for name, tree in sources():
+        module = name[:-3].replace("/", ".")
+        layer = next((k for k in MAY_IMPORT if module == k or module.startswith(k + ".")
+                      or module.startswith(k.replace(".", "/"))), None)
+        if layer is None:
+            continue
+        at_import = layer == "cartpole.results"
+        for imported in imports(name, tree, top_level_only=at_import):
+            if not any(imported == ok or imported.startswith(ok + ".")
+                       for ok in MAY_IMPORT[layer]):
+                wrong.append(f"{name} imports {imported}")
+    assert not wrong, "\n".join(wrong)
