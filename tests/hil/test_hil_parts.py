@@ -17,7 +17,7 @@ from cartpole.hil.presets import PRESETS, RIG_MODEL
 from cartpole.hil.rig import RigSample, VirtualClock
 from cartpole.hil.rigs.sim import SimRig
 from cartpole.signals import deferred_signals
-from plant.rig import RigParams, RigPhysics
+from plant.rig import RigParams, RigPhysics, zero_code
 
 
 # ---- one fault plan ----------------------------------------------------------------
@@ -299,6 +299,32 @@ def test_a_rig_that_fails_to_open_ends_the_run_cleanly(fmus, tmp_path, instances
     assert (signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)) == handlers
     assert (tmp_path / "log.csv").read_text().splitlines()[-1] == (
         "#,stop: exception: OSError: no such card")
+
+
+def test_a_step_the_controller_fmu_refuses_stops_the_run_safely_naming_the_call(
+        fmus, tmp_path, monkeypatch):
+    """The loop steps the FMU through FmuInstance.step: at the 200th sample the real FMU is
+    given a NaN angle, refuses the step, and the run stops there, naming the FMI call, with
+    the rig zeroed and disarmed."""
+    calls = []
+
+    class Poisoned(master.FmuInstance):
+        def step(self, t, h, inputs=None):
+            calls.append(t)
+            if len(calls) == 200:
+                self.in_values[0] = float("nan")
+            return super().step(t, h, inputs)
+
+    monkeypatch.setattr(master, "FmuInstance", Poisoned)
+    rig = SimRig(VirtualClock(), placed=PRESETS["catch"].placed)
+    s = run_hil(HilConfig(controller=str(fmus[0]), preset="catch", clock="virtual",
+                          plots=False, duration=2.0, log=str(tmp_path / "log.csv")), rig=rig)
+    assert s["stop_reason"].startswith("controller FMU failed: controller FMU "
+                                       f"({fmus[0].name}): fmi2DoStep failed with status "), s
+    assert "theta=nan" in s["stop_reason"] and len(calls) == 200
+    assert not s["duration_reached"]
+    # The DAC holds the zero code (the safe output) and the amplifier is off.
+    assert rig._active == rig._pending == zero_code(rig.params) and not rig.physics.armed
 
 
 # ---- presets without hidden state ---------------------------------------------------
