@@ -25,7 +25,9 @@ at initialization from its parameters, and an FMU bundles only the standard
 library. :func:`dare` is the structured doubling algorithm (quadratic
 convergence: about 20 iterations at 1 kHz, where the plain Riccati recursion
 needs tens of thousands); ``tests/control/test_lqr.py`` holds it, :func:`zoh` and
-:func:`dlqr` to python-control's ``dlqr`` and ``c2d`` within 1e-9.
+:func:`dlqr` to python-control's ``dlqr`` and ``c2d`` within 1e-9 (or, where
+python-control's own Riccati residual times the conditioning allows more, within that),
+and its Riccati residual below 1e-11 of the solution's size.
 """
 from __future__ import annotations
 
