@@ -34,9 +34,11 @@ class DaqIO(abc.ABC):
         """Release every channel. Idempotent."""
 
     @abc.abstractmethod
-    def read_counters(self) -> tuple[int, int]:
+    def read_counters(self) -> tuple[int, int] | None:
         """The raw pole and cart values: a counter's count, or a decoder's word as read on
-        its lines (least significant line first), direction not applied."""
+        its lines (least significant line first), direction not applied; None when the card
+        brought no fresh sample (its sample clock did not come: the loop's silence bound
+        counts it)."""
 
     @abc.abstractmethod
     def read_lines(self) -> dict:
@@ -90,7 +92,10 @@ class DaqRig(Rig):
 
     # -- the channel values, direction and homing applied --------------------------------
     def _raw_counts(self):
-        pole_raw, cart_raw = self.io.read_counters()
+        got = self.io.read_counters()
+        if got is None:
+            return None
+        pole_raw, cart_raw = got
         encs = (self.rig_file.pole_encoder, self.rig_file.cart_encoder)
         words = (pole_raw, cart_raw)
         for i, (enc, word) in enumerate(zip(encs, words)):
@@ -131,7 +136,11 @@ class DaqRig(Rig):
             self.io.close()
 
     def home(self):
-        self._home = self._raw_counts()
+        counts = self._raw_counts()
+        if counts is None:
+            raise RunError("cannot home: the card brought no sample (is its sample clock "
+                           "running?)")
+        self._home = counts
 
     def arm(self):
         if self._lines_on()["estop"]:
@@ -146,13 +155,19 @@ class DaqRig(Rig):
         self._set("enable", False)
 
     def read(self):
-        pole_raw, cart_raw = self._raw_counts()
+        counts = self._raw_counts()
+        if counts is None:
+            return None
+        pole_raw, cart_raw = counts
         encs = (self.rig_file.pole_encoder, self.rig_file.cart_encoder)
         pole = encs[0].direction * (pole_raw - self._home[0])
         cart = encs[1].direction * (cart_raw - self._home[1])
         on = self._lines_on()
         theta, x = self.encoders.si(pole, cart)
-        return RigSample(self.clock.now(), pole, cart, theta, x, on["limit_left"],
+        # A card's sample clock latched the counters at its tick; otherwise: read now.
+        t = getattr(self.clock, "tick", None)
+        return RigSample(self.clock.now() if t is None else t, pole, cart, theta, x,
+                         on["limit_left"],
                          on["limit_right"], on["estop"], self._armed)
 
     def write_code(self, code: int):

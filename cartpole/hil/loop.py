@@ -560,9 +560,14 @@ class Stats:
 class Pacer:
     """Absolute deadlines ``t0 + k period`` on the run's clock, overruns and lateness.
 
+    On a clock that a card's sample clock paces (``clock.paced``,
+    :class:`cartpole.hil.rig.SampleClock`) the deadlines are the card's ticks: a period ends
+    by waiting for the next one, and a tick the card reports missed is an overrun, counted
+    and bounded as one the loop's own clock measures.
+
     Parameters
     ----------
-    clock : RealClock or VirtualClock
+    clock : RealClock, VirtualClock or SampleClock
     period : float
         [s]
     max_late_periods : int
@@ -585,9 +590,17 @@ class Pacer:
         self._late = collections.deque()         # (when, time lost) [s] within the window
         self.behind = 0.0                        # their sum [s]
         self._last_read = None
+        self.paced = getattr(clock, "paced", False)
+        self._ticked = None                      # the period whose tick was waited for
 
     def deadline(self, k: int) -> float:
-        """Period ``k``'s deadline: wait for it; returns it."""
+        """Period ``k``'s deadline: wait for it; returns it (paced: the card's tick)."""
+        if self.paced:
+            if self._ticked != k:
+                # The first period: ticks missed while arming are no overruns of the loop.
+                self.clock.next_tick()
+                self._ticked = k
+            return self.clock.tick
         deadline = self.t0 + k * self.period
         self.clock.sleep_until(deadline)
         return deadline
@@ -625,20 +638,32 @@ class Pacer:
         """The next period to run: k+1, or, when this one's work ran past the next
         deadline (an overrun), the first deadline still ahead (the loop re-aligns)."""
         stats, t0, period = self.stats, self.t0, self.period
-        done = self.clock.now()
-        next_deadline = t0 + (k + 1) * period
-        if done <= next_deadline:
-            stats.consecutive = 0
-            return k + 1
+        if self.paced:
+            # The card says whether this period's work outlasted its sample clock.
+            missed = self.clock.next_tick()
+            self._ticked = k + 1 + missed
+            if not missed:
+                stats.consecutive = 0
+                return k + 1
+            how = f"the card's sample clock reported {missed} missed tick(s) after period {k}"
+            following = k + 1 + missed
+        else:
+            done = self.clock.now()
+            next_deadline = t0 + (k + 1) * period
+            if done <= next_deadline:
+                stats.consecutive = 0
+                return k + 1
+            how = (f"period {k} ended {(done - next_deadline) * 1e6:.0f} us past the next "
+                   "deadline")
+            following = int(math.ceil((done - t0) / period))
         stats.overruns += 1
         stats.consecutive += 1
         if stats.consecutive > stats.late_run_max:
             stats.late_run_max = stats.consecutive
         if stats.consecutive >= self.max_late_periods:
             raise SafeStop(f"{stats.consecutive} consecutive overruns (bound "
-                           f"{self.max_late_periods}; period {k} ended "
-                           f"{(done - next_deadline) * 1e6:.0f} us past the next deadline)")
-        return int(math.ceil((done - t0) / period))
+                           f"{self.max_late_periods}; {how})")
+        return following
 
 
 def run_loop(rig, ctrl, clock, cfg, stats: Stats, log: LogWriter, stop, progress=None) -> None:

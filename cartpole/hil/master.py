@@ -34,10 +34,13 @@ from cartpole.hil.loop import (HIST_BINS_US, LOG_FIELDS, LatenessHistogram, LogW
                                Progress, SafeStop, Stats, TimingBounds, run_loop, timing_bounds)
 from cartpole.hil.presets import Preset, gains_for, preset_of
 from cartpole.hil.protocol import DEFAULT_KEY_FILE, load_key
-from cartpole.hil.rig import PRIORITIES, RealClock, Rig, VirtualClock, check_rig, open_rig, scheduling
+from cartpole.hil.rig import (PRIORITIES, RealClock, Rig, VirtualClock, check_rig, open_rig,
+                              rig_file_path, scheduling)
+from cartpole.hil.rigfile import load_rig_file
 from cartpole.signals import deferred_signals
 from cartpole.errors import InvalidValueError
 
+NOMINAL = ("m_p", "m_c", "L", "g")   # the controller's model: the rig's pole and cart
 MAX_RATE_HZ = 10_000.0        # the loop's ceiling: one read, FMU step and write per period
 GIL_SWITCH_S = 1e-4           # the longest the loop waits for the GIL held by another thread
 
@@ -81,16 +84,28 @@ class HilConfig:
     u_max: float = 0.0                 # the FMU's force limit [N]; 0: none
     priority: str = "realtime"         # of the loop (real clock): cartpole.hil.rig.scheduling
     key_file: str = str(DEFAULT_KEY_FILE)   # udp rigs: the secret shared with the node
+    # udp rigs: the rig file the node runs with (cartpole rig-emulator --rig-file); the other
+    # backends name theirs in the URL (sim:RIGFILE, nidaqmx:RIGFILE, comedi:RIGFILE).
+    rig_file: str | None = None
 
     def __post_init__(self):
         preset_of(self.preset)
         check_rig(self.rig)
+        if self.rig_file is not None:
+            if not _is_udp(self.rig):
+                raise InvalidValueError(
+                    f"rig_file={self.rig_file!r} is not allowed with rig={self.rig!r}: it is "
+                    "for udp rigs (the file the node runs with); name the file in the rig "
+                    "instead, e.g. sim:RIGFILE or nidaqmx:RIGFILE")
+            load_rig_file(self.rig_file)
+        path = rig_file_path(self.rig, self.rig_file)
+        self._rig_params = RigParams() if path is None else load_rig_file(path).params
         if self.clock not in ("real", "virtual"):
             raise InvalidValueError(f"clock={self.clock!r} is not allowed: choose real or virtual")
-        if self.clock == "virtual" and self.rig != "sim":
+        if self.clock == "virtual" and not _is_sim(self.rig):
             raise InvalidValueError("clock='virtual' is allowed with the sim rig only: real hardware "
                              "and the emulator run in real time")
-        if isinstance(self.faults, dict) and self.faults and self.rig != "sim":
+        if isinstance(self.faults, dict) and self.faults and not _is_sim(self.rig):
             raise InvalidValueError(f"faults {', '.join(self.faults)} are not allowed with "
                              f"rig={self.rig!r}: they are injected into the sim rig only; the "
                              "emulator has its own options (cartpole rig-emulator --help)")
@@ -146,10 +161,16 @@ class HilConfig:
         if _is_udp(self.rig):
             load_key(self.key_file, missing=MISSING_KEY)
 
-    def timing(self, params: RigParams = RigParams()) -> TimingBounds:
-        """The timing stops this run uses on a rig of ``params`` (the sim rig's and the
-        emulator's by default): the fields given, the others derived."""
-        return timing_bounds(self, params, 1.0 / self.rate)
+    @property
+    def rig_params(self) -> RigParams:
+        """The rig's calibration: its rig file's (:func:`cartpole.hil.rig.rig_file_path`), or
+        the built-in calibrated IP02 of plain ``sim`` and of a udp rig without one."""
+        return self._rig_params
+
+    def timing(self, params: RigParams | None = None) -> TimingBounds:
+        """The timing stops this run uses on a rig of ``params`` (default
+        :attr:`rig_params`): the fields given, the others derived."""
+        return timing_bounds(self, params or self.rig_params, 1.0 / self.rate)
 
     @property
     def preset_spec(self) -> Preset:
@@ -164,6 +185,10 @@ MISSING_KEY = ("start cartpole rig-emulator on this machine once (on loopback it
 
 def _is_udp(rig) -> bool:
     return isinstance(rig, str) and rig.startswith("udp:")
+
+
+def _is_sim(rig) -> bool:
+    return rig == "sim" or isinstance(rig, str) and rig.startswith("sim:")
 
 
 def attack_note(packets: dict | None) -> str:
@@ -255,8 +280,11 @@ def run_hil(cfg: HilConfig, progress=None, rig: Rig | None = None) -> dict:
         stop = stack.enter_context(deferred_signals(on_signal=guard.zero))
         stack.callback(guard.release, stats)
         try:
-            ran = _initialize(ctrl, cfg, stats.method, period)
             opened = rig if rig is not None else open_rig(cfg.rig, **options)
+            # A card's sample clock (cartpole.hil.rig.SampleClock) paces the loop.
+            clock = getattr(opened, "clock", None) or clock
+            # The controller's nominal model is the rig's pole and cart, as calibrated.
+            ran = _initialize(ctrl, cfg, stats.method, period, opened.params.cart_pole)
             _drive(guard.hold(opened), ctrl, clock, cfg, stats, log, stop, progress)
         except SafeStop as exc:
             stats.stop_reason = str(exc)
@@ -270,12 +298,13 @@ def run_hil(cfg: HilConfig, progress=None, rig: Rig | None = None) -> dict:
 def _rig_options(cfg: HilConfig, preset: Preset, clock, period: float) -> dict:
     """The options ``open_rig`` takes for ``cfg.rig``."""
     options = {"clock": clock}
-    if cfg.rig == "sim":
+    if _is_sim(cfg.rig):
         options.update(placed=preset.placed, seed=cfg.seed, faults=cfg.faults)
     else:
-        options["timeout"] = 0.8 * period
+        options.update(timeout=0.8 * period, period=period)
         if _is_udp(cfg.rig):
-            options["key"] = load_key(cfg.key_file, missing=MISSING_KEY)
+            options.update(key=load_key(cfg.key_file, missing=MISSING_KEY),
+                           params=cfg.rig_params)
     return options
 
 
@@ -292,12 +321,14 @@ def _open_log(log_path: Path, summary_path: Path | None):
                          f"({exc.strerror}); choose a writable path") from None
 
 
-def _initialize(ctrl: FmuInstance, cfg: HilConfig, method: int, period: float) -> dict:
-    """Set up and initialize the controller FMU with the preset's gains; what it runs,
-    as it reports it."""
+def _initialize(ctrl: FmuInstance, cfg: HilConfig, method: int, period: float,
+                nominal) -> dict:
+    """Set up and initialize the controller FMU with the preset's gains over the nominal
+    model ``nominal`` (the rig's ``CartPoleParams``); what it runs, as it reports it."""
+    gains = {**gains_for(cfg.preset_spec, method),
+             **{name: getattr(nominal, name) for name in NOMINAL}}
     values = controller.fmu_parameters(controller.preset(
-        method, Ts=period, **gains_for(cfg.preset_spec, method),
-        discretization=cfg.discretization, u_max=cfg.u_max))
+        method, Ts=period, **gains, discretization=cfg.discretization, u_max=cfg.u_max))
     ctrl.initialize(values, 0.0, cfg.duration)
     return ctrl.parameters()
 
@@ -364,6 +395,7 @@ def _finish(cfg: HilConfig, stats: Stats, rig, ran, log_path: Path,
             summary_path: Path | None) -> dict:
     """The summary with its files: the log's metadata, the PNGs, the summary itself."""
     summary = stats.summary(rig)
+    summary["rig_file"] = rig_file_path(cfg.rig, cfg.rig_file)
     summary["controller_parameters"] = ran
     summary["files"] = {"log": str(log_path),
                         "metadata": str(write_file_metadata(
@@ -529,8 +561,6 @@ def log_figures(path, hist: LatenessHistogram, cfg: HilConfig | None = None,
     """
     import numpy as np
 
-    from plant.rig import RigParams
-
     plt = pyplot()
 
     cfg = cfg or HilConfig()
@@ -542,7 +572,7 @@ def log_figures(path, hist: LatenessHistogram, cfg: HilConfig | None = None,
            + (f"; stop: {stop_reason}" if stop_reason else ""))
     if len(run) > 110:
         run = run[:107] + "..."
-    f_max = RigParams().max_force
+    f_max = cfg.rig_params.max_force
     lim_deg, lim_x = cfg.angle_limit_deg, cfg.soft_limit_x
     plots = (
         ("angle", "Pole angle from upright", "theta [deg]", np.degrees(cols["theta"]),

@@ -48,7 +48,7 @@ class RigSample:
 
 
 __all__ = ["RigSample", "Rig", "open_rig", "check_rig", "RealClock", "VirtualClock",
-           "scheduling", "PRIORITIES", "RT_PRIORITY"]
+           "SampleClock", "rig_file_path", "scheduling", "PRIORITIES", "RT_PRIORITY"]
 
 
 class Rig(abc.ABC):
@@ -151,6 +151,16 @@ def check_rig(url: str) -> None:
         check(url)
 
 
+def rig_file_path(url: str, rig_file: str | None = None) -> str | None:
+    """The rig file a rig's calibration comes from: ``RIGFILE`` of ``SCHEME:RIGFILE``
+    (``sim:``, ``nidaqmx:``, ``comedi:``), ``rig_file`` for a ``udp://`` rig (the file its
+    node was started with), None for plain ``sim`` (the built-in calibrated IP02)."""
+    if not isinstance(url, str) or url.startswith("udp:"):
+        return rig_file
+    scheme, sep, rest = url.partition(":")
+    return rest if sep and rest else None
+
+
 def open_rig(url: str, **options) -> Rig:
     """The rig at ``url``: ``sim`` or ``sim:...``, ``udp://HOST:PORT``, or any
     ``SCHEME:...`` with a module ``cartpole.hil.rigs.SCHEME``."""
@@ -238,3 +248,70 @@ class VirtualClock:
     def sleep_until(self, t: float) -> None:
         if t > self.t:
             self.t = t
+
+
+class SampleClock:
+    """The run's clock when a card's sample clock paces the loop (hardware-timed single point).
+
+    Time is the ``base`` clock's (:class:`RealClock` on a bench; a :class:`VirtualClock` that a
+    simulated card advances in tests). The loop's periods are the card's ticks:
+    :class:`cartpole.hil.loop.Pacer` calls :meth:`next_tick` instead of sleeping to a
+    deadline, and a tick the card reports missed is an overrun with the loop's counters and
+    stops.
+
+    Parameters
+    ----------
+    base : RealClock or VirtualClock
+    period : float
+        The sample clock's period [s].
+    wait : callable
+        ``wait() -> bool or None``: blocks until the card's next sample clock; True when it
+        came late (one or more ticks were missed since the last wait), False on time, None
+        when it did not come within the backend's timeout (the card stopped answering: the
+        backend's next read brings no sample, and the loop's silence bound stops the run).
+
+    Attributes
+    ----------
+    tick : float or None
+        When the last wait returned, on the base clock [s].
+    silent : bool
+        The last wait timed out.
+    """
+
+    paced = True
+
+    def __init__(self, base, period: float, wait):
+        if isinstance(period, bool) or not isinstance(period, (int, float)) or not (
+                math.isfinite(period) and period > 0):
+            raise InvalidValueError(f"period={period!r} is not allowed: a finite number of "
+                                    "seconds > 0")
+        self.base = base
+        self.virtual = base.virtual
+        self.period = float(period)
+        self._wait = wait
+        self.tick = None
+        self.silent = False
+
+    def now(self) -> float:
+        return self.base.now()
+
+    def next_tick(self) -> int:
+        """Wait for the card's next sample clock; the ticks missed before it (0: on time).
+
+        A late tick's count comes from the base clock (the card only says *late*): the
+        time since the last tick in whole periods, less the one waited for, at least 1.
+        """
+        late = self._wait()
+        t = self.base.now()
+        self.silent = late is None
+        missed = 0
+        if late:
+            missed = 1 if self.tick is None else max(
+                1, int(round((t - self.tick) / self.period)) - 1)
+        self.tick = t
+        return missed
+
+    def sleep_until(self, t: float) -> None:
+        """Wait for sample clocks until ``t`` (outside the paced loop: arming, a check)."""
+        while self.base.now() < t:
+            self.next_tick()

@@ -16,6 +16,7 @@ from plant.rig import Encoders, RigParams, RigPhysics, dac_volts, jitter, zero_c
 
 from cartpole.hil.faults import FAULTS, SIM_FAULTS, FaultInjector, check_faults
 from cartpole.hil.rig import Rig, RigSample
+from cartpole.hil.rigfile import load_rig_file
 from cartpole.errors import InvalidValueError, RunError
 
 __all__ = ["SimRig", "FAULTS", "MAX_NOISE_COUNTS", "check_faults", "check_url", "open_rig"]
@@ -134,14 +135,28 @@ class SimRig(Rig):
         self._pending = self._active = self._zero
 
 
+def _rig_file(url: str):
+    """The rig file of ``sim:RIGFILE`` (None for ``sim``); raises ValueError naming it."""
+    if url == "sim":
+        return None
+    if not isinstance(url, str) or not url.startswith("sim:") or url == "sim:":
+        raise InvalidValueError(f"rig={url!r} is not allowed: the in-process backend is 'sim' "
+                                "(the calibrated IP02) or 'sim:RIGFILE' (calibrated from a "
+                                "rig file)")
+    return load_rig_file(url[len("sim:"):])
+
+
 def check_url(url: str) -> None:
-    """Raise ValueError unless ``url`` names this backend."""
-    if url != "sim":
-        raise InvalidValueError(f"rig={url!r} is not allowed: the in-process backend is just 'sim'")
+    """Raise ValueError unless ``url`` is ``sim`` or ``sim:RIGFILE`` with a valid rig file."""
+    _rig_file(url)
 
 
 def open_rig(url: str, clock=None, **options) -> SimRig:
-    check_url(url)
+    """The sim rig of ``sim`` or ``sim:RIGFILE``: the file's calibration (``params``) is what
+    the master knows and, unless ``physics_params`` says otherwise, the physics."""
+    rig = _rig_file(url)
     if clock is None:
         raise InvalidValueError("the sim rig needs the run's clock")
+    if rig is not None:
+        options.setdefault("params", rig.params)
     return SimRig(clock, **options)

@@ -254,10 +254,12 @@ def check_url(url: str) -> None:
 
 
 def open_rig(url: str, clock=None, timeout: float = 6e-4, key: bytes | None = None,
-             **options) -> UdpRig:
-    """The node at ``url``; ``key``: the shared secret (``protocol.load_key``)."""
+             params: RigParams = RigParams(), **options) -> UdpRig:
+    """The node at ``url``; ``key``: the shared secret (``protocol.load_key``); ``params``:
+    the calibration the node runs with (its rig file's, ``cartpole rig-emulator
+    --rig-file``)."""
     host, port = _host_port(url)
     if key is None:
         raise InvalidValueError(f"rig={url!r} needs the shared key: pass key=load_key(PATH) "
                          "(cartpole hil --key-file)")
-    return UdpRig(host, port, key, timeout=timeout, clock=clock)
+    return UdpRig(host, port, key, timeout=timeout, clock=clock, params=params)
