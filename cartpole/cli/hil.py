@@ -1,4 +1,4 @@
-"""``cartpole hil``: the controller FMU against a rig (the sim rig or a UDP DAQ node)."""
+"""``cartpole hil``: the controller FMU against a rig (the sim rig, a UDP DAQ node, a card)."""
 from __future__ import annotations
 
 import argparse
@@ -38,11 +38,17 @@ def add_parser(sub, **fmt) -> None:
     from cartpole.hil.rigs.sim import FAULTS
     from controller.estimators import ESTIMATORS
 
-    p = sub.add_parser("hil", help="the controller FMU against a rig (sim or a UDP DAQ node)",
-                       **fmt)
-    p.add_argument("--rig", default="sim", help="sim (the rig physics in-process) or "
-                   "udp://HOST:PORT (a DAQ node, e.g. cartpole rig-emulator) "
-                   "(default %(default)s)")
+    p = sub.add_parser("hil", help="the controller FMU against a rig (sim, a UDP DAQ node or "
+                       "a DAQ card)", **fmt)
+    p.add_argument("--rig", default="sim", help="sim (the rig physics in-process, the "
+                   "calibrated IP02), sim:RIGFILE (calibrated from a rig file), "
+                   "udp://HOST:PORT (a DAQ node, e.g. cartpole rig-emulator), "
+                   "nidaqmx:RIGFILE (an NI card), comedi:RIGFILE (a Linux Comedi card); "
+                   "examples/rigs/ has rig files (default %(default)s)")
+    p.add_argument("--rig-file", metavar="RIGFILE",
+                   help="udp rigs: the rig file the node runs with (cartpole rig-emulator "
+                   "--rig-file), for its calibration and nominal model (default: the "
+                   "calibrated IP02, as the emulator's default)")
     p.add_argument("--controller-fmu", default=paths.CONTROLLER_FMU,
                    help=f"controller FMU (default {paths.default_help('controller')})")
     p.add_argument("--preset", choices=sorted(PRESETS), default="catch",
@@ -130,7 +136,8 @@ def run(args) -> int:
                     max_late_periods=args.max_late_periods,
                     seed=args.seed, faults=dict(args.fault),
                     discretization=interface.code("controller", "discretization", args.discretization), u_max=args.u_max,
-                    priority=args.priority, key_file=args.key_file, estimator=args.estimator)
+                    priority=args.priority, key_file=args.key_file, estimator=args.estimator,
+                    rig_file=args.rig_file)
     check_fmu(args.controller_fmu, "controller")    # the same check as every subcommand's
     try:
         faulthandler.enable()            # a crash in native code still says where it was

@@ -18,6 +18,10 @@ def add_parser(sub, **fmt) -> None:
     p.add_argument("--port", type=int, default=9000,
                    help="UDP port, 0: any free one (default %(default)s)")
     p.add_argument("--host", default="127.0.0.1", help="address to bind (default %(default)s)")
+    p.add_argument("--rig-file", metavar="RIGFILE",
+                   help="the rig the node emulates: its encoders, output, motor, track, pole "
+                   "and friction (give the master the same file: cartpole hil --rig-file) "
+                   "(default: the calibrated IP02, examples/rigs/ip02_sim.toml)")
     p.add_argument("--place-deg", type=float, metavar="DEG",
                    help="the operator holds the pole this far from upright after homing and "
                         "lets go at arming, a catch (default: it stays hanging)")
@@ -50,6 +54,8 @@ def run(args) -> int:
     """Check every option (before the key file may be created), then serve."""
     from cartpole.hil import protocol as P
     from cartpole.hil.node import RigNode, check_node_options
+    from cartpole.hil.rigfile import load_rig_file
+    from plant.rig import RigParams
 
     faults = {k: v for k, v in (("silent_after", args.silent_after),
                                 ("corrupt_after", args.corrupt_after),
@@ -59,6 +65,7 @@ def run(args) -> int:
               if v is not None}
     # Every option is checked before the key file may be created.
     check_node_options(args.port, args.place_deg, faults, args.duration)
+    params = RigParams() if args.rig_file is None else load_rig_file(args.rig_file).params
     if args.key_file == "":
         raise UsageError("--key-file '' is not allowed: give a file name")
     remote = not P.is_loopback(args.host)
@@ -78,7 +85,7 @@ def run(args) -> int:
     key = P.load_key(key_file, missing=(
         "create one, e.g. (umask 077; python3 -c 'import secrets; "
         f"print(secrets.token_hex(32))' > {key_file}), and give the master a copy"))
-    node = RigNode(args.host, args.port, place_deg=args.place_deg, faults=faults,
+    node = RigNode(args.host, args.port, params=params, place_deg=args.place_deg, faults=faults,
                    duration=args.duration, priority=args.priority, key=key,
                    allow_remote=args.allow_remote)
     if remote:
