@@ -270,3 +270,40 @@ def test_the_clock_counts_missed_ticks_from_its_time_base():
     assert clock.tick == pytest.approx(0.007) and not clock.silent
     with pytest.raises(ValueError, match="period=0 is not allowed"):
         SampleClock(base, 0, wait)
+
+
+def test_without_a_task_method_the_wait_calls_the_drivers_c_function(monkeypatch):
+    # nidaqmx 1.x has no Task.wait_for_next_sample_clock: the backend calls the driver's
+    # DAQmxWaitForNextSampleClock through the package's own loader. Here that function is a
+    # C-callable stand-in, so the ctypes call itself runs.
+    import ctypes
+    from types import SimpleNamespace
+
+    from nidaqmx import _lib
+
+    answers = iter([(0, 0), (0, 1), (-209802, 0), (-200474, 0)])
+    calls = []
+
+    def c_wait(handle, timeout, late):
+        code, value = next(answers)
+        calls.append((handle, timeout))
+        late[0] = value
+        return code
+
+    proto = ctypes.CFUNCTYPE(ctypes.c_int32, ctypes.c_void_p, ctypes.c_double,
+                             ctypes.POINTER(_lib.c_bool32))
+    func = proto(c_wait)
+    monkeypatch.setattr(_lib, "lib_importer", SimpleNamespace(
+        windll=SimpleNamespace(DAQmxWaitForNextSampleClock=func), task_handle=ctypes.c_void_p))
+
+    def check_for_error(code):
+        if code < 0:
+            raise nidaqmx.errors.DaqError("timed out", code)
+
+    task = SimpleNamespace(_handle=ctypes.c_void_p(1234),
+                           _interpreter=SimpleNamespace(check_for_error=check_for_error))
+    io = ni.NidaqmxIO(1000.0, 8e-4, wait_timeout=2e-3)
+    io._ao = task
+    assert [io.wait() for _ in range(4)] == [False, True, True, None]
+    assert io.silent and io.read_counters() is None
+    assert calls == [(1234, 2e-3)] * 4
