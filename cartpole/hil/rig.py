@@ -127,18 +127,33 @@ class Rig(abc.ABC):
         return dac_volts(code, p) * p.motor.force_per_volt * p.motor.amp_gain
 
 
+RIG_FORMS = "sim, sim:RIGFILE, udp://HOST:PORT or a card's SCHEME:RIGFILE"
+
+
+def _schemes() -> str:
+    """The backends there are: the modules of ``cartpole.hil.rigs``."""
+    import pkgutil
+
+    from cartpole.hil import rigs
+
+    return ", ".join(sorted(m.name for m in pkgutil.iter_modules(rigs.__path__)))
+
+
 def _backend(url: str):
     """The backend module of ``url``; raises ValueError naming what is allowed."""
     if not isinstance(url, str):
-        raise InvalidValueError(f"rig={url!r} is not allowed: use sim or udp://HOST:PORT")
+        raise InvalidValueError(f"rig={url!r} is not allowed: use {RIG_FORMS}")
     scheme = url.split(":", 1)[0]
     if not scheme.isidentifier():
-        raise InvalidValueError(f"rig={url!r} is not allowed: use sim or udp://HOST:PORT")
+        raise InvalidValueError(f"rig={url!r} is not allowed: use {RIG_FORMS}")
     try:
         return importlib.import_module(f"cartpole.hil.rigs.{scheme}")
-    except ModuleNotFoundError:
+    except ModuleNotFoundError as exc:
+        if exc.name != f"cartpole.hil.rigs.{scheme}":
+            raise                        # the backend is there; something it imports is not
         raise InvalidValueError(f"rig={url!r} is not allowed: no backend {scheme!r} "
-                         f"(cartpole/hil/rigs/{scheme}.py); use sim or udp://HOST:PORT") from None
+                                f"(cartpole/hil/rigs/{scheme}.py); the backends are "
+                                f"{_schemes()}") from None
 
 
 def check_rig(url: str) -> None:
