@@ -43,7 +43,8 @@ DRIVER_MISSING = ("the NI-DAQmx driver is not installed on this machine (the nid
 # DAQmx Wait For Next Sample Clock: "missed one or more sample clocks" (an error unless the
 # task converts late errors to warnings; then the warning's positive code), "3 or more".
 LATE_CODES = (-209802, -209803, 209802)
-TIMEOUT_CODES = (-200474, -200221)     # operation timed out, timeout exceeded
+# Operation timed out, timeout exceeded, samples not yet available (a read before its tick).
+TIMEOUT_CODES = (-200474, -200221, -200284)
 
 _DEVICE = r"[A-Za-z][A-Za-z0-9_]*"
 _FORMS = {"counter": re.compile(rf"^{_DEVICE}/ctr\d+$"),
@@ -258,8 +259,10 @@ class NidaqmxIO(DaqIO):
                 task.close()
             except Exception:
                 pass
-        if self._ao is not None and self.rig is not None:
-            self._ao = None
+        had_output, self._ao = self._ao is not None, None
+        self._di = self._do = None
+        self._ci, self._di_roles, self._do_roles = (), (), ()
+        if had_output:
             self._leave_safe()
 
     def _leave_safe(self):
@@ -317,7 +320,7 @@ class NidaqmxIO(DaqIO):
         return {role: bool(v) for role, v in zip(self._di_roles, levels)}
 
     def write_line(self, role: str, level: bool) -> None:
-        if role in self._do_roles:
+        if role in self._do_roles and self._do is not None:
             self._do.write(bool(level))
 
     def write_analog(self, volts: float) -> None:
