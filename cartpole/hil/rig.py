@@ -48,7 +48,7 @@ class RigSample:
 
 
 __all__ = ["RigSample", "Rig", "open_rig", "check_rig", "RealClock", "VirtualClock",
-           "scheduling", "PRIORITIES", "RT_PRIORITY"]
+           "SampleClock", "rig_file_path", "scheduling", "PRIORITIES", "RT_PRIORITY"]
 
 
 class Rig(abc.ABC):
@@ -127,18 +127,33 @@ class Rig(abc.ABC):
         return dac_volts(code, p) * p.motor.force_per_volt * p.motor.amp_gain
 
 
+RIG_FORMS = "sim, sim:RIGFILE, udp://HOST:PORT or a card's SCHEME:RIGFILE"
+
+
+def _schemes() -> str:
+    """The backends there are: the modules of ``cartpole.hil.rigs``."""
+    import pkgutil
+
+    from cartpole.hil import rigs
+
+    return ", ".join(sorted(m.name for m in pkgutil.iter_modules(rigs.__path__)))
+
+
 def _backend(url: str):
     """The backend module of ``url``; raises ValueError naming what is allowed."""
     if not isinstance(url, str):
-        raise InvalidValueError(f"rig={url!r} is not allowed: use sim or udp://HOST:PORT")
+        raise InvalidValueError(f"rig={url!r} is not allowed: use {RIG_FORMS}")
     scheme = url.split(":", 1)[0]
     if not scheme.isidentifier():
-        raise InvalidValueError(f"rig={url!r} is not allowed: use sim or udp://HOST:PORT")
+        raise InvalidValueError(f"rig={url!r} is not allowed: use {RIG_FORMS}")
     try:
         return importlib.import_module(f"cartpole.hil.rigs.{scheme}")
-    except ModuleNotFoundError:
+    except ModuleNotFoundError as exc:
+        if exc.name != f"cartpole.hil.rigs.{scheme}":
+            raise                        # the backend is there; something it imports is not
         raise InvalidValueError(f"rig={url!r} is not allowed: no backend {scheme!r} "
-                         f"(cartpole/hil/rigs/{scheme}.py); use sim or udp://HOST:PORT") from None
+                                f"(cartpole/hil/rigs/{scheme}.py); the backends are "
+                                f"{_schemes()}") from None
 
 
 def check_rig(url: str) -> None:
@@ -149,6 +164,16 @@ def check_rig(url: str) -> None:
     check = getattr(_backend(url), "check_url", None)
     if check is not None:
         check(url)
+
+
+def rig_file_path(url: str, rig_file: str | None = None) -> str | None:
+    """The rig file a rig's calibration comes from: ``RIGFILE`` of ``SCHEME:RIGFILE``
+    (``sim:``, ``nidaqmx:``, ``comedi:``), ``rig_file`` for a ``udp://`` rig (the file its
+    node was started with), None for plain ``sim`` (the built-in calibrated IP02)."""
+    if not isinstance(url, str) or url.startswith("udp:"):
+        return rig_file
+    scheme, sep, rest = url.partition(":")
+    return rest if sep and rest else None
 
 
 def open_rig(url: str, **options) -> Rig:
@@ -238,3 +263,70 @@ class VirtualClock:
     def sleep_until(self, t: float) -> None:
         if t > self.t:
             self.t = t
+
+
+class SampleClock:
+    """The run's clock when a card's sample clock paces the loop (hardware-timed single point).
+
+    Time is the ``base`` clock's (:class:`RealClock` on a bench; a :class:`VirtualClock` that a
+    simulated card advances in tests). The loop's periods are the card's ticks:
+    :class:`cartpole.hil.loop.Pacer` calls :meth:`next_tick` instead of sleeping to a
+    deadline, and a tick the card reports missed is an overrun with the loop's counters and
+    stops.
+
+    Parameters
+    ----------
+    base : RealClock or VirtualClock
+    period : float
+        The sample clock's period [s].
+    wait : callable
+        ``wait() -> bool or None``: blocks until the card's next sample clock; True when it
+        came late (one or more ticks were missed since the last wait), False on time, None
+        when it did not come within the backend's timeout (the card stopped answering: the
+        backend's next read brings no sample, and the loop's silence bound stops the run).
+
+    Attributes
+    ----------
+    tick : float or None
+        When the last wait returned, on the base clock [s].
+    silent : bool
+        The last wait timed out.
+    """
+
+    paced = True
+
+    def __init__(self, base, period: float, wait):
+        if isinstance(period, bool) or not isinstance(period, (int, float)) or not (
+                math.isfinite(period) and period > 0):
+            raise InvalidValueError(f"period={period!r} is not allowed: a finite number of "
+                                    "seconds > 0")
+        self.base = base
+        self.virtual = base.virtual
+        self.period = float(period)
+        self._wait = wait
+        self.tick = None
+        self.silent = False
+
+    def now(self) -> float:
+        return self.base.now()
+
+    def next_tick(self) -> int:
+        """Wait for the card's next sample clock; the ticks missed before it (0: on time).
+
+        A late tick's count comes from the base clock (the card only says *late*): the
+        time since the last tick in whole periods, less the one waited for, at least 1.
+        """
+        late = self._wait()
+        t = self.base.now()
+        self.silent = late is None
+        missed = 0
+        if late:
+            missed = 1 if self.tick is None else max(
+                1, int(round((t - self.tick) / self.period)) - 1)
+        self.tick = t
+        return missed
+
+    def sleep_until(self, t: float) -> None:
+        """Wait for sample clocks until ``t`` (outside the paced loop: arming, a check)."""
+        while self.base.now() < t:
+            self.next_tick()
