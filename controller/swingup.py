@@ -9,9 +9,11 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 
-__all__ = ["SWING_UP_SETTINGS", "pole_energy", "swing_up_force"]
+__all__ = ["SWING_UP_SETTINGS", "OPTIONAL", "pole_energy", "swing_up_force"]
 
-# The settings swing_up_force reads (``overshoot`` is optional, default 0), and what each means.
+# The settings swing_up_force reads (those of OPTIONAL may be left out: 0), and
+# what each means.
+OPTIONAL = ("overshoot", "coast", "a_coast")
 SWING_UP_SETTINGS = {
     "k_energy": "gain of the energy pump [m/s^2 per rad/s]",
     "band": "share of the upright energy over which the pump tapers off",
@@ -19,6 +21,8 @@ SWING_UP_SETTINGS = {
     "a_max": "cap of the pump's cart acceleration [m/s^2]",
     "a_kick": "cart acceleration that starts a swing from rest [m/s^2]",
     "omega_kick": "below this pole rate [rad/s] near hanging, the kick",
+    "coast": "within this angle of upright [rad] the pump's cap is a_coast: the pole coasts",
+    "a_coast": "cap of the pump's cart acceleration within coast of upright [m/s^2]",
     "k_x": "cart centring: position gain [1/s^2]",
     "k_v": "cart centring: speed gain [1/s]",
 }
@@ -46,7 +50,10 @@ def swing_up_force(theta: float, omega: float, x: float, v: float, settings: Map
     damping ``3 k / (4 L)``, which stays oscillatory (the cart swings instead of
     running off) while ``k < 8 L omega_n / 3``, 4.8 m/s per rad/s on the rig.
     From rest a fixed kick starts the swing. The pump's acceleration is capped
-    at ``a_max``; then a PD term keeps the cart centred.
+    at ``a_max``, within ``coast`` of upright at ``a_coast``; then a PD term
+    keeps the cart centred. At the full cap the pump's last push before upright
+    left the cart running (0.9 m/s on the rig) into the hands of the balancing
+    law; with a small ``a_coast`` the pole coasts up on the energy it has.
 
     Parameters
     ----------
@@ -73,6 +80,9 @@ def swing_up_force(theta: float, omega: float, x: float, v: float, settings: Map
         e_target = e_up * (1.0 + s.get("overshoot", 0.0))
         shortfall = max(-1.0, min(1.0, (e_target - e) / (s["band"] * e_up)))
         a = s["k_energy"] * shortfall * omega * math.cos(theta)
-    a = max(-s["a_max"], min(s["a_max"], a))
+    cap = s["a_max"]
+    if abs(theta) < s.get("coast", 0.0):
+        cap = s.get("a_coast", 0.0)      # coasting up: no push that leaves the cart running
+    a = max(-cap, min(cap, a))
     a -= s["k_x"] * x + s["k_v"] * v
     return (m_p + m_c) * a

@@ -291,14 +291,19 @@ class Control:
         self.period = period
         self.handover = math.radians(preset.handover_deg)
         self.handover_x = preset.handover_x
+        self.handover_mode = math.radians(preset.handover_mode_deg)
+        self.handover_v = preset.handover_v
+        self.tau = pole_time_constant(params.cart_pole)
         self.mode = "swingup" if preset.swingup else "balance"
         self.balance_start = 0.0 if self.mode == "balance" else None
         self.t_fmu = 0.0
 
-    def handed_over(self, theta: float, x: float, t: float) -> bool:
-        """Hand over near upright with the cart near the centre (the catch itself moves it
-        by up to ~0.2 m); True in the period it does."""
-        if self.mode == "swingup" and abs(theta) < self.handover and abs(x) < self.handover_x:
+    def handed_over(self, theta: float, omega: float, x: float, v: float, t: float) -> bool:
+        """Hand over near upright, the pole's unstable mode small, the cart slow and near the
+        centre (the catch itself moves it by up to ~0.2 m); True in the period it does."""
+        if (self.mode == "swingup" and abs(theta) < self.handover and abs(x) < self.handover_x
+                and abs(theta + self.tau * omega) < self.handover_mode
+                and abs(v) < self.handover_v):
             self.mode = "balance"
             self.balance_start = t
             self.t_fmu = 0.0
@@ -698,7 +703,7 @@ def run_loop(rig, ctrl, clock, cfg, stats: Stats, log: LogWriter, stop, progress
         safety.check(sample, t_read)
         omega, v = estimator.update(sample)
         theta, x = sample.theta, sample.x
-        if control.handed_over(theta, x, sample.t):
+        if control.handed_over(theta, omega, x, v, sample.t):
             stats.balance_start = sample.t
         if control.mode == "balance":
             safety.check_balancing(theta, sample.t)

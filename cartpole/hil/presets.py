@@ -4,9 +4,10 @@ The paper's Table 1 gains move the cart metres (docs/reading.md); these keep it
 within the +-0.30 m soft limits. How they were found (``cartpole rig-tune``, the
 README quotes both): every method's catch gains by ``--stage gains``, candidates
 on the sim rig over rig variants with the Kalman filter's velocities
-(:data:`RIG_METHOD_GAINS`, :data:`RIG_GAINS`); the swing-up's gains and settings
-by stages 1 to 3 with the filtered differences (:data:`SWINGUP_GAINS`,
-:data:`SWINGUP`).
+(:data:`RIG_METHOD_GAINS`, :data:`RIG_GAINS`); every method's swing-up gains by
+``--stage swingup``, on the 60 s swing-up with the Kalman filter's velocities
+(:data:`SWINGUP_METHOD_GAINS`), its settings and handover window by hand over
+virtual-clock runs (:data:`SWINGUP`, the ``swingup`` preset; README, "Presets").
 """
 from __future__ import annotations
 
@@ -17,7 +18,8 @@ from plant.rig import RigParams
 from cartpole.errors import InvalidValueError
 
 __all__ = ["Preset", "PRESETS", "RIG_MODEL", "RIG_LQR", "RIG_GAINS", "RIG_METHOD_GAINS",
-           "SWINGUP_GAINS", "SWINGUP", "gains_for", "preset_of"]
+           "SWINGUP_GAINS", "SWINGUP_METHOD_GAINS", "SWINGUP", "gains_for",
+           "preset_of"]
 
 
 @dataclass(frozen=True)
@@ -39,6 +41,15 @@ class Preset:
         Hand over from the swing-up to the FMU below this angle from upright
         [deg] with the cart within this distance of the centre [m]; otherwise
         the pole swings on and comes back.
+    handover_mode_deg : float
+        And with the pole's unstable mode ``theta + tau omega`` within this many
+        degrees of upright (``tau`` the pole's time constant,
+        :func:`cartpole.hil.loop.pole_time_constant`; inf: not checked): where the pole
+        would be a time constant from now, what a catch from rest at that angle has to
+        undo. A pole coming up slowly passes; one falling away, or racing over the top,
+        does not.
+    handover_v : float
+        And with the cart's speed within this many m/s (inf: not checked).
     estimator : str
         Where the laws' velocities come from (``controller.estimators.ESTIMATORS``): the
         one the rig gains were tuned with.
@@ -55,8 +66,19 @@ class Preset:
     swingup: dict | None = None
     handover_deg: float = 0.0
     handover_x: float = 0.1
+    handover_mode_deg: float = math.inf
+    handover_v: float = math.inf
     estimator: str = "kalman"
     method_gains: dict | None = None
+
+    def __post_init__(self):
+        for name in ("handover_deg", "handover_x", "handover_mode_deg", "handover_v"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not v > 0:
+                if name == "handover_deg" and v == 0 and self.swingup is None:
+                    continue                     # no swing-up: no handover
+                raise InvalidValueError(f"{name}={v!r} is not allowed: a number > 0 (inf: "
+                                        "not checked)")
 
 
 # The controller's nominal model is the rig's pole and cart, as plant.rig.RigParams has them.
@@ -64,9 +86,9 @@ RIG_MODEL = {name: getattr(RigParams().cart_pole, name) for name in ("m_p", "m_c
 # LQR (method 5) on the rig: the cart's Bryson scale is the track's 0.25 m (issue 14's bound),
 # not the preset's 1 m (controller.lqr); no other law reads it.
 RIG_LQR = {"q_x": 0.25}
-# The swing-up's ASTDTSMC gains, found by stages 1 and 2 of cartpole.studies.tune with the
-# filtered-difference velocities (the swing-up runs with those: with the Kalman filter's,
-# every re-tuned law lost the pole within 0.5 s of the handover).
+# The swing-up's former ASTDTSMC gains (stages 1 and 2 of cartpole.studies.tune, with the
+# filtered differences): a force at its limit, the chattering reference of the estimation
+# study and of the implicit law's test; the swing-up now runs SWINGUP_METHOD_GAINS.
 SWINGUP_GAINS = {**RIG_MODEL, "lambda1": 8.0, "lambda2": 1.0, "z_U": 0.15, "phi_z": 1.0,
                  "L1": 30.0, **RIG_LQR}
 # ASTDTSMC over its preset, from cartpole rig-tune --stage gains (README, "Rig gains"):
@@ -100,21 +122,40 @@ def gains_for(preset: "Preset", method: int) -> dict:
     return dict(preset.method_gains[controller.METHODS[method - 1]])
 
 
-# Stage 3 of cartpole.studies.tune: pump to 10 % above the upright energy with the
-# acceleration capped at 5 m/s^2 and hand over at 15 degrees: the pole reaches upright
-# despite friction, and the catch balances at every loop rate tried (stage 2's
-# handover at the apex of a short swing, 25 degrees out, failed at 4 of 9 rates).
-SWINGUP = {"k_energy": 3.0, "a_max": 5.0, "k_x": 8.0, "k_v": 1.0, "a_kick": 2.0,
-           "omega_kick": 0.2, "band": 0.1, "overshoot": 0.1}
+# The swing-up's settings: pump to 15 % above the upright energy, the acceleration capped at
+# 5 m/s^2, but at 1 m/s^2 within 0.8 rad (46 deg) of upright, where the pole coasts up: the
+# full cap's last push left the cart at 0.9 m/s at the handover, and the Kalman filter's
+# laws then ran it into the soft limit. The centring's damping k_v = 3 1/s outweighs the
+# negative damping the master's friction compensation gives a cart with half the calibrated
+# friction (0.5 x 5.4 N s/m over 1.17 kg: 2.3 1/s); at k_v = 1 those carts ran away.
+SWINGUP = {"k_energy": 3.0, "a_max": 5.0, "k_x": 8.0, "k_v": 3.0, "a_kick": 2.0,
+           "omega_kick": 0.2, "band": 0.1, "overshoot": 0.15, "coast": 0.8, "a_coast": 1.0}
+# Every method's swing-up gains over its paper preset, for the Kalman filter's velocities
+# (cartpole rig-tune --stage swingup; README, "Presets"). After the handover the pole sits
+# still but the cart swings slowly against its Coulomb friction: a softer cart loop (phi_z
+# above 1: z_U / phi_z is the pole tilt asked per m/s of S2) chatters less, a stiffer pole
+# surface (lambda1) holds the angle closer.
+SWINGUP_METHOD_GAINS = {
+    "dsmc": {**RIG_MODEL, "lambda1": 6.0, "lambda2": 1.0, "z_U": 0.15, "phi_z": 1.0,
+             "K": 150.0, "phi1": 10.0},
+    "dtsmc": {**RIG_MODEL, "lambda1": 5.0, "lambda2": 1.0, "z_U": 0.15, "phi_z": 1.5,
+              "K": 150.0, "phi1": 10.0},
+    "adtsmc": {**RIG_MODEL, "lambda1": 5.0, "lambda2": 1.0, "z_U": 0.15, "phi_z": 2.0,
+               "K": 100.0, "phi1": 10.0, "kappa1": 0.05},
+    "astdtsmc": {**RIG_MODEL, "lambda1": 4.0, "lambda2": 1.0, "z_U": 0.15, "phi_z": 1.5,
+                 "L1": 8.0},
+    "lqr": {**RIG_MODEL, "q_theta": 0.2, "q_x": 0.25, "r_u": 3.0},
+}
 
 PRESETS = {
     "catch": Preset("catch", "balance from 6 degrees off upright, cart at the centre", 4,
                     RIG_GAINS, placed=(math.radians(6.0), 0.0, 0.0, 0.0),
                     method_gains=RIG_METHOD_GAINS),
     "swingup": Preset("swingup", "from hanging (-pi) to upright: energy swing-up, then the "
-                                 "FMU near upright", 4, SWINGUP_GAINS, placed=None,
-                      swingup=SWINGUP, handover_deg=15.0, handover_x=0.15,
-                      estimator="difference"),
+                                 "FMU near upright", 4, SWINGUP_METHOD_GAINS["astdtsmc"],
+                      placed=None, swingup=SWINGUP, handover_deg=15.0, handover_x=0.15,
+                      handover_mode_deg=6.0, handover_v=0.25, estimator="kalman",
+                      method_gains=SWINGUP_METHOD_GAINS),
 }
 
 

@@ -26,7 +26,8 @@ from cartpole.cosim import paths
 from cartpole.hil import presets
 
 __all__ = ["BALANCE_GRID", "SWING_GRID", "HANDOVER_GRID", "RATES", "GAIN_GRIDS", "variant",
-           "run_point", "stage3", "tune", "gain_study", "tune_gains"]
+           "run_point", "stage3", "tune", "gain_study", "tune_gains", "SWINGUP_GAIN_GRIDS",
+           "swingup_gain_study", "tune_swingup_gains"]
 
 BALANCE_GRID = {"lambda1": [4.0, 8.0], "lambda2": [1.0, 2.0], "z_U": [0.15, 0.3],
                 "phi_z": [0.5, 1.0], "L1": [10.0, 30.0]}
@@ -86,19 +87,67 @@ def tune_gains(out, workers=None, controller_fmu=paths.CONTROLLER_FMU, methods=N
     return best
 
 
+# Stage "swingup": every method's swing-up gains (cartpole.hil.presets.SWINGUP_METHOD_GAINS),
+# each candidate on the 60 s swing-up of the swing-up preset (its settings and handover
+# window, the Kalman filter's velocities) over the calibrated rig and SWINGUP_VARIANTS more
+# (seed GAIN_SEED). The grids are around the catch's rig gains: after the handover the law
+# holds the pole while the cart swings slowly against its Coulomb friction, where a softer
+# cart loop (phi_z) chatters less and a stiffer pole surface (lambda1) holds the angle closer.
+_SWING_SMC = {"lambda2": [1.0], "z_U": [0.15], "K": [150.0], "phi1": [10.0]}
+SWINGUP_GAIN_GRIDS = {
+    "dsmc": {**_SWING_SMC, "lambda1": [6.0], "phi_z": [1.0, 1.5]},
+    "dtsmc": {**_SWING_SMC, "lambda1": [5.0, 5.5], "phi_z": [1.5, 1.75]},
+    "adtsmc": {**_SWING_SMC, "K": [100.0], "kappa1": [0.05], "lambda1": [5.0],
+               "phi_z": [1.5, 2.0]},
+    "astdtsmc": {"lambda1": [4.0], "lambda2": [1.0], "z_U": [0.15], "phi_z": [1.5, 2.0],
+                 "L1": [6.5, 8.0]},
+    "lqr": {"q_x": [0.25], "q_theta": [0.2], "r_u": [3.0, 5.0]},
+}
+SWINGUP_VARIANTS, SWINGUP_DURATION = 2, 60.0
+
+
+def swingup_gain_study(methods=None, variants: int = SWINGUP_VARIANTS, seed: int = GAIN_SEED,
+                       duration: float = SWINGUP_DURATION):
+    """The tuning study of stage "swingup": each method's :data:`SWINGUP_GAIN_GRIDS` on the
+    swing-up over the calibrated rig and ``variants`` more (seed ``seed``, not the rig
+    study's 0)."""
+    from cartpole.studies.rig_study import RigStudy
+
+    methods = list(methods or SWINGUP_GAIN_GRIDS)
+    return RigStudy(methods=methods, presets=["swingup"], variants=variants, seed=seed,
+                    duration_swingup=duration,
+                    candidates={m: _grid(SWINGUP_GAIN_GRIDS[m]) for m in methods})
+
+
+def tune_swingup_gains(out, workers=None, controller_fmu=paths.CONTROLLER_FMU,
+                       methods=None) -> dict:
+    """Run :func:`swingup_gain_study` into ``out``; prints and returns each method's best
+    entry (:func:`cartpole.studies.rig_study.best_candidates`)."""
+    from cartpole.studies import rig_study
+
+    result = rig_study.run_rig_study(swingup_gain_study(methods), out, workers=workers,
+                                     controller_fmu=controller_fmu)
+    best = rig_study.best_candidates(result["table"])
+    print(rig_study.markdown([e for group in best.values() for e in group]))
+    return best
+
+
 def _grid(grid):
     return [dict(zip(grid, values)) for values in itertools.product(*grid.values())]
 
 
+HANDOVER_FIELDS = ("handover_deg", "handover_x", "handover_mode_deg", "handover_v")
+
+
 def variant(name: str, gains: dict, swing: dict | None) -> presets.Preset:
     """Preset ``name`` with ``gains`` over its gains and ``swing`` over its swing-up settings
-    (``handover_deg``, ``handover_x`` among them set the handover); the preset is left as is."""
+    (:data:`HANDOVER_FIELDS` among them set the handover window); the preset is left as is."""
     base = presets.PRESETS[name]
     changes = {"gains": {**base.gains, **gains}}
     if swing:
         swing = dict(swing)
-        changes["handover_deg"] = swing.pop("handover_deg", base.handover_deg)
-        changes["handover_x"] = swing.pop("handover_x", base.handover_x)
+        for name in HANDOVER_FIELDS:
+            changes[name] = swing.pop(name, getattr(base, name))
         changes["swingup"] = {**base.swingup, **swing}
     return dataclasses.replace(base, **changes)
 

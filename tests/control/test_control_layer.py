@@ -5,7 +5,7 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 from controller.estimators import FilteredDifference
-from controller.swingup import SWING_UP_SETTINGS, pole_energy, swing_up_force
+from controller.swingup import OPTIONAL, SWING_UP_SETTINGS, pole_energy, swing_up_force
 from plant import CartPole, scenario
 from plant.model import rk4_step
 from plant.rig import RigParams, RigPhysics
@@ -87,9 +87,28 @@ def test_swing_up_kicks_from_rest_and_centres_the_cart():
     assert f == pytest.approx(m * (SETTINGS["a_kick"] - 8.0 * 0.1 - 1.0 * 0.2))
 
 
+def test_swing_up_coasts_near_upright():
+    """Within ``coast`` of upright the pump's acceleration is capped at ``a_coast`` (the
+    pole coasts up on its energy; no last push that leaves the cart running), outside at
+    ``a_max``; the centring acts everywhere."""
+    m = RIG.m_p + RIG.m_c
+    coasting = {**SETTINGS, "coast": math.radians(45), "a_coast": 1.0}
+    for theta, omega in ((math.radians(30), -3.0), (math.radians(-40), 4.0)):
+        assert abs(swing_up_force(theta, omega, 0.0, 0.0, SETTINGS, *MODEL)) > 2 * m
+        f = swing_up_force(theta, omega, 0.0, 0.0, coasting, *MODEL)
+        assert f == pytest.approx(math.copysign(m * 1.0, f))
+        assert swing_up_force(theta, omega, 0.0, 0.0, {**coasting, "a_coast": 0.0},
+                              *MODEL) == 0.0
+        assert swing_up_force(theta, omega, 0.1, 0.2, {**coasting, "a_coast": 0.0},
+                              *MODEL) == pytest.approx(-m * (8.0 * 0.1 + 1.0 * 0.2))
+    wide = math.radians(60)                      # outside the coast: as without it
+    assert swing_up_force(wide, -3.0, 0.0, 0.0, coasting, *MODEL) == swing_up_force(
+        wide, -3.0, 0.0, 0.0, SETTINGS, *MODEL)
+
+
 def test_swing_up_settings_are_the_ones_it_reads():
-    assert set(SETTINGS) == set(SWING_UP_SETTINGS)
-    for name in set(SWING_UP_SETTINGS) - {"overshoot"}:
+    assert set(SETTINGS) | set(OPTIONAL) == set(SWING_UP_SETTINGS)
+    for name in set(SWING_UP_SETTINGS) - set(OPTIONAL):
         without = {k: v for k, v in SETTINGS.items() if k != name}
         with pytest.raises(KeyError):            # from rest (the kick), then swinging
             swing_up_force(-math.pi, 0.0, 0.0, 0.0, without, *MODEL)

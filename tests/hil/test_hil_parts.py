@@ -186,6 +186,41 @@ def test_angle_limit_applies_while_balancing():
         safety.check_balancing(math.radians(-30.1), 1.0)
 
 
+def test_the_handover_waits_for_a_state_the_balancing_law_takes_like_a_catch():
+    """The swing-up preset's window: near upright, the pole's unstable mode theta + tau omega
+    small (coming up slowly, not falling away or racing over the top), the cart slow and
+    near the centre."""
+    spec = PRESETS["swingup"]
+    tau = loop.pole_time_constant(RigParams().cart_pole)
+    theta = math.radians(spec.handover_deg) * 0.9
+    coming_up = -theta / tau                     # the unstable mode at 0: it reaches upright
+    cart_v = spec.handover_v * 0.5
+
+    def hands_over(theta, omega, x, v):
+        return loop.Control(None, spec, RigParams(), 1e-3).handed_over(theta, omega, x, v, 2.0)
+
+    assert hands_over(theta, coming_up, 0.0, cart_v)
+    assert hands_over(-theta, -coming_up, 0.0, -cart_v)
+    assert not hands_over(theta, 0.0, 0.0, cart_v)          # at rest there: it falls away
+    assert not hands_over(theta, 3 * coming_up, 0.0, cart_v)   # racing over the top
+    assert not hands_over(theta, coming_up, 0.0, 2 * spec.handover_v)   # the cart running
+    assert not hands_over(theta, coming_up, 1.1 * spec.handover_x, cart_v)
+    assert not hands_over(math.radians(spec.handover_deg) * 1.1, coming_up, 0.0, cart_v)
+    control = loop.Control(None, spec, RigParams(), 1e-3)
+    assert control.handed_over(theta, coming_up, 0.0, cart_v, 2.0)
+    assert (control.mode, control.balance_start) == ("balance", 2.0)
+    assert not control.handed_over(theta, coming_up, 0.0, cart_v, 2.1)   # once
+
+
+@pytest.mark.parametrize("field, value", [("handover_mode_deg", 0.0), ("handover_v", -1.0),
+                                          ("handover_v", math.nan), ("handover_deg", "15")])
+def test_a_preset_refuses_a_handover_window_that_is_not_one(field, value):
+    import dataclasses
+
+    with pytest.raises(ValueError, match=rf"{field}={value!r} is not allowed: a number > 0"):
+        dataclasses.replace(PRESETS["swingup"], **{field: value})
+
+
 def test_pacer_realigns_after_an_overrun_and_stops_after_too_many():
     clock = VirtualClock()
     stats = loop.Stats(CFG, 4, 1e-3)
