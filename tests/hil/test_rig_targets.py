@@ -1,8 +1,9 @@
 """Issue 14's targets on the calibrated sim rig: 1 kHz, virtual clock, the rig presets.
 
-For each method of :data:`MEETING`, the catch (30 s) and the swing-up (60 s) through the very
-controller FMU with the method's rig gains (``cartpole.hil.presets.RIG_METHOD_GAINS``) and
-the presets' estimator: after the first 0.5 s of balancing no sample at the force limit,
+For each method of :data:`MEETING` the catch (30 s) with the method's rig gains
+(``cartpole.hil.presets.RIG_METHOD_GAINS``), for every method the swing-up (60 s) with its
+swing-up gains (``SWINGUP_METHOD_GAINS``), through the very controller FMU and with the
+presets' estimator: after the first 0.5 s of balancing no sample at the force limit,
 the force's sign changing at no more than 5 % of the samples, its RMS above its 20 ms
 moving average at most 0.5 N; |theta| at most 1 deg over the last 10 s; |x| at most
 0.25 m throughout (``cartpole.studies.rig_study.TARGETS``).
@@ -38,4 +39,17 @@ def test_the_rig_gains_meet_every_target_on_the_calibrated_rig(fmus, tmp_path, m
     missed = {k: row[k] for k, bound in TARGETS.items()
               if not (math.isfinite(row[k]) and row[k] <= bound)}
     assert row["balanced"], summary["stop_reason"]
+    assert meets_targets(row), missed
+
+
+# The swing-up: every method, with its swing-up gains (cartpole.hil.presets.SWINGUP_METHOD_GAINS),
+# the preset's settings and handover window and its estimator (kalman). 60 s from hanging.
+@pytest.mark.parametrize("method", controller.METHODS)
+def test_the_swingup_gains_meet_every_target_on_the_calibrated_rig(fmus, tmp_path, method):
+    row, summary = run(fmus, tmp_path, method, "swingup", 60.0)
+    missed = {k: row[k] for k, bound in TARGETS.items()
+              if not (math.isfinite(row[k]) and row[k] <= bound)}
+    assert summary["estimator"] == "kalman"
+    assert row["balanced"], summary["stop_reason"]
+    assert row["balance_start_s"] < 50.0         # the last 10 s are balancing
     assert meets_targets(row), missed
