@@ -82,7 +82,8 @@ def test_implicit_super_twisting_with_the_rig_force_limit_balances(fmus, tmp_pat
 
 
 def test_swingup_from_hanging_balances_within_the_track(fmus, tmp_path):
-    s = run_hil(config(fmus, tmp_path, preset="swingup", duration=15.0))
+    # 35 s: on the calibrated rig the handover window opens on a pass at 29 s.
+    s = run_hil(config(fmus, tmp_path, preset="swingup", duration=35.0))
     cols = log_is_complete(tmp_path, s)
     assert abs(abs(cols["theta"][0]) - math.pi) < 0.01          # starts hanging
     assert cols["mode"][0] == "swingup" and cols["mode"][-1] == "balance"

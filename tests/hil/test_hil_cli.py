@@ -235,7 +235,7 @@ def test_figures_have_titles_units_legends_off_the_data_and_the_marks(fmus, tmp_
     import matplotlib.pyplot as plt
 
     cfg = HilConfig(controller=str(fmus[0]), clock="virtual", preset=preset,
-                    duration=10.0 if preset == "swingup" else 2.0, log=str(tmp_path / "h.csv"),
+                    duration=30.0 if preset == "swingup" else 2.0, log=str(tmp_path / "h.csv"),
                     plots=False)
     run_hil(cfg)
     from cartpole.hil.master import LatenessHistogram
