@@ -6,7 +6,7 @@ README quotes both): every method's catch gains by ``--stage gains``, candidates
 on the sim rig over rig variants with the Kalman filter's velocities
 (:data:`RIG_METHOD_GAINS`, :data:`RIG_GAINS`); every method's swing-up gains by
 ``--stage swingup``, on the 60 s swing-up with the Kalman filter's velocities
-(:data:`SWINGUP_METHOD_GAINS`), its settings and handover window by hand over
+(:data:`SWINGUP_METHOD_GAINS`), its settings and handover window chosen by hand from
 virtual-clock runs (:data:`SWINGUP`, the ``swingup`` preset; README, "Presets").
 """
 from __future__ import annotations

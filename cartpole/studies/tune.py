@@ -12,7 +12,9 @@ current presets): the swing-up's energy overshoot, acceleration cap and handover
 window, scored by the number of loop rates in ``RATES`` at which the swing-up
 balances (the catch at the handover depends on where the sampling lands), ties
 broken by the cart excursion of the runs that balance. Prints every point and the
-winners.
+winners. Stages "gains" and "swingup" (``--stage gains|swingup --out DIR``): every
+method's catch or swing-up gains, candidates over rig variants on Dask
+(:func:`tune_gains`, :func:`tune_swingup_gains`).
 """
 from __future__ import annotations
 
@@ -146,8 +148,8 @@ def variant(name: str, gains: dict, swing: dict | None) -> presets.Preset:
     changes = {"gains": {**base.gains, **gains}}
     if swing:
         swing = dict(swing)
-        for name in HANDOVER_FIELDS:
-            changes[name] = swing.pop(name, getattr(base, name))
+        for window in HANDOVER_FIELDS:
+            changes[window] = swing.pop(window, getattr(base, window))
         changes["swingup"] = {**base.swingup, **swing}
     return dataclasses.replace(base, **changes)
 

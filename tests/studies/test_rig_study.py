@@ -222,3 +222,27 @@ def test_the_readme_quotes_the_rig_gains_that_run():
     for method, gains in quoted.items():
         runs = {k: v for k, v in RIG_METHOD_GAINS[method].items() if k not in RIG_MODEL}
         assert gains == runs, method
+
+
+def test_the_readme_quotes_the_swingup_gains_that_run_and_the_stage_tried_them():
+    """README "Presets" quotes stage swingup's winners: each is what the swing-up runs, and a
+    candidate of the stage's grid (cartpole rig-tune --stage swingup)."""
+    import json
+    from pathlib import Path
+
+    from cartpole.hil.presets import PRESETS, RIG_MODEL, SWINGUP_METHOD_GAINS
+    from cartpole.studies import tune
+
+    readme = (Path(__file__).resolve().parents[2] / "README.md").read_text()
+    section = readme.split("**Presets.**", 1)[1].split("**Rig gains.**", 1)[0]
+    quoted = {cells[1]: json.loads(cells[2]) for cells in
+              (line.split(" | ") for line in section.splitlines()
+               if line.startswith("| swingup |"))}
+    assert set(quoted) == set(SWINGUP_METHOD_GAINS) == set(tune.SWINGUP_GAIN_GRIDS)
+    study = tune.swingup_gain_study()
+    assert study.presets == ["swingup"] and study.seed != R.RigStudy().seed
+    assert {r["estimator"] for r in study.runs()} == {PRESETS["swingup"].estimator}
+    for method, gains in quoted.items():
+        runs = {k: v for k, v in SWINGUP_METHOD_GAINS[method].items() if k not in RIG_MODEL}
+        assert gains == runs, method
+        assert gains in study.candidates[method], method
