@@ -9,9 +9,12 @@ the controller FMU's ``estimator`` parameter):
   noise at the price of a lag of ``1 / (2 pi f_c)`` (4 ms at 40 Hz).
 - ``kalman``: :class:`KinematicKalman`, a steady-state Kalman filter of a
   constant-acceleration model per axis (position, velocity, acceleration; white
-  jerk), measurement noise the quantization's ``res^2 / 12``. It needs no model
-  of the rig and no force, so it serves every law, and its gain follows the
-  sample period (the same design at 200 Hz and 1 kHz). Why this one and its jerk
+  jerk), measurement noise the quantization's ``res^2 / 12`` plus the encoder
+  noise a rig of this kind may have (:data:`NOISE_COUNTS`); the laws get its
+  angle and position as well as its rates (the difference passes the samples
+  on as they came). It needs no model of the rig and no force, so it serves
+  every law, and its gain follows the sample period (the same design at 200 Hz
+  and 1 kHz). Why this one and its jerk
   levels: ``python -m cartpole.studies.estimation`` measures the noise on ``S1``
   and the lag of each on the sim rig; the README's "LQR baseline and
   estimation" quotes it.
@@ -37,6 +40,10 @@ CART_M_PER_COUNT = 22.75e-6
 # standard deviation), from the study (cartpole.studies.estimation).
 JERK_POLE = 500.0
 JERK_CART = 50.0
+# The encoder noise the filter is designed for [counts]: issue 14's bound for a rig of this
+# kind (the master cannot know a rig's own). Designed for quantization alone (0), the filter
+# follows every count and the force chatters: README, "LQR baseline and estimation".
+NOISE_COUNTS = 2
 CUTOFF_HZ = 40.0                 # the filtered difference's default cut-off
 
 
@@ -59,6 +66,8 @@ class FilteredDifference:
     ----------
     v : float
         The latest estimate (0 before two samples).
+    position : float
+        The position the law gets: the latest sample as it came (None before one).
     """
 
     def __init__(self, cutoff_hz: float = CUTOFF_HZ):
@@ -66,6 +75,10 @@ class FilteredDifference:
         self.q = None
         self.t = None
         self.v = 0.0
+
+    @property
+    def position(self):
+        return self.q
 
     def update(self, q: float, t: float) -> float:
         """Take the position ``q`` sampled at ``t`` [s]; return the velocity estimate.
@@ -95,7 +108,15 @@ def _model(Ts: float):
     return A, G, [[1.0, 0.0, 0.0]]
 
 
-def kalman_gain(Ts: float, jerk: float, resolution: float):
+def measurement_variance(resolution: float, noise_counts: int = 0) -> float:
+    """The variance of one encoder reading [unit^2]: its quantization, ``resolution^2 / 12``,
+    plus a whole number of counts of noise drawn uniformly from ``-noise_counts ..
+    noise_counts`` (variance ``n (n + 1) / 3`` counts^2, the sim rig's encoder noise)."""
+    n = noise_counts
+    return resolution * resolution * (1.0 / 12.0 + n * (n + 1) / 3.0)
+
+
+def kalman_gain(Ts: float, jerk: float, resolution: float, noise_counts: int = 0):
     """The steady-state gain of :class:`KinematicKalman` and its predicted covariance.
 
     Parameters
@@ -105,7 +126,10 @@ def kalman_gain(Ts: float, jerk: float, resolution: float):
     jerk : float
         Standard deviation of one sample's white jerk [unit/s^3].
     resolution : float
-        The encoder's quantum [unit]; measurement noise ``resolution^2 / 12``.
+        The encoder's quantum [unit].
+    noise_counts : int
+        The encoder noise designed for [counts]; the measurement noise is
+        :func:`measurement_variance`.
 
     Returns
     -------
@@ -117,7 +141,7 @@ def kalman_gain(Ts: float, jerk: float, resolution: float):
     """
     A, G, C = _model(Ts)
     Q = [[jerk * jerk * a[0] * b[0] for b in G] for a in G]
-    R = [[resolution * resolution / 12.0]]
+    R = [[measurement_variance(resolution, noise_counts)]]
     P = dare(transpose(A), transpose(C), Q, R)
     s = P[0][0] + R[0][0]                 # C P C' + R, C = (1, 0, 0)
     return [P[i][0] / s for i in range(3)], P
@@ -139,16 +163,21 @@ class KinematicKalman:
         One sample's white jerk, standard deviation [unit/s^3], > 0.
     resolution : float
         The encoder's quantum [unit], > 0.
+    noise_counts : int
+        The encoder noise designed for [counts] (:func:`measurement_variance`).
 
     Attributes
     ----------
     v : float
         The latest velocity estimate (0 before the first sample).
+    position : float
+        The position the law gets: the filter's estimate (None before a sample).
     """
 
-    def __init__(self, Ts: float, jerk: float, resolution: float):
+    def __init__(self, Ts: float, jerk: float, resolution: float,
+                 noise_counts: int = NOISE_COUNTS):
         self.Ts = Ts
-        self.M = kalman_gain(Ts, jerk, resolution)[0]
+        self.M = kalman_gain(Ts, jerk, resolution, noise_counts)[0]
         self.x = None
         self.t = None
         self.v = 0.0
@@ -168,6 +197,10 @@ class KinematicKalman:
         self.t = t
         self.v = self.x[1]
         return self.v
+
+    @property
+    def position(self):
+        return None if self.x is None else self.x[0]
 
     def get_state(self) -> tuple:
         has = self.x is not None
@@ -229,7 +262,8 @@ class Estimated:
     def step(self, x1, x2, x3, x4):
         t = self.k * self.law.p.Ts
         omega, v = self.pole.update(x1, t), self.cart.update(x3, t)
-        u = self.law.step(x1, omega, x3, v)      # a fault leaves the estimators moved: latched
+        # The filtered angle and position too; a fault leaves the estimators moved: latched.
+        u = self.law.step(self.pole.position, omega, self.cart.position, v)
         self.k += 1
         return u
 

@@ -256,10 +256,14 @@ class Estimator:
             cfg.estimator, 1.0 / cfg.rate, self.res_pole, self.res_cart,
             cfg.cutoff_pole_hz, cfg.cutoff_cart_hz)
 
-    def update(self, sample) -> tuple[float, float]:
-        """``(omega, v)`` [rad/s, m/s] after this sample."""
-        return (self.pole.update(sample.pole_counts * self.res_pole, sample.t),
-                self.cart.update(sample.cart_counts * self.res_cart, sample.t))
+    def update(self, sample) -> tuple[float, float, float, float]:
+        """``(theta, omega, x, v)`` [rad, rad/s, m, m/s] the laws get after this sample."""
+        pole, cart = self.pole, self.cart
+        q_pole, q_cart = sample.pole_counts * self.res_pole, sample.cart_counts * self.res_cart
+        omega, v = pole.update(q_pole, sample.t), cart.update(q_cart, sample.t)
+        # The filter's correction of the reading, on the sample's angle (wrapped, 0 upright).
+        return (sample.theta + (pole.position - q_pole), omega,
+                sample.x + (cart.position - q_cart), v)
 
 
 class Control:
@@ -696,13 +700,13 @@ def run_loop(rig, ctrl, clock, cfg, stats: Stats, log: LogWriter, stop, progress
             k = pacer.next_period(k)
             continue
         safety.check(sample, t_read)
-        omega, v = estimator.update(sample)
+        theta_hat, omega, x_hat, v = estimator.update(sample)
         theta, x = sample.theta, sample.x
         if control.handed_over(theta, x, sample.t):
             stats.balance_start = sample.t
         if control.mode == "balance":
             safety.check_balancing(theta, sample.t)
-            u = control.fmu_force(theta, omega, x, v)
+            u = control.fmu_force(theta_hat, omega, x_hat, v)
         else:
             u = control.swing_up_force(theta, omega, x, v)
         t_computed = clock.now()

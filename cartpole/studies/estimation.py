@@ -16,7 +16,7 @@ estimate as the true signal late by ``d`` (least squares over 0 to 30 ms, in ste
 of 0.05 ms); the noise is the RMS of what is left at that delay. ``S1`` is the
 pole surface of ASTDTSMC with the swing-up preset's gains, the chattering ones the
 estimators were chosen against (``cartpole.hil.presets.SWINGUP_GAINS``),
-computed from the quantized angle and position and the estimated velocities;
+computed from the angle, position and velocities each estimator gives the law;
 ``S1 err`` is the RMS of its difference from the true ``S1`` (what the law sees).
 
 ``python -m cartpole.studies.estimation [--stop-time S]`` prints the table;
@@ -35,7 +35,8 @@ import random
 import numpy as np
 
 import controller
-from controller.estimators import JERK_CART, JERK_POLE, FilteredDifference, KinematicKalman
+from controller.estimators import (JERK_CART, JERK_POLE, NOISE_COUNTS, FilteredDifference,
+                                   KinematicKalman)
 from controller.surfaces import sliding_surfaces
 from plant.rig import Encoders, RigParams, RigPhysics, dac_code, dac_volts, jitter
 
@@ -51,9 +52,9 @@ EXCITATION_N, EXCITATION_HZ = 1.5, (1.3, 3.7, 7.9)
 DRIVERS = ("lqr", "astdtsmc")
 
 
-def _kalman(jerk_pole, jerk_cart):
-    return lambda Ts, rig: (KinematicKalman(Ts, jerk_pole, rig.pole_rad_per_count),
-                            KinematicKalman(Ts, jerk_cart, rig.cart_m_per_count))
+def _kalman(jerk_pole, jerk_cart, noise_counts=NOISE_COUNTS):
+    return lambda Ts, rig: (KinematicKalman(Ts, jerk_pole, rig.pole_rad_per_count, noise_counts),
+                            KinematicKalman(Ts, jerk_cart, rig.cart_m_per_count, noise_counts))
 
 
 def _difference(hz):
@@ -61,12 +62,15 @@ def _difference(hz):
 
 
 # Label, the name it runs under (controller.estimators.ESTIMATORS, or None: not selectable)
-# and the factory of its (pole, cart) pair. The default ones first.
+# and the factory of its (pole, cart) pair. The default ones first. The Kalman filters are
+# designed for NOISE_COUNTS of encoder noise but the one for quantization alone.
 CANDIDATES = (
     ("difference 40 Hz (today)", "difference", _difference(40.0)),
     ("difference 20 Hz", None, _difference(20.0)),
     (f"kalman, jerk {JERK_POLE / 4:g} / {JERK_CART / 4:g}", None,
      _kalman(JERK_POLE / 4, JERK_CART / 4)),
+    (f"kalman, jerk {JERK_POLE:g} / {JERK_CART:g}, quantization only", None,
+     _kalman(JERK_POLE, JERK_CART, 0)),
     (f"kalman, jerk {JERK_POLE:g} / {JERK_CART:g} (default)", "kalman",
      _kalman(JERK_POLE, JERK_CART)),
     (f"kalman, jerk {JERK_POLE * 4:g} / {JERK_CART * 4:g}", None,
@@ -120,6 +124,15 @@ def lag_and_noise(t, estimate, truth_t, truth):
     return best[1], best[0]
 
 
+def _run(estimator, q, t):
+    """The estimator's rates and positions over the samples ``q`` at ``t``."""
+    rates, positions = np.empty(len(q)), np.empty(len(q))
+    for k, (qk, tk) in enumerate(zip(q, t)):
+        rates[k] = estimator.update(qk, tk)
+        positions[k] = estimator.position
+    return rates, positions
+
+
 def study(rates=RATES, stop_time: float = 10.0, seed: int = 0, candidates=CANDIDATES,
           drivers=DRIVERS) -> list:
     """Every candidate at every rate and driver: a list of dicts ``driver``, ``rate_hz``,
@@ -138,10 +151,11 @@ def study(rates=RATES, stop_time: float = 10.0, seed: int = 0, candidates=CANDID
         t = run["t"]
         for label, name, make in candidates:
             pole, cart = make(Ts, rig)
-            w = np.array([pole.update(q, tk) for q, tk in zip(run["theta_q"], t)])
-            v = np.array([cart.update(q, tk) for q, tk in zip(run["x_q"], t)])
-            s1 = np.array([sliding_surfaces(*x, gains)[0] for x in zip(
-                run["theta_q"], w, run["x_q"], v)])
+            w, th = _run(pole, run["theta_q"], t)
+            v, xx = _run(cart, run["x_q"], t)
+            # What the law sees: the estimator's angle and position too (the Kalman filter's
+            # are filtered, the difference's the samples).
+            s1 = np.array([sliding_surfaces(*x, gains)[0] for x in zip(th, w, xx, v)])
             w_lag, w_noise = lag_and_noise(t[keep], w[keep], t, run["omega"])
             v_lag, v_noise = lag_and_noise(t[keep], v[keep], t, run["v"])
             s_lag, s_noise = lag_and_noise(t[keep], s1[keep], t, s1_true)

@@ -11,20 +11,35 @@ from cartpole import Case, cosimulate, simulate_inprocess
 from cartpole.studies import estimation
 
 
+def test_the_measurement_noise_is_the_quantization_plus_the_encoder_noise():
+    # Uniform whole counts -n..n: variance n (n + 1) / 3, here counted over the values.
+    for n in (0, 1, 2):
+        counts = np.arange(-n, n + 1)
+        assert E.measurement_variance(0.5, n) == pytest.approx(
+            0.25 * (1 / 12 + np.mean(counts ** 2.0)), rel=1e-12)
+    # The filter of the rig's estimators is designed for the noise a rig may have.
+    pole = E.estimator_pair("kalman", 1e-3)[0]
+    assert pole.M == E.kalman_gain(1e-3, E.JERK_POLE, E.POLE_RAD_PER_COUNT, E.NOISE_COUNTS)[0]
+    assert E.NOISE_COUNTS == 2 and pole.M[1] < E.kalman_gain(
+        1e-3, E.JERK_POLE, E.POLE_RAD_PER_COUNT, 0)[0][1] / 2
+
+
 @pytest.mark.parametrize("Ts", [1e-3, 5e-3])
 @pytest.mark.parametrize("jerk, res", [(E.JERK_POLE, E.POLE_RAD_PER_COUNT),
                                        (E.JERK_CART, E.CART_M_PER_COUNT), (1e4, 1e-3)])
-def test_kalman_gain_matches_dlqe(Ts, jerk, res):
-    M, P = E.kalman_gain(Ts, jerk, res)
+@pytest.mark.parametrize("noise", [0, 2])
+def test_kalman_gain_matches_dlqe(Ts, jerk, res, noise):
+    M, P = E.kalman_gain(Ts, jerk, res, noise)
     A, G, C = E._model(Ts)
-    L, Pc, _ = control.dlqe(np.array(A), np.array(G), np.array(C), jerk ** 2, res ** 2 / 12)
+    r = res ** 2 * (1 / 12 + noise * (noise + 1) / 3)
+    L, Pc, _ = control.dlqe(np.array(A), np.array(G), np.array(C), jerk ** 2, r)
     # dlqe's L is the predictor's gain: A times the filter's M. At the cart's quantum the
     # problem is ill-conditioned (Q ~ 1e-15, R ~ 4e-11) and python-control's own solution
     # leaves a Riccati residual of 4e-12, so it is the reference only to ~3e-9 there; ours
     # satisfies the equation to rounding.
     np.testing.assert_allclose(np.array(A) @ M, L.ravel(), rtol=1e-8)
     np.testing.assert_allclose(P, Pc, rtol=1e-8, atol=1e-8 * np.abs(Pc).max())
-    A, C, R = np.array(A), np.array(C), np.array([[res ** 2 / 12]])
+    A, C, R = np.array(A), np.array(C), np.array([[r]])
     Q = jerk ** 2 * np.array(G) @ np.array(G).T
 
     def residual(P):
@@ -48,6 +63,25 @@ def test_kalman_follows_a_ramp_without_lag_and_less_noise_than_the_difference():
     vd = np.array([diff.update(a, b) for a, b in zip(q, t)])[2000:]
     assert abs(vk.mean() - slope) < 0.01 * slope      # no bias on a ramp
     assert vk.std() < vd.std()                        # quieter than today's default
+
+
+def test_the_kalman_filter_smooths_the_position_the_difference_passes_it_on():
+    rate, res = 1000.0, E.POLE_RAD_PER_COUNT
+    rng = np.random.default_rng(3)
+    t = np.arange(4000) / rate
+    truth = 0.02 * np.sin(2 * np.pi * 0.5 * t)
+    q = (np.round(truth / res) + rng.integers(-2, 3, len(t))) * res   # 2 counts of noise
+    kal, diff = E.estimator_pair("kalman", 1 / rate)[0], E.FilteredDifference()
+    assert kal.position is None and diff.position is None
+    got, same = [], []
+    for a, b in zip(q, t):
+        kal.update(a, b), diff.update(a, b)
+        got.append(kal.position)
+        same.append(diff.position)
+    assert same == list(q)
+    err_raw = np.sqrt(np.mean((q - truth)[1000:] ** 2))
+    err = np.sqrt(np.mean((np.array(got) - truth)[1000:] ** 2))
+    assert err < 0.6 * err_raw
 
 
 def test_kalman_bridges_a_missed_sample():

@@ -179,6 +179,33 @@ def test_lateness_is_the_time_lost_between_reads_not_a_steady_delay():
         pacer.read_at(0.4539)                   # 11 ms more within 200 ms
 
 
+@pytest.mark.parametrize("name", ["kalman", "difference"])
+def test_the_laws_get_the_estimators_angle_and_position_on_the_samples_scale(name):
+    # Counts from hanging: upright is 2048 counts, theta = counts * res - pi, wrapped; a
+    # Kalman filter smooths 2 counts of noise off both, the difference passes them on.
+    p = RigParams()
+    est = loop.Estimator(HilConfig(estimator=name), p)
+    rng = __import__("random").Random(1)
+    errors, raw = [], []
+    for k in range(3000):
+        pole = 2048 + rng.randint(-2, 2) + (k // 1000 - 1)      # theta -1, 0, +1 count
+        cart = 1000 + rng.randint(-2, 2)
+        theta = math.remainder(pole * p.pole_rad_per_count - math.pi, 2 * math.pi)
+        x = cart * p.cart_m_per_count
+        got = est.update(RigSample(k * 1e-3, pole, cart, theta, x, False, False, False, True))
+        true = ((k // 1000 - 1) * p.pole_rad_per_count, 1000 * p.cart_m_per_count)
+        if k % 1000 > 500:
+            errors.append((got[0] - true[0], got[2] - true[1]))
+            raw.append((theta - true[0], x - true[1]))
+    rms = [math.sqrt(sum(e[i] ** 2 for e in errors) / len(errors)) for i in (0, 1)]
+    rms_raw = [math.sqrt(sum(e[i] ** 2 for e in raw) / len(raw)) for i in (0, 1)]
+    assert all(abs(e[0]) < 0.01 for e in errors)        # on the sample's scale: no 2 pi off
+    if name == "kalman":
+        assert rms[0] < 0.5 * rms_raw[0] and rms[1] < 0.5 * rms_raw[1]
+    else:
+        assert errors == raw
+
+
 def test_angle_limit_applies_while_balancing():
     safety = loop.Safety(CFG, RigParams(), 1e-3)
     safety.check_balancing(math.radians(29.9), 1.0)
