@@ -217,8 +217,9 @@ ESTIMATORS = ("difference", "kalman")
 
 def estimator_pair(name: str, Ts: float, res_pole: float = POLE_RAD_PER_COUNT,
                    res_cart: float = CART_M_PER_COUNT, cutoff_pole_hz: float = CUTOFF_HZ,
-                   cutoff_cart_hz: float = CUTOFF_HZ):
-    """``(pole, cart)`` estimators of the name ``name`` (:data:`ESTIMATORS`).
+                   cutoff_cart_hz: float = CUTOFF_HZ, noise_counts: int = NOISE_COUNTS):
+    """``(pole, cart)`` estimators of the name ``name`` (:data:`ESTIMATORS`); the Kalman
+    filters designed for ``noise_counts`` of encoder noise on both encoders.
 
     Raises
     ------
@@ -228,7 +229,8 @@ def estimator_pair(name: str, Ts: float, res_pole: float = POLE_RAD_PER_COUNT,
     if name == "difference":
         return FilteredDifference(cutoff_pole_hz), FilteredDifference(cutoff_cart_hz)
     if name == "kalman":
-        return KinematicKalman(Ts, JERK_POLE, res_pole), KinematicKalman(Ts, JERK_CART, res_cart)
+        return (KinematicKalman(Ts, JERK_POLE, res_pole, noise_counts),
+                KinematicKalman(Ts, JERK_CART, res_cart, noise_counts))
     raise ValueError(f"estimator={name!r} is not allowed: choose one of {', '.join(ESTIMATORS)}")
 
 

@@ -71,19 +71,24 @@ SWINGUP_GAINS = {**RIG_MODEL, "lambda1": 8.0, "lambda2": 1.0, "z_U": 0.15, "phi_
                  "L1": 30.0, **RIG_LQR}
 # ASTDTSMC over its preset, from cartpole rig-tune --stage gains (README, "Rig gains"):
 # z_U caps the pole tilt the cart loop may ask for; a gentle pole surface (lambda1 = 4) and
-# L1 = 8 keep the force off its limit with the Kalman filter's velocities.
-RIG_GAINS = {**RIG_MODEL, "lambda1": 4.0, "lambda2": 1.0, "z_U": 0.15, "phi_z": 1.0, "L1": 8.0}
+# L1 = 8 keep the force off its limit with the Kalman filter's estimates; the integral gain
+# L2 = 20 takes up the friction the master does not compensate (with the paper's L2 = 1 the
+# cart ran into its soft limit on the rig variants with friction x1.5 to x1.8).
+RIG_GAINS = {**RIG_MODEL, "lambda1": 4.0, "lambda2": 1.0, "z_U": 0.15, "phi_z": 1.0, "L1": 8.0,
+             "L2": 20.0}
 # Every method's rig gains over its paper preset (cartpole rig-tune --stage gains picks
 # them; the README quotes the study). A preset runs its own method with its own gains; asked
 # for another method (cartpole hil --method), it runs that method with these.
 RIG_METHOD_GAINS = {
     "dsmc": {**RIG_MODEL, "lambda1": 6.0, "lambda2": 1.0, "z_U": 0.15, "phi_z": 1.0,
              "K": 150.0, "phi1": 10.0},
-    # The study's best DTSMC, which misses the 1 deg bound on the calibrated rig (1.3 deg).
-    "dtsmc": {**RIG_MODEL, "lambda1": 4.0, "lambda2": 1.0, "z_U": 0.15, "phi_z": 1.0,
-              "K": 100.0, "phi1": 15.0},
-    "adtsmc": {**RIG_MODEL, "lambda1": 5.0, "lambda2": 1.0, "z_U": 0.15, "phi_z": 1.0,
-               "K": 100.0, "phi1": 10.0, "kappa1": 0.05},
+    # A softer cart surface (lambda2 = 0.5) damps the slow cycle the cart's Coulomb friction
+    # drives (with 1, DTSMC's pole swung +-1 deg); ADTSMC's fixed gain K/phi2 = 10, not 20,
+    # which the Kalman filter's lag turned into a cycle at the force limit.
+    "dtsmc": {**RIG_MODEL, "lambda1": 4.0, "lambda2": 0.5, "z_U": 0.15, "phi_z": 1.0,
+              "K": 150.0, "phi1": 10.0},
+    "adtsmc": {**RIG_MODEL, "lambda1": 5.0, "lambda2": 0.5, "z_U": 0.15, "phi_z": 1.0,
+               "K": 50.0, "phi1": 10.0, "kappa1": 0.05},
     "astdtsmc": RIG_GAINS,
     "lqr": {**RIG_MODEL, "q_theta": 0.2, "q_x": 0.25, "r_u": 3.0},
 }

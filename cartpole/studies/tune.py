@@ -41,19 +41,25 @@ RATES = (200.0, 250.0, 300.0, 400.0, 500.0, 600.0, 800.0, 1000.0, 1250.0)
 # (cartpole.studies.rig_study, on Dask). The grids span what the rig tolerates: a boundary
 # layer wide enough for quantized encoders, switching or super-twisting gains that keep
 # the force off its limit, the slopes that keep the cart inside 0.25 m.
-# Inside its boundary layer a law's switching term is the linear gain K/phi1. A first grid
-# (lambda1 4-8, lambda2 1-1.5, K 64-100, phi1 10-40) missed the targets on the calibrated rig
-# for DSMC, DTSMC and ADTSMC, each by one bound and a small margin; this one is around
-# those near misses (K/phi1 from 6.7 to 15).
-_SMC = {"lambda1": [4.0, 5.0, 6.0, 7.0], "lambda2": [1.0], "z_U": [0.15], "phi_z": [1.0],
-        "K": [100.0, 150.0], "phi1": [10.0, 15.0]}
+# Inside its boundary layer a law's switching term is the linear gain K/phi1 (ADTSMC's fixed
+# one K/phi2). The first grids (K 64-150, phi1 10-40, lambda1 4-8, lambda2 1-1.5, L1 3-8)
+# were tuned with the Kalman filter designed for quantization alone. With the filter designed
+# for 2 counts of encoder noise (controller.estimators.NOISE_COUNTS) the force is smooth, but
+# its lag turns the highest linear gains (K/phi2 = 20) into a limit cycle at the force limit,
+# and the cart's Coulomb friction a slow one of the cart (+-0.06 m, the pole +-1 deg) that a
+# softer cart surface (lambda2 0.5) damps: this grid is around those measurements. ASTDTSMC's
+# integral gain L2 (1 before) takes up the uncompensated friction: with L2 = 1 the cart ran
+# into its soft limit on the variants with friction x1.5 to x1.8.
 GAIN_GRIDS = {
-    "dsmc": _SMC,
-    "dtsmc": _SMC,
-    "adtsmc": {**_SMC, "kappa1": [0.05]},
-    "astdtsmc": {"lambda1": [4.0, 6.0], "lambda2": [1.0, 1.5], "z_U": [0.15], "phi_z": [1.0],
-                 "L1": [3.0, 5.0, 8.0]},
-    "lqr": {"q_x": [0.25], "q_theta": [0.05, 0.1, 0.2], "r_u": [3.0, 5.0, 10.0]},
+    "dsmc": {"lambda1": [6.0], "lambda2": [0.5, 1.0], "z_U": [0.15], "phi_z": [1.0],
+             "K": [150.0], "phi1": [10.0]},
+    "dtsmc": {"lambda1": [4.0], "lambda2": [0.5, 1.0], "z_U": [0.15], "phi_z": [1.0],
+              "K": [150.0], "phi1": [10.0]},
+    "adtsmc": {"lambda1": [4.0, 5.0], "lambda2": [0.5, 1.0], "z_U": [0.15], "phi_z": [1.0],
+               "K": [50.0], "phi1": [10.0], "kappa1": [0.05]},
+    "astdtsmc": {"lambda1": [4.0], "lambda2": [1.0], "z_U": [0.15], "phi_z": [1.0],
+                 "L1": [5.0, 8.0], "L2": [10.0, 20.0, 40.0]},
+    "lqr": {"q_x": [0.25], "q_theta": [0.1, 0.2], "r_u": [3.0]},
 }
 # The catch as long as the targets' (their |theta| bound is over the last 10 s of 30 s). The
 # swing-up is not in the study: with the Kalman filter's velocities every candidate of the

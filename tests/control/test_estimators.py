@@ -154,9 +154,12 @@ def test_the_study_prints_numbers_computed_from_its_trajectory(capsys):
     for r in rows:
         assert (f"| {r['estimator']} | {r['omega_lag_ms']:.2f} | {r['omega_noise']:.3g} | "
                 f"{r['v_lag_ms']:.2f} | {r['v_noise']:.3g} | {r['s1_err']:.3g} |") in text
-    # The Kalman filter the study recommends is quieter on S1 and lags less than today's.
+    # The Kalman filter the rig runs is quieter on S1 than the difference; designed for the
+    # encoder noise a rig may have, it lags more than the one for quantization alone.
     default = next(r for r in rows if r["name"] == "kalman")
-    assert default["s1_err"] < rows[0]["s1_err"] and default["omega_lag_ms"] < rows[0]["omega_lag_ms"]
+    quantized = next(r for r in rows if r["estimator"].endswith("quantization only"))
+    assert default["s1_err"] < rows[0]["s1_err"]
+    assert quantized["omega_lag_ms"] < default["omega_lag_ms"]
     assert estimation.main(["--stop-time", "1.5"]) == 0
     out = capsys.readouterr().out
     assert out.count("\n") == 2 + len(estimation.CANDIDATES) * 4

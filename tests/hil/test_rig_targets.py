@@ -8,16 +8,19 @@ moving average at most 0.5 N; |theta| at most 1 deg over the last 10 s; |x| at m
 0.25 m throughout (``cartpole.studies.rig_study.TARGETS``).
 """
 import math
+import types
+from dataclasses import asdict
 
 import pytest
 
 import controller
 from cartpole.hil.master import HilConfig, read_log, run_hil
-from cartpole.studies.rig_study import TARGETS, balance_quality, meets_targets
+from cartpole.studies.rig_study import (TARGETS, RigStudy, balance_quality, meets_targets,
+                                        run_case)
 from plant.rig import RigParams
 
 # The methods whose rig gains meet every target on the calibrated rig (README, "Rig gains").
-MEETING = ("dsmc", "adtsmc", "astdtsmc", "lqr")
+MEETING = ("dsmc", "dtsmc", "adtsmc", "astdtsmc", "lqr")
 
 
 def run(fmus, tmp_path, method, preset, duration):
@@ -39,3 +42,18 @@ def test_the_rig_gains_meet_every_target_on_the_calibrated_rig(fmus, tmp_path, m
               if not (math.isfinite(row[k]) and row[k] <= bound)}
     assert row["balanced"], summary["stop_reason"]
     assert meets_targets(row), missed
+
+
+# The rig study's variants (seed 0) whose friction is 1.5 to 1.8 times the calibrated one's:
+# with the paper's super-twisting integral gain (L2 = 1) ASTDTSMC ran the cart into its soft
+# limit on all three; issue 14 asks ASTDTSMC and LQR to balance 95 % of the variants.
+@pytest.mark.parametrize("method", ["astdtsmc", "lqr"])
+def test_astdtsmc_and_lqr_balance_the_rig_studys_high_friction_variants(fmus, method):
+    study = RigStudy(methods=[method], presets=["catch"], variants=16, seed=0)
+    runs = [r for r in study.runs() if r["friction_scale"] >= 1.5]
+    assert [r["variant"] for r in runs] == [1, 2, 10]
+    worker = types.SimpleNamespace(paths=lambda: (str(fmus[0]),))
+    for run in runs:
+        row = run_case(run, asdict(study), worker)
+        assert row["balanced"], (run["variant"], row["stop_reason"])
+        assert row["max_abs_x_m"] <= TARGETS["max_abs_x_m"]
