@@ -244,10 +244,11 @@ class Safety:
 
 
 class Estimator:
-    """Pole rate and cart speed from the encoder counts: the pair of
+    """What the laws get from the encoder counts: the pair of
     :func:`controller.estimators.estimator_pair` named ``cfg.estimator``
-    (``difference``: cut-offs from ``cfg``; ``kalman``: designed for the loop's period and
-    the rig's encoder resolutions)."""
+    (``difference``: cut-offs from ``cfg``, the angle and position as sampled; ``kalman``:
+    designed for the loop's period and the rig's encoder resolutions, the angle and
+    position filtered too). Safety and the log keep the samples."""
 
     def __init__(self, cfg, params):
         self.res_pole = params.pole_rad_per_count
