@@ -143,12 +143,12 @@ SWINGUP = {"k_energy": 3.0, "a_max": 5.0, "k_x": 8.0, "k_v": 3.0, "a_kick": 2.0,
 SWINGUP_METHOD_GAINS = {
     "dsmc": {**RIG_MODEL, "lambda1": 6.0, "lambda2": 1.0, "z_U": 0.15, "phi_z": 1.0,
              "K": 150.0, "phi1": 10.0},
-    "dtsmc": {**RIG_MODEL, "lambda1": 5.5, "lambda2": 1.0, "z_U": 0.15, "phi_z": 1.75,
+    "dtsmc": {**RIG_MODEL, "lambda1": 5.0, "lambda2": 1.0, "z_U": 0.15, "phi_z": 1.5,
               "K": 150.0, "phi1": 10.0},
     "adtsmc": {**RIG_MODEL, "lambda1": 5.0, "lambda2": 1.0, "z_U": 0.15, "phi_z": 2.0,
                "K": 100.0, "phi1": 10.0, "kappa1": 0.05},
     "astdtsmc": {**RIG_MODEL, "lambda1": 4.0, "lambda2": 1.0, "z_U": 0.15, "phi_z": 2.0,
-                 "L1": 8.0, "L2": 20.0},
+                 "L1": 6.5, "L2": 20.0},
     "lqr": {**RIG_MODEL, "q_theta": 0.2, "q_x": 0.25, "r_u": 3.0},
 }
 
