@@ -491,87 +491,123 @@ class CoSimulation:
         if end - base > len(self.rows) - 1:
             raise InvalidValueError(f"{end - self.k} steps do not fit the buffer of "
                              f"{len(self.rows) - 1} rows: run fewer or use stream()")
-        h = self.case.step
-        ctrl, plnt, rows = self.ctrl, self.plant, self.rows
         first = self.k
-        # The FMUs read their inputs from and write their outputs into the rows themselves
-        # (no copy per step): row k holds x(t_k) in columns 1:5, which the plant wrote at
-        # step k-1 and the controller reads at step k, and the controller's outputs of the
-        # sample at t_k in columns 5:, which the plant reads (Gauss-Seidel) at step k or
-        # (Jacobi) at step k+1. The pointers below move one row a step.
-        rows[first - base, 1:5] = plnt.out_view
+        self._reached = first
+        try:
+            # A status above fmi2Warning (discard, error, fatal) raises and stops the run.
+            (self._steps_batched if self.batched else self._steps_standard)(first, end)
+        except CoSimulationError:
+            self.k = self._reached
+            raise
+        finally:
+            self._settle(first, self._reached)
+        self.k = end
+        if end == n:
+            row = self.rows[n - base]
+            row[0] = n * self.case.step
+            row[5:] = self.ctrl.out_view
+
+    def _pointers(self, first: int):
+        """The row pointers of step ``first``: ``(x_now, x_next, u_now, u_held, plant_input,
+        stride)``.
+
+        The FMUs read their inputs from and write their outputs into the rows themselves
+        (no copy per step): row k holds x(t_k) in columns 1:5, which the plant wrote at
+        step k-1 and the controller reads at step k, and the controller's outputs of the
+        sample at t_k in columns 5:, which the plant reads (Gauss-Seidel) at step k or
+        (Jacobi) at step k+1. The loops move the pointers one row a step.
+        """
+        rows = self.rows
+        rows[first - self._base, 1:5] = self.plant.out_view
         stride = rows.strides[0]
-        x_addr = rows.ctypes.data + (first - base) * stride + rows.strides[1]
+        x_addr = rows.ctypes.data + (first - self._base) * stride + rows.strides[1]
         u_addr = x_addr + len(PLANT_OUTPUTS) * rows.strides[1]
-        x_now, x_next = c_void_p(x_addr), c_void_p(x_addr + stride)
         u_now = c_void_p(u_addr)
         u_held = c_void_p(ctypes.addressof(self.u_held))
-        plant_input = u_held if self.jacobi else u_now
+        return (c_void_p(x_addr), c_void_p(x_addr + stride), u_now, u_held,
+                u_held if self.jacobi else u_now, stride)
+
+    # The two loops differ only in the calls: one cartpole_doStepIO per FMU (the same three
+    # calls inside the shim) or the three standard ones. Each is one flat loop on locals (no
+    # Python call a step beyond the FMI calls); _reached records the step it got to.
+    def _steps_batched(self, first: int, end: int) -> None:
+        """Steps ``first`` to ``end`` through one ``cartpole_doStepIO`` per FMU and step."""
+        h = self.case.step
+        ctrl, plnt = self.ctrl, self.plant
+        x_now, x_next, u_now, u_held, plant_input, stride = self._pointers(first)
         c, c_nin, c_nout = ctrl._args
         p, p_nin, p_nout = plnt._args
-        c_set, c_step, c_get = ctrl._set_in, ctrl._do_step, ctrl._get_out
-        p_set, p_step, p_get = plnt._set_in, plnt._do_step, plnt._get_out
         c_io, p_io = ctrl._step_io, plnt._step_io
         c_in, c_out, p_in, p_out = ctrl.in_vr, ctrl.out_vr, plnt.in_vr, plnt.out_vr
         step = c_double(h)
         k = first
         try:
-            # A status above fmi2Warning (discard, error, fatal) raises and stops the run.
-            # The two loops differ only in the calls: one cartpole_doStepIO per FMU (the
-            # same three calls inside the shim) or the three standard ones.
-            if self.batched:
-                for k in range(first, end):
-                    t = c_double(k * h)
-                    if (status := c_io(c, c_in, c_nin, x_now, t, step, 1, c_out, c_nout,
-                                       u_now)) > 1:
-                        raise ctrl.step_io_error(k * h, status)
-                    if (status := p_io(p, p_in, p_nin, plant_input, t, step, 1, p_out, p_nout,
-                                       x_next)) > 1:
-                        raise plnt.step_io_error(k * h, status)
-                    u_held.value = u_now.value
-                    x_now, x_next = x_next, x_now
-                    x_next.value = x_now.value + stride
-                    u_now.value += stride
-            else:
-                for k in range(first, end):
-                    t = c_double(k * h)
-                    if (status := c_set(c, c_in, c_nin, x_now)) > 1:
-                        raise ctrl.error("fmi2SetReal", k * h, status)
-                    if (status := c_step(c, t, step, 1)) > 1:
-                        raise ctrl.error("fmi2DoStep", k * h, status)
-                    if (status := c_get(c, c_out, c_nout, u_now)) > 1:
-                        raise ctrl.error("fmi2GetReal", k * h, status)
-                    if (status := p_set(p, p_in, p_nin, plant_input)) > 1:
-                        raise plnt.error("fmi2SetReal", k * h, status)
-                    if (status := p_step(p, t, step, 1)) > 1:
-                        raise plnt.error("fmi2DoStep", k * h, status)
-                    if (status := p_get(p, p_out, p_nout, x_next)) > 1:
-                        raise plnt.error("fmi2GetReal", k * h, status)
-                    u_held.value = u_now.value
-                    x_now, x_next = x_next, x_now
-                    x_next.value = x_now.value + stride
-                    u_now.value += stride
+            for k in range(first, end):
+                t = c_double(k * h)
+                if (status := c_io(c, c_in, c_nin, x_now, t, step, 1, c_out, c_nout,
+                                   u_now)) > 1:
+                    raise ctrl.step_io_error(k * h, status)
+                if (status := p_io(p, p_in, p_nin, plant_input, t, step, 1, p_out, p_nout,
+                                   x_next)) > 1:
+                    raise plnt.step_io_error(k * h, status)
+                u_held.value = u_now.value
+                x_now, x_next = x_next, x_now
+                x_next.value = x_now.value + stride
+                u_now.value += stride
             k = end
-        except CoSimulationError:
-            self.k = k
-            raise
         finally:
-            # The instances' own arrays and the held force end as the last full step left
-            # them (what save(), reset() and the HIL code read).
-            done = rows[first - base:k - base + 1]
-            rows[first - base:k - base, 0] = np.arange(first, k) * h      # t_k = k h
-            plnt.out_view[:] = done[-1, 1:5]
-            if k > first:
-                ctrl.out_view[:] = done[-2, 5:]
-                self.u_held[0] = ctrl.out_values[0]
-            if first == 0 and base == 0 and self.zero_initial_connectors:
-                # Record the true initial state, though the controller sampled zeros.
-                rows[0, 1:5] = self._initial_x
-        self.k = end
-        if end == n:
-            row = rows[n - base]
-            row[0] = n * h
-            row[5:] = ctrl.out_view
+            self._reached = k
+
+    def _steps_standard(self, first: int, end: int) -> None:
+        """Steps ``first`` to ``end`` through fmi2SetReal, fmi2DoStep, fmi2GetReal per FMU."""
+        h = self.case.step
+        ctrl, plnt = self.ctrl, self.plant
+        x_now, x_next, u_now, u_held, plant_input, stride = self._pointers(first)
+        c, c_nin, c_nout = ctrl._args
+        p, p_nin, p_nout = plnt._args
+        c_set, c_step, c_get = ctrl._set_in, ctrl._do_step, ctrl._get_out
+        p_set, p_step, p_get = plnt._set_in, plnt._do_step, plnt._get_out
+        c_in, c_out, p_in, p_out = ctrl.in_vr, ctrl.out_vr, plnt.in_vr, plnt.out_vr
+        step = c_double(h)
+        k = first
+        try:
+            for k in range(first, end):
+                t = c_double(k * h)
+                if (status := c_set(c, c_in, c_nin, x_now)) > 1:
+                    raise ctrl.error("fmi2SetReal", k * h, status)
+                if (status := c_step(c, t, step, 1)) > 1:
+                    raise ctrl.error("fmi2DoStep", k * h, status)
+                if (status := c_get(c, c_out, c_nout, u_now)) > 1:
+                    raise ctrl.error("fmi2GetReal", k * h, status)
+                if (status := p_set(p, p_in, p_nin, plant_input)) > 1:
+                    raise plnt.error("fmi2SetReal", k * h, status)
+                if (status := p_step(p, t, step, 1)) > 1:
+                    raise plnt.error("fmi2DoStep", k * h, status)
+                if (status := p_get(p, p_out, p_nout, x_next)) > 1:
+                    raise plnt.error("fmi2GetReal", k * h, status)
+                u_held.value = u_now.value
+                x_now, x_next = x_next, x_now
+                x_next.value = x_now.value + stride
+                u_now.value += stride
+            k = end
+        finally:
+            self._reached = k
+
+    def _settle(self, first: int, k: int) -> None:
+        """After steps ``first`` to ``k`` (a full run or a failed one): the time column, and
+        the instances' own arrays and the held force as the last full step left them (what
+        save(), reset() and the HIL code read)."""
+        rows, base, h = self.rows, self._base, self.case.step
+        done = rows[first - base:k - base + 1]
+        rows[first - base:k - base, 0] = np.arange(first, k) * h      # t_k = k h
+        self.plant.out_view[:] = done[-1, 1:5]
+        if k > first:
+            self.ctrl.out_view[:] = done[-2, 5:]
+            self.u_held[0] = self.ctrl.out_values[0]
+        if first == 0 and base == 0 and self.zero_initial_connectors:
+            # Record the true initial state, though the controller sampled zeros.
+            rows[0, 1:5] = self._initial_x
+
     def result(self) -> np.ndarray:
         """The rows recorded so far, as a ``RESULT_DTYPE`` array."""
         if self._base:
