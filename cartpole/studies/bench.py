@@ -30,6 +30,7 @@ much in the FMI layer (ctypes, the shim and its call into Python).
 """
 from __future__ import annotations
 
+import contextlib
 import json
 import platform
 import statistics
@@ -130,7 +131,6 @@ def step_share(path, label, inputs, outputs, values, n, step, batched=False) -> 
         ``fmi`` (the calls less ``python``).
     """
     inst = FmuInstance(path, label, inputs, outputs, logging_on=False, batched=batched)
-    cls = None
     try:
         if inst.batched != batched:
             raise RuntimeError(f"{label} FMU {path}: its binary does not export "
@@ -138,54 +138,82 @@ def step_share(path, label, inputs, outputs, values, n, step, batched=False) -> 
         inst.initialize(values, 0.0, n * step)
         for i, v in enumerate((0.05, 0.0, 0.0, 0.0)[:inst.n_in]):
             inst.in_values[i] = v
-        cls = _slave_class(inst)
-        original = cls.__dict__["do_step"]
-        inside = [0.0]
-        clock = time.perf_counter
-
-        def timed(self, current_time, step_size):      # the guard's own signature
-            t0 = clock()
-            try:
-                return original(self, current_time, step_size)
-            finally:
-                inside[0] += clock() - t0
-        cls.do_step = timed
-        c, n_in, n_out = inst._args
-        set_in, do_step, get_out, step_io = inst._set_in, inst._do_step, inst._get_out, \
-            inst._step_io
-        in_vr, in_values, out_vr, out_values = inst.in_vr, inst.in_values, inst.out_vr, \
-            inst.out_values
-        h = c_double(step)
-        spent = [0.0, 0.0, 0.0]
-        for k in range(n):
-            if batched:
-                t0 = clock()
-                s1 = step_io(c, in_vr, n_in, in_values, c_double(k * step), h, 1, out_vr, n_out,
-                             out_values)
-                spent[0] += clock() - t0
-                s2 = s3 = 0
-            else:
-                t0 = clock()
-                s1 = set_in(c, in_vr, n_in, in_values)
-                t1 = clock()
-                s2 = do_step(c, c_double(k * step), h, 1)
-                t2 = clock()
-                s3 = get_out(c, out_vr, n_out, out_values)
-                t3 = clock()
-                spent[0] += t1 - t0
-                spent[1] += t2 - t1
-                spent[2] += t3 - t2
-            if max(s1, s2, s3) > 1:
-                raise RuntimeError(f"{label} FMU: a call failed at step {k}")
+        with _timing_do_step(inst) as inside:
+            spent = (_time_step_io if batched else _time_standard_calls)(inst, label, n, step)
     finally:
-        if cls is not None:
-            cls.do_step = original
         inst.close()
     keys = ("step_io",) if batched else ("set", "do_step", "get")
     us = {key: v / n * 1e6 for key, v in zip(keys, spent)}
     us["python"] = inside[0] / n * 1e6
     us["fmi"] = sum(us[key] for key in keys) - us["python"]
     return us
+
+
+@contextlib.contextmanager
+def _timing_do_step(inst: FmuInstance):
+    """The slave class's ``do_step`` wrapped by a timer while the block runs; yields
+    ``[seconds spent inside it]``."""
+    cls = _slave_class(inst)
+    original = cls.__dict__["do_step"]
+    inside = [0.0]
+    clock = time.perf_counter
+
+    def timed(self, current_time, step_size):      # the guard's own signature
+        t0 = clock()
+        try:
+            return original(self, current_time, step_size)
+        finally:
+            inside[0] += clock() - t0
+    cls.do_step = timed
+    try:
+        yield inside
+    finally:
+        cls.do_step = original
+
+
+def _time_step_io(inst: FmuInstance, label: str, n: int, step: float) -> list:
+    """``[seconds]`` of ``n`` ``cartpole_doStepIO`` calls, each timed."""
+    c, n_in, n_out = inst._args
+    step_io = inst._step_io
+    in_vr, in_values, out_vr, out_values = inst.in_vr, inst.in_values, inst.out_vr, \
+        inst.out_values
+    clock = time.perf_counter
+    h = c_double(step)
+    spent = [0.0]
+    for k in range(n):
+        t0 = clock()
+        s1 = step_io(c, in_vr, n_in, in_values, c_double(k * step), h, 1, out_vr, n_out,
+                     out_values)
+        spent[0] += clock() - t0
+        if s1 > 1:
+            raise RuntimeError(f"{label} FMU: a call failed at step {k}")
+    return spent
+
+
+def _time_standard_calls(inst: FmuInstance, label: str, n: int, step: float) -> list:
+    """``[seconds]`` of fmi2SetReal, fmi2DoStep and fmi2GetReal over ``n`` steps, each call
+    timed."""
+    c, n_in, n_out = inst._args
+    set_in, do_step, get_out = inst._set_in, inst._do_step, inst._get_out
+    in_vr, in_values, out_vr, out_values = inst.in_vr, inst.in_values, inst.out_vr, \
+        inst.out_values
+    clock = time.perf_counter
+    h = c_double(step)
+    spent = [0.0, 0.0, 0.0]
+    for k in range(n):
+        t0 = clock()
+        s1 = set_in(c, in_vr, n_in, in_values)
+        t1 = clock()
+        s2 = do_step(c, c_double(k * step), h, 1)
+        t2 = clock()
+        s3 = get_out(c, out_vr, n_out, out_values)
+        t3 = clock()
+        spent[0] += t1 - t0
+        spent[1] += t2 - t1
+        spent[2] += t3 - t2
+        if max(s1, s2, s3) > 1:
+            raise RuntimeError(f"{label} FMU: a call failed at step {k}")
+    return spent
 
 
 _FIRST_RUN_SCRIPT = """
@@ -251,47 +279,17 @@ def first_run_s(stop_time: float, controller_fmu, plant_fmu) -> tuple[float, flo
 def measure(stop_time=10.0, repeat=7, controller_fmu=paths.CONTROLLER_FMU,
             plant_fmu=paths.PLANT_FMU, ssp=None, rss_stop_time=600.0) -> dict:
     """All the figures as a dict (see the module docstring)."""
-    from cartpole.cosim.engines import run_libcosim, run_simulate_ssp
-
     ssp = Path(ssp) if ssp else paths.beside(controller_fmu, "ssp")
     case = Case("astdtsmc", "nominal", stop_time=stop_time)
     n = case.n_steps
-    ctrl_values = case.controller_values()
-    plant_values = case.plant_values()
-
-    def timed(run):                  # the whole call, set-up included: wall, CPU
-
-        def seconds():
-            w0, c0 = time.perf_counter(), time.process_time()
-            run()
-            return time.perf_counter() - w0, time.process_time() - c0
-        return seconds
-
     # Every in-process run of row b is a later run: this one checks and extracts the FMUs,
     # and says which path cosimulate takes on these files.
     with CoSimulation(case, controller_fmu, plant_fmu) as sim:
         path = "batched" if sim.batched else "standard"
         sim.run()
-    rows = {
-        "inprocess": timed(lambda: simulate_inprocess(case)),
-        "fmpy": lambda: timed_cosimulation(case, controller_fmu, plant_fmu),
-        "fmpy_standard": lambda: timed_cosimulation(case, controller_fmu, plant_fmu,
-                                                    batched=False),
-        "ssp": timed(lambda: run_simulate_ssp(case, ssp)),
-        "libcosim": timed(lambda: run_libcosim(case, controller_fmu, plant_fmu)),
-        "controller_fmu": lambda: _alone(controller_fmu, "controller", CONTROLLER_INPUTS,
-                                         CONTROLLER_OUTPUTS, ctrl_values, n, case.step),
-        "plant_fmu": lambda: _alone(plant_fmu, "plant", PLANT_INPUTS, PLANT_OUTPUTS,
-                                    plant_values, n, case.step),
-    }
-    shares = {}
-    for way in PATHS if path == "batched" else ("standard",):
-        batched = way == "batched"
-        shares[way, "controller"] = partial(step_share, controller_fmu, "controller",
-                                            CONTROLLER_INPUTS, CONTROLLER_OUTPUTS, ctrl_values,
-                                            n, case.step, batched)
-        shares[way, "plant"] = partial(step_share, plant_fmu, "plant", PLANT_INPUTS,
-                                       PLANT_OUTPUTS, plant_values, n, case.step, batched)
+    rows = _rows(case, controller_fmu, plant_fmu, ssp)
+    shares = _shares(case, controller_fmu, plant_fmu, PATHS if path == "batched"
+                     else ("standard",))
     seconds = {name: [] for name in rows}
     measured = {key: [] for key in shares}
     for _ in range(repeat):
@@ -306,38 +304,12 @@ def measure(stop_time=10.0, repeat=7, controller_fmu=paths.CONTROLLER_FMU,
     setup_ms = {key: statistics.median(r[0] - r[1] for r in seconds[name]) * 1e3
                 for key, name in (("later", "fmpy"), ("first", "fmpy_first"),
                                   ("standard", "fmpy_standard"))}
-    # CPU time of the rows b/a compares (one thread in this process): the master's runs give
-    # (whole, stepping, cpu_whole, cpu_stepping), timed() (wall, cpu), _alone its wall time.
-    cpu = {"inprocess": [r[1] for r in seconds["inprocess"]]}
-    wall = {name: [r[0] if isinstance(r, tuple) else r for r in runs]
-            for name, runs in seconds.items()}
-    for name in ("fmpy", "fmpy_standard"):
-        cpu[name] = [r[2] for r in seconds[name]]
-        cpu[f"{name}_stepping"] = [r[3] for r in seconds[name]]
-        wall[f"{name}_stepping"] = [r[1] for r in seconds[name]]
-    seconds = wall
-    us = {name: statistics.median(seconds[name]) / n * 1e6 for name in LABELS}
+    wall, cpu = _wall_and_cpu(seconds)
+    us = {name: statistics.median(wall[name]) / n * 1e6 for name in LABELS}
     cpu_us = {name: statistics.median(runs) / n * 1e6 for name, runs in cpu.items()}
-    share = {way: {} for way, _ in shares}
-    for (way, name), runs in measured.items():
-        share[way][name] = {key: statistics.median(m[key] for m in runs) for key in runs[0]}
-    for parts in share.values():
-        python = sum(s["python"] for s in parts.values())
-        fmi = sum(s["fmi"] for s in parts.values())
-        parts["closed_loop"] = {"python": python, "fmi": fmi,
-                                "python_fraction": python / (python + fmi),
-                                "fmi_fraction": fmi / (python + fmi)}
-    wall_10s = (statistics.median(seconds["fmpy"]) * 10.0 / stop_time)
-    a = us["inprocess"]
     return {
         "us_per_step": us,
-        "ratios": {"b_over_a": us["fmpy"] / a,
-                   "b_standard_over_a": us["fmpy_standard"] / a,
-                   "c_over_b": us["ssp"] / us["fmpy"],
-                   "d_over_b": us["libcosim"] / us["fmpy"],
-                   "b_stepping_over_a": us["fmpy_stepping"] / a,
-                   "b_standard_stepping_over_a": us["fmpy_standard_stepping"] / a,
-                   "b_first_over_a": us["fmpy_first"] / a},
+        "ratios": _ratios(us),
         "cpu_us_per_step": cpu_us,
         "cpu_ratios": {"b_over_a": cpu_us["fmpy"] / cpu_us["inprocess"],
                        "b_standard_over_a": cpu_us["fmpy_standard"] / cpu_us["inprocess"],
@@ -347,8 +319,8 @@ def measure(stop_time=10.0, repeat=7, controller_fmu=paths.CONTROLLER_FMU,
         "b_over_a_uses": "fmpy",
         "fmpy_path": path,
         "setup_ms": setup_ms,
-        "wall_s_10s_astdtsmc": wall_10s,
-        "step_share_us": share,
+        "wall_s_10s_astdtsmc": statistics.median(wall["fmpy"]) * 10.0 / stop_time,
+        "step_share_us": _share_medians(measured),
         "peak_rss_mb_600s": peak_rss_mb(rss_stop_time, controller_fmu, plant_fmu),
         "rss_stop_time_s": rss_stop_time,
         "case": f"ASTDTSMC, nominal, {stop_time:g} s, {n} steps of 1 ms",
@@ -356,6 +328,91 @@ def measure(stop_time=10.0, repeat=7, controller_fmu=paths.CONTROLLER_FMU,
         "machine": f"{platform.processor() or platform.machine()}, "
                    f"Python {platform.python_version()}, {platform.system()}",
     }
+
+
+def _timed(run):
+    """``run`` timed, set-up included: a function returning (wall, CPU) seconds."""
+    def seconds():
+        w0, c0 = time.perf_counter(), time.process_time()
+        run()
+        return time.perf_counter() - w0, time.process_time() - c0
+    return seconds
+
+
+def _rows(case, controller_fmu, plant_fmu, ssp) -> dict:
+    """The rows' runs, by name: each called once a round."""
+    from cartpole.cosim.engines import run_libcosim, run_simulate_ssp
+
+    n = case.n_steps
+    ctrl_values, plant_values = case.controller_values(), case.plant_values()
+    return {
+        "inprocess": _timed(lambda: simulate_inprocess(case)),
+        "fmpy": lambda: timed_cosimulation(case, controller_fmu, plant_fmu),
+        "fmpy_standard": lambda: timed_cosimulation(case, controller_fmu, plant_fmu,
+                                                    batched=False),
+        "ssp": _timed(lambda: run_simulate_ssp(case, ssp)),
+        "libcosim": _timed(lambda: run_libcosim(case, controller_fmu, plant_fmu)),
+        "controller_fmu": lambda: _alone(controller_fmu, "controller", CONTROLLER_INPUTS,
+                                         CONTROLLER_OUTPUTS, ctrl_values, n, case.step),
+        "plant_fmu": lambda: _alone(plant_fmu, "plant", PLANT_INPUTS, PLANT_OUTPUTS,
+                                    plant_values, n, case.step),
+    }
+
+
+def _shares(case, controller_fmu, plant_fmu, ways) -> dict:
+    """The :func:`step_share` runs, by ``(way, FMU)``."""
+    ctrl_values, plant_values = case.controller_values(), case.plant_values()
+    n = case.n_steps
+    shares = {}
+    for way in ways:
+        batched = way == "batched"
+        shares[way, "controller"] = partial(step_share, controller_fmu, "controller",
+                                            CONTROLLER_INPUTS, CONTROLLER_OUTPUTS, ctrl_values,
+                                            n, case.step, batched)
+        shares[way, "plant"] = partial(step_share, plant_fmu, "plant", PLANT_INPUTS,
+                                       PLANT_OUTPUTS, plant_values, n, case.step, batched)
+    return shares
+
+
+def _wall_and_cpu(seconds: dict) -> tuple[dict, dict]:
+    """The runs' wall and CPU seconds by row, the stepping rows split out.
+
+    CPU time of the rows b/a compares (one thread in this process): the master's runs give
+    (whole, stepping, cpu_whole, cpu_stepping), _timed (wall, cpu), _alone its wall time.
+    """
+    cpu = {"inprocess": [r[1] for r in seconds["inprocess"]]}
+    wall = {name: [r[0] if isinstance(r, tuple) else r for r in runs]
+            for name, runs in seconds.items()}
+    for name in ("fmpy", "fmpy_standard"):
+        cpu[name] = [r[2] for r in seconds[name]]
+        cpu[f"{name}_stepping"] = [r[3] for r in seconds[name]]
+        wall[f"{name}_stepping"] = [r[1] for r in seconds[name]]
+    return wall, cpu
+
+
+def _ratios(us: dict) -> dict:
+    a = us["inprocess"]
+    return {"b_over_a": us["fmpy"] / a,
+            "b_standard_over_a": us["fmpy_standard"] / a,
+            "c_over_b": us["ssp"] / us["fmpy"],
+            "d_over_b": us["libcosim"] / us["fmpy"],
+            "b_stepping_over_a": us["fmpy_stepping"] / a,
+            "b_standard_stepping_over_a": us["fmpy_standard_stepping"] / a,
+            "b_first_over_a": us["fmpy_first"] / a}
+
+
+def _share_medians(measured: dict) -> dict:
+    """The medians of the :func:`step_share` runs by path and FMU, and both FMUs' sum."""
+    share = {way: {} for way, _ in measured}
+    for (way, name), runs in measured.items():
+        share[way][name] = {key: statistics.median(m[key] for m in runs) for key in runs[0]}
+    for parts in share.values():
+        python = sum(s["python"] for s in parts.values())
+        fmi = sum(s["fmi"] for s in parts.values())
+        parts["closed_loop"] = {"python": python, "fmi": fmi,
+                                "python_fraction": python / (python + fmi),
+                                "fmi_fraction": fmi / (python + fmi)}
+    return share
 
 
 LABELS = {
