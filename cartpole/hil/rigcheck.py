@@ -157,99 +157,147 @@ def rig_check(cfg: CheckConfig, operator, rig=None, clock=None) -> dict:
     path = cfg.rig_file
     file = load_rig_file(path) if path else None
     clock = clock or getattr(rig, "clock", None) or RealClock()
-    rig = rig if rig is not None else open_rig(cfg.rig, clock=clock)
+    rig = rig if rig is not None else _open(cfg, clock)
+    # A card's sample clock (nidaqmx: a SampleClock) paces the reads and the pulse.
+    clock = getattr(rig, "clock", None) or clock
     p = rig.params
     top = MAX_VOLTS_SHARE * p.dac_range
     if cfg.volts > top:
         raise InvalidValueError(f"volts={cfg.volts!r} is not allowed: at most {top:g} V, a "
                                 f"quarter of the output's +-{p.dac_range:g} V")
-    roles = [r for r in ROLES if file is None or getattr(file, r) is not None]
-    say = operator.say
     report = {"rig": cfg.rig, "file": path, "updates": {}, "written": False}
-    updates = report["updates"]
     # Ctrl-C and SIGTERM: the output is zeroed in the handler, then the with block unwinds.
     with deferred_signals(defer=False, on_signal=rig.zero_output), rig:
         rig.zero_output()
         rig.disarm()
-        say(f"rig-check on {cfg.rig}: the amplifier is off and the output at zero until "
-            "the pulse step.")
-        _nothing_pressed(rig.read(), "at the start, with nothing pressed")
-
-        # 2. the pole encoder
-        operator.ask("pole_rest", "Let the pole hang at rest, then press Enter.")
-        rig.home()
-        operator.ask("pole_turn", "Turn the pole one full turn counter-clockwise (seen from "
-                     "the front) and let it hang at rest again; press Enter.")
-        n = rig.read().pole_counts
-        want = p.pole_counts_per_rev
-        report["pole_counts_per_turn"] = n
-        if abs(n) < want / 4:
-            raise CheckFailed(f"the pole counter moved {n} counts for one turn (the rig "
-                              f"file expects {want}): is the pole encoder connected and "
-                              "powered, on the channel the file names?")
-        say(f"pole: {n:+d} counts for one turn (the rig file: +{want}).")
-        if n < 0:
-            d = file.pole_encoder.direction if file else 1
-            updates["pole_encoder.direction"] = -d
-            say(f"  the pole encoder counts the other way: direction = {-d} fixes it.")
-        if abs(abs(n) - want) > POLE_TOLERANCE * want:
-            updates["pole_encoder.counts_per_rev"] = abs(n)
-            say(f"  wrong counts_per_rev: measured {abs(n)}, the file says {want}.")
-
-        # 3. the cart encoder
-        operator.ask("cart_start", "Put the cart near the centre of the track and press "
-                     "Enter.")
-        rig.home()
-        operator.ask("cart_move", f"Move the cart {cfg.distance * 1000:.0f} mm to the right "
-                     "by hand, measured, and press Enter.")
-        c = rig.read().cart_counts
-        want_c = cfg.distance / p.cart_m_per_count
-        report["cart_counts"] = c
-        if abs(c) < want_c / 4:
-            raise CheckFailed(f"the cart counter moved {c} counts for {cfg.distance:g} m "
-                              f"(expected about {want_c:.0f}): is the cart encoder connected?")
-        say(f"cart: {c:+d} counts for {cfg.distance * 1000:.0f} mm (the rig file: "
-            f"+{want_c:.0f}).")
-        if c < 0:
-            d = file.cart_encoder.direction if file else 1
-            updates["cart_encoder.direction"] = -d
-            say(f"  the cart encoder counts the other way: direction = {-d} fixes it.")
-        if abs(abs(c) - want_c) > CART_TOLERANCE * want_c:
-            updates["cart_encoder.m_per_count"] = cfg.distance / abs(c)
-            say(f"  m_per_count: measured {cfg.distance / abs(c):.4g}, the file says "
-                f"{p.cart_m_per_count:.4g}.")
-
-        # 4. the switches and the e-stop
-        for role in roles:
-            operator.ask(f"press_{role}", f"Press {ROLES[role]} (for a limit switch: push "
-                         "the cart onto it) and hold it; press Enter.")
-            on = _on(rig.read())
-            if not on[role]:
-                raise CheckFailed(f"{ROLES[role]} does not read on while pressed: check its "
-                                  "line and its active level in the rig file")
-            others = [r for r in roles if r != role and on[r]]
-            if others:
-                raise CheckFailed(f"pressing {ROLES[role]} also turned on "
-                                  f"{', '.join(ROLES[r] for r in others)}: lines swapped?")
-            operator.ask(f"release_{role}", "Release it (limit switch: move the cart back "
-                         "to the centre); press Enter.")
-            _nothing_pressed(rig.read(), f"after releasing {ROLES[role]}")
-            say(f"{ROLES[role]}: seen on, then off.")
-
-        # 5. the pulse
-        report.update(_pulse(cfg, rig, clock, operator, file))
-        k = report["force_per_volt"]
-        say(f"pulse: the cart moved {report['pulse_travel_m'] * 1000:.1f} mm right; "
-            f"force per volt {k:.3g} N/V (the rig file: {p.motor.force_per_volt:.3g}), "
-            f"damping {report['damping']:.3g} N s/m (back-EMF and viscous, reported only).")
-        if file is not None and abs(k - p.motor.force_per_volt) > 0.05 * p.motor.force_per_volt:
-            if hasattr(file.params.motor, "Kt"):     # motor constants: the measured pair
-                updates["motor"] = {"force_per_volt": round(k, 4),
-                                    "back_emf_damping": p.motor.back_emf_damping}
-            else:
-                updates["motor.force_per_volt"] = round(k, 4)
-    _write_back(cfg, path, updates, operator, report)
+        operator.say(f"rig-check on {cfg.rig}: the amplifier is off and the output at zero "
+                     "until the pulse step.")
+        _nothing_pressed(_read(rig), "at the start, with nothing pressed")
+        _check_pole(rig, operator, file, report)
+        _check_cart(cfg, rig, operator, file, report)
+        _check_switches(rig, operator)
+        _check_pulse(cfg, rig, clock, operator, file, report)
+    _write_back(cfg, path, report["updates"], operator, report)
     return report
+
+
+def _open(cfg: CheckConfig, clock):
+    """The rig of ``cfg.rig``, unopened; an NI card's sample clock runs at ``cfg.rate``."""
+    options = {"clock": clock}
+    if cfg.rig.startswith("nidaqmx:"):
+        options["period"] = 1.0 / cfg.rate
+    return open_rig(cfg.rig, **options)
+
+
+def _tick(rig) -> None:
+    """Wait for the card's next sample clock where one latches the counters (nidaqmx), so
+    what is read next is the bench as it is now, not as the last tick saw it."""
+    clock = getattr(rig, "clock", None)
+    if getattr(clock, "paced", False):
+        clock.next_tick()
+
+
+def _read(rig):
+    _tick(rig)
+    return rig.read()
+
+
+def _home(rig) -> None:
+    _tick(rig)
+    rig.home()
+
+
+def _check_pole(rig, operator, file, report) -> None:
+    """Step 2: the pole encoder's counts per turn and direction."""
+    p, updates, say = rig.params, report["updates"], operator.say
+    operator.ask("pole_rest", "Let the pole hang at rest, then press Enter.")
+    _home(rig)
+    operator.ask("pole_turn", "Turn the pole one full turn counter-clockwise (seen from "
+                 "the front) and let it hang at rest again; press Enter.")
+    n = _read(rig).pole_counts
+    want = p.pole_counts_per_rev
+    report["pole_counts_per_turn"] = n
+    if abs(n) < want / 4:
+        raise CheckFailed(f"the pole counter moved {n} counts for one turn (the rig "
+                          f"file expects {want}): is the pole encoder connected and "
+                          "powered, on the channel the file names?")
+    say(f"pole: {n:+d} counts for one turn (the rig file: +{want}).")
+    if n < 0:
+        d = file.pole_encoder.direction if file else 1
+        updates["pole_encoder.direction"] = -d
+        say(f"  the pole encoder counts the other way: direction = {-d} fixes it.")
+    if abs(abs(n) - want) > POLE_TOLERANCE * want:
+        updates["pole_encoder.counts_per_rev"] = abs(n)
+        say(f"  wrong counts_per_rev: measured {abs(n)}, the file says {want}.")
+
+
+def _check_cart(cfg, rig, operator, file, report) -> None:
+    """Step 3: the cart encoder's metres per count and direction."""
+    p, updates, say = rig.params, report["updates"], operator.say
+    operator.ask("cart_start", "Put the cart near the centre of the track and press "
+                 "Enter.")
+    _home(rig)
+    operator.ask("cart_move", f"Move the cart {cfg.distance * 1000:.0f} mm to the right "
+                 "by hand, measured, and press Enter.")
+    c = _read(rig).cart_counts
+    want_c = cfg.distance / p.cart_m_per_count
+    report["cart_counts"] = c
+    if abs(c) < want_c / 4:
+        raise CheckFailed(f"the cart counter moved {c} counts for {cfg.distance:g} m "
+                          f"(expected about {want_c:.0f}): is the cart encoder connected?")
+    say(f"cart: {c:+d} counts for {cfg.distance * 1000:.0f} mm (the rig file: "
+        f"+{want_c:.0f}).")
+    if c < 0:
+        d = file.cart_encoder.direction if file else 1
+        updates["cart_encoder.direction"] = -d
+        say(f"  the cart encoder counts the other way: direction = {-d} fixes it.")
+    if abs(abs(c) - want_c) > CART_TOLERANCE * want_c:
+        updates["cart_encoder.m_per_count"] = cfg.distance / abs(c)
+        say(f"  m_per_count: measured {cfg.distance / abs(c):.4g}, the file says "
+            f"{p.cart_m_per_count:.4g}.")
+
+
+def _roles(rig) -> list:
+    """The switches the rig has: a card's, those its rig file wires; the sim rig has all."""
+    wiring = getattr(rig, "rig_file", None)
+    return [r for r in ROLES if wiring is None or getattr(wiring, r) is not None]
+
+
+def _check_switches(rig, operator) -> None:
+    """Step 4: each limit switch and the e-stop, pressed (on, and only it) and released."""
+    roles = _roles(rig)
+    for role in roles:
+        operator.ask(f"press_{role}", f"Press {ROLES[role]} (for a limit switch: push "
+                     "the cart onto it) and hold it; press Enter.")
+        on = _on(_read(rig))
+        if not on[role]:
+            raise CheckFailed(f"{ROLES[role]} does not read on while pressed: check its "
+                              "line and its active level in the rig file")
+        others = [r for r in roles if r != role and on[r]]
+        if others:
+            raise CheckFailed(f"pressing {ROLES[role]} also turned on "
+                              f"{', '.join(ROLES[r] for r in others)}: lines swapped?")
+        operator.ask(f"release_{role}", "Release it (limit switch: move the cart back "
+                     "to the centre); press Enter.")
+        _nothing_pressed(_read(rig), f"after releasing {ROLES[role]}")
+        operator.say(f"{ROLES[role]}: seen on, then off.")
+
+
+def _check_pulse(cfg, rig, clock, operator, file, report) -> None:
+    """Step 5: the pulse, and the force per volt fitted to it."""
+    p = rig.params
+    report.update(_pulse(cfg, rig, clock, operator, file))
+    k = report["force_per_volt"]
+    operator.say(f"pulse: the cart moved {report['pulse_travel_m'] * 1000:.1f} mm right; "
+                 f"force per volt {k:.3g} N/V (the rig file: {p.motor.force_per_volt:.3g}), "
+                 f"damping {report['damping']:.3g} N s/m (back-EMF and viscous, reported "
+                 "only).")
+    if file is not None and abs(k - p.motor.force_per_volt) > 0.05 * p.motor.force_per_volt:
+        if hasattr(file.params.motor, "Kt"):     # motor constants: the measured pair
+            report["updates"]["motor"] = {"force_per_volt": round(k, 4),
+                                          "back_emf_damping": p.motor.back_emf_damping}
+        else:
+            report["updates"]["motor.force_per_volt"] = round(k, 4)
 
 
 def _nothing_pressed(sample, when: str) -> None:
@@ -265,8 +313,8 @@ def _pulse(cfg, rig, clock, operator, file) -> dict:
     operator.ask("pulse", f"Centre the cart, let the pole hang at rest and keep clear of the "
                  f"track: the output goes to {cfg.volts:g} V for {cfg.pulse_s:g} s (the cart "
                  "should move right a few mm). Press Enter to start.")
-    rig.home()
-    _nothing_pressed(rig.read(), "before the pulse")
+    _home(rig)
+    _nothing_pressed(_read(rig), "before the pulse")
     code = dac_code(cfg.volts, p)
     volts = dac_volts(code, p)
     period = 1.0 / cfg.rate

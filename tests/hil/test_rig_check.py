@@ -1,15 +1,20 @@
-"""cartpole rig-check with a scripted operator: against the sim rig and, through its real
-ctypes path, the Comedi backend on the simulated libcomedi, both on a virtual clock."""
+"""cartpole rig-check with a scripted operator: against the sim rig (plain and from a rig
+file), through its real ctypes path the Comedi backend on the simulated libcomedi, and the
+NI-DAQmx backend on the simulated card (sim_nidaqmx), all on a virtual clock."""
 import io
 import math
+from dataclasses import replace
+from pathlib import Path
 
+import nidaqmx
 import pytest
 
 from plant.rig import MotorParams, RigParams, zero_code
 
 from cartpole.cli import main
 from cartpole.errors import InvalidValueError
-from cartpole.hil.rig import VirtualClock
+from cartpole.hil import rigcheck
+from cartpole.hil.rig import VirtualClock, open_rig
 from cartpole.hil.rigcheck import CheckConfig, CheckFailed, rig_check
 from cartpole.hil.rigfile import load_rig_file
 from cartpole.hil.rigs import comedi
@@ -17,7 +22,9 @@ from cartpole.hil.rigs.sim import SimRig
 
 import comedi_rigs
 from comedi_card import PCI1751_PWM, SimCard
+from sim_nidaqmx import SimulatedCard
 
+EXAMPLES = Path(__file__).resolve().parents[2] / "examples" / "rigs"
 TRUE_K = MotorParams().force_per_volt            # 1.07 N/V: what the physics has
 EDGE = 0.385                                      # past the limit switches (0.38 m)
 
@@ -214,3 +221,99 @@ def test_the_cli_refuses_a_pulse_above_the_limit_and_stops_safely(capsys, monkey
     monkeypatch.setattr("sys.stdin", io.StringIO(""))              # end of input
     assert main(["rig-check", "--rig", "sim"]) == 3
     assert "no answer at step 'pole_rest' (end of input)" in capsys.readouterr().err
+
+
+def everything_checked(hand):
+    assert hand.steps == ["pole_rest", "pole_turn", "cart_start", "cart_move",
+                          "press_limit_left", "release_limit_left", "press_limit_right",
+                          "release_limit_right", "press_estop", "release_estop", "pulse"]
+
+
+def test_a_sim_rig_from_a_rig_file_passes_with_its_switches_checked(tmp_path, monkeypatch):
+    # rig_check opens sim:RIGFILE itself; the hand reaches the rig it opened.
+    path = tmp_path / "ip02.toml"
+    path.write_text((EXAMPLES / "ip02_sim.toml").read_text())
+    opened = []
+
+    def opening(url, **options):
+        opened.append(open_rig(url, **options))
+        return opened[-1]
+    monkeypatch.setattr(rigcheck, "open_rig", opening)
+
+    def moving(dtheta, dx):
+        x = opened[0].physics.x
+        opened[0].hand([x[0] + dtheta, 0.0, x[2] + dx, 0.0])
+    hand = Hand(moving, lambda x: opened[0].hand([-math.pi, 0.0, x, 0.0]),
+                lambda on: opened[0].hand(estop=on))
+    got = rig_check(CheckConfig(rig=f"sim:{path}", write=True), hand, clock=VirtualClock())
+    assert got["file"] == str(path) and got["pole_counts_per_turn"] == 4096
+    assert got["cart_counts"] == pytest.approx(0.10 / 22.75e-6, abs=1)
+    assert got["force_per_volt"] == pytest.approx(TRUE_K, rel=0.05)
+    assert got["updates"] == {} and not got["written"]
+    assert "The rig file matches the bench." in hand.said
+    # The sim rig has its switches and e-stop whatever the file's [switches] say.
+    everything_checked(hand)
+    assert not opened[0].physics.armed and not opened[0].opened
+
+
+def ni_bench(tmp_path, monkeypatch):
+    """A copy of the NI example rig file and the simulated card wired as it says, in place of
+    nidaqmx.Task."""
+    path = tmp_path / "ni.toml"
+    path.write_text((EXAMPLES / "ni_pcie6321.toml").read_text())
+    card = SimulatedCard(load_rig_file(path), VirtualClock())
+    monkeypatch.setattr(nidaqmx, "Task", card.Task)
+    return path, card
+
+
+def ni_hand(card, **kw):
+    def move(dtheta, dx):
+        x = card.physics.x
+        card.physics.x = [x[0] + dtheta, 0.0, x[2] + dx, 0.0]
+
+    def at(x):
+        card.physics.x = [-math.pi, 0.0, x, 0.0]
+
+    def estop(on):
+        card.estop_at = -math.inf if on else math.inf
+    return Hand(move, at, estop, **kw)
+
+
+def test_an_ni_card_passes_paced_by_its_sample_clock(tmp_path, monkeypatch):
+    path, card = ni_bench(tmp_path, monkeypatch)
+    hand = ni_hand(card)
+    got = rig_check(CheckConfig(rig=f"nidaqmx:{path}", write=True), hand, clock=card.clock)
+    # The cart encoder counts down to the right on this bench (direction -1): the file says
+    # so, and the counts come back positive.
+    assert got["pole_counts_per_turn"] == 4096
+    assert got["cart_counts"] == pytest.approx(0.10 / 22.75e-6, abs=1)
+    assert got["force_per_volt"] == pytest.approx(TRUE_K, rel=0.05)
+    assert got["updates"] == {} and not got["written"]
+    everything_checked(hand)
+    # The pulse ran on the card's sample clock at the check's rate (500 Hz, 0.3 s).
+    assert card.period == pytest.approx(1 / 500) and card.ticks > 0.3 * 500
+    assert any(v > 0.5 for v in card.ao_written)
+    assert card.open_tasks == [] and card.volts == 0.0 and not card.physics.armed
+    enable = card.rig.actuator.enable
+    assert card.lines_out[enable.line] == enable.level(False)
+
+
+def test_an_ni_card_with_a_reversed_pole_encoder_is_fixed_by_the_write_back(tmp_path,
+                                                                             monkeypatch):
+    path, card = ni_bench(tmp_path, monkeypatch)
+    # The bench is wired the other way round from what the file says.
+    card.rig = replace(card.rig, pole_encoder=replace(card.rig.pole_encoder, direction=-1))
+    got = rig_check(CheckConfig(rig=f"nidaqmx:{path}", write=True), ni_hand(card),
+                    clock=card.clock)
+    assert got["pole_counts_per_turn"] == -4096
+    assert got["updates"] == {"pole_encoder.direction": -1} and got["written"]
+    assert load_rig_file(path).pole_encoder.direction == -1
+
+
+def test_the_cli_runs_an_ni_card_to_its_first_reading(tmp_path, monkeypatch, capsys):
+    path, card = ni_bench(tmp_path, monkeypatch)
+    monkeypatch.setattr("sys.stdin", io.StringIO("\n\n"))        # Enter, but no hand
+    assert main(["rig-check", "--rig", f"nidaqmx:{path}", "--no-write"]) == 3
+    assert "rig-check: stopped: the pole counter moved 0 counts for one turn" \
+        in capsys.readouterr().err
+    assert card.open_tasks == [] and card.volts == 0.0
