@@ -32,7 +32,7 @@ from plant.model import drift_and_gain
 from plant.rig import dac_code, dac_volts
 
 from cartpole.errors import InvalidValueError, RunError
-from cartpole.hil.rig import RealClock, open_rig
+from cartpole.hil.rig import RealClock, open_rig, rig_file_path
 from cartpole.hil.rigfile import load_rig_file, update_rig_file
 
 __all__ = ["CheckConfig", "CheckFailed", "rig_check", "StdinOperator", "fit_pulse",
@@ -67,7 +67,7 @@ class CheckConfig:
     pulse_s : float
         The pulse's length [s] (0.05 to 1).
     rate : float
-        Sampling during the pulse [Hz].
+        Sampling during the pulse [Hz]: an NI card's sample clock runs at it.
     write : bool or None
         Write the calibration back: True without asking, False never, None ask.
     """
@@ -95,8 +95,7 @@ class CheckConfig:
     @property
     def rig_file(self) -> str | None:
         """The rig file's path in :attr:`rig`, if any."""
-        scheme, sep, rest = self.rig.partition(":")
-        return rest if sep and scheme != "udp" and rest else None
+        return rig_file_path(self.rig)
 
 
 class StdinOperator:
@@ -331,6 +330,11 @@ def _pulse(cfg, rig, clock, operator, file) -> dict:
             t = s.t - t0
             if t > cfg.pulse_s:
                 break
+            if clock.now() - t0 > 2.0 * cfg.pulse_s:
+                # Samples whose time stands still (a stale latch) would never end the pulse.
+                raise CheckFailed(f"the pulse did not end: the rig's samples stopped at "
+                                  f"t={t:.3f} s while its clock ran "
+                                  f"{clock.now() - t0:.3f} s")
             if s.estop or s.limit_left or s.limit_right or not s.armed:
                 raise CheckFailed(f"the pulse stopped at t={t:.3f} s: "
                                   + ("e-stop" if s.estop else "the amplifier went off"

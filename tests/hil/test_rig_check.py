@@ -317,3 +317,13 @@ def test_the_cli_runs_an_ni_card_to_its_first_reading(tmp_path, monkeypatch, cap
     assert "rig-check: stopped: the pole counter moved 0 counts for one turn" \
         in capsys.readouterr().err
     assert card.open_tasks == [] and card.volts == 0.0
+
+
+def test_samples_whose_time_stands_still_stop_the_pulse_safely():
+    rig = SimRig(VirtualClock())
+    fresh = rig.read
+    rig.read = lambda: replace(fresh(), t=0.0)             # a latch that never moves on
+    with pytest.raises(CheckFailed, match="the pulse did not end: the rig's samples stopped "
+                                          "at t=0.000 s while its clock ran 0.60"):
+        rig_check(CheckConfig(rig="sim"), sim_hand(rig), rig=rig)
+    assert not rig.physics.armed and rig._pending == rig._active == zero_code(rig.params)
