@@ -93,11 +93,12 @@ def test_a_failing_read_stops_the_run_with_the_drivers_error(fmus, tmp_path, ben
 
 
 def test_a_driver_that_stops_answering_trips_the_timing_stop(fmus, tmp_path, bench):
-    # A synchronous read that hangs for 0.5 s: the run stops at the first read after it.
+    # A synchronous read that hangs for 0.1 s (half the pole's time constant: the pole does
+    # not fall meanwhile): the run stops at the first read after it.
     path, sim, rig = bench(placed=CATCH)
-    sim.stall_at, sim.stall_s = 2.0, 0.5
+    sim.stall_at, sim.stall_s = 2.0, 0.1
     s = hil(fmus, tmp_path, path, rig, preset="catch", duration=4.0)
-    assert s["stop_reason"].startswith("accumulated lateness: the loop lost 49"), \
+    assert s["stop_reason"].startswith("accumulated lateness: the loop lost 99"), \
         s["stop_reason"]
     assert read_log(tmp_path / "log.csv")["t"][-1] == pytest.approx(2.0, abs=2e-3)
     assert_safe(sim)
