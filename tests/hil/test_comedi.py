@@ -251,3 +251,18 @@ def test_channels_must_be_subdevice_slash_channel(tmp_path):
 
 def test_the_example_pci1751_file_is_a_valid_comedi_rig_file():
     comedi.check_url(f"comedi:{comedi_rigs.EXAMPLES / 'pci1751_comedi.toml'}")
+
+
+def test_the_options_the_hil_master_gives_every_card_open_a_comedi_rig(libcomedi, tmp_path,
+                                                                       monkeypatch):
+    """``cartpole hil --rig comedi:FILE`` opens the rig with the master's own options (the
+    tests above pass an opened rig; this is the command's path)."""
+    from cartpole.hil.master import _rig_options
+    from cartpole.hil.rig import open_rig
+
+    monkeypatch.setenv(comedi.LIBRARY_ENV, str(libcomedi))
+    path = comedi_rigs.write(tmp_path, comedi_rigs.PCI1751_8254)
+    cfg = HilConfig(rig=f"comedi:{path}", log=str(tmp_path / "log.csv"), plots=False)
+    clock = VirtualClock()
+    rig = open_rig(cfg.rig, **_rig_options(cfg, PRESETS["catch"], clock, 1e-3))
+    assert rig.rig_file.source == str(path) and rig.clock is clock

@@ -414,11 +414,12 @@ def _rig_file(url: str) -> RigFile:
     return load_rig_file(path)
 
 
-def open_rig(url: str, clock=None, timeout: float | None = None, library: str | None = None,
-             **options) -> DaqRig:
+def open_rig(url: str, clock=None, timeout: float | None = None, period: float | None = None,
+             library: str | None = None, **options) -> DaqRig:
     """The rig of ``comedi:RIGFILE`` (unopened; ``with`` opens it).
 
-    ``timeout`` is not used: Comedi's reads are synchronous, a slow one shows as lateness.
+    ``timeout`` and ``period`` (what the HIL master gives every card) are not used: Comedi's
+    reads are synchronous, a slow one shows as lateness, and the loop paces itself.
     """
     if clock is None:
         raise InvalidValueError("the comedi rig needs the run's clock")
