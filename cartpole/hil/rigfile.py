@@ -79,6 +79,20 @@ def _finite(where, key, v):
     return float(v)
 
 
+def _within(lo: float, hi: float, unit: str, open_low: bool = False):
+    """A checker of a finite number in [lo, hi] ((lo, hi] with ``open_low``): a bench's
+    figures are bounded, so a typo of many orders of magnitude is refused here, not met as
+    an overflow in the physics or the controller's model."""
+    low = "(" if open_low else "["
+
+    def check(where, key, v):
+        if (isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v)
+                or v > hi or v < lo or (open_low and v == lo)):
+            where.fail(key, v, f"a number in {low}{lo:g}, {hi:g}]{unit}")
+        return float(v)
+    return check
+
+
 def _counts(where, key, v):
     if isinstance(v, bool) or not isinstance(v, int) or not 1 <= v <= 2 ** 31:
         where.fail(key, v, "an integer from 1 to 2**31")
@@ -277,7 +291,8 @@ def _lines(where, key, v):
 def _encoder(source, section, data, resolution):
     where = _Where(source, section)
     checks = {"channel": _channel, "kind": _text, "lines": _lines, "direction": _direction,
-              resolution: _counts if resolution == "counts_per_rev" else _positive}
+              resolution: _counts if resolution == "counts_per_rev"
+              else _within(1e-9, 1e-2, " m")}
     got = where.table(data, checks, required=("channel", resolution))
     kind = got.get("kind", "counter")
     if kind not in ENCODER_KINDS:
@@ -291,11 +306,15 @@ def _encoder(source, section, data, resolution):
 
 def _actuator(source, data):
     where = _Where(source, "actuator")
-    got = where.table(data, {"kind": _text, "channel": _channel, "volts": _positive,
-                             "bits": _bits, "amp_gain": _positive, "safe_volts": _finite,
+    got = where.table(data, {"kind": _text, "channel": _channel,
+                             "volts": _within(0, 1000, " V", open_low=True),
+                             "bits": _bits, "amp_gain": _within(0, 1000, "", open_low=True),
+                             "safe_volts": _finite,
                              "enable": _line, "direction": _line,
-                             "pwm_frequency": _positive, "pwm_period_channel": _channel,
-                             "pwm_clock": _positive}, required=("kind", "channel"))
+                             "pwm_frequency": _within(0, 1e7, " Hz", open_low=True),
+                             "pwm_period_channel": _channel,
+                             "pwm_clock": _within(0, 1e10, " Hz", open_low=True)},
+                      required=("kind", "channel"))
     kind = got["kind"]
     if kind not in ACTUATOR_KINDS:
         where.fail("kind", kind, "analog or pwm")
@@ -319,8 +338,14 @@ def _actuator(source, data):
 def _motor(source, data):
     """``force_per_volt`` and ``back_emf_damping`` (calibrated), or the IP02's constants."""
     where = _Where(source, "motor")
-    calibrated = {"force_per_volt": _positive, "back_emf_damping": _non_negative}
-    constants = {f.name: _positive for f in fields(MotorParams) if f.name != "amp_gain"}
+    calibrated = {"force_per_volt": _within(0, 1e4, " N/V", open_low=True),
+                  "back_emf_damping": _within(0, 1e4, " N s/m")}
+    constants = {"Kt": _within(0, 10, " N m/A", open_low=True),
+                 "Km": _within(0, 10, " V s/rad", open_low=True),
+                 "Rm": _within(1e-3, 1e3, " ohm"), "Kg": _within(0, 1e3, "", open_low=True),
+                 "r": _within(1e-4, 1, " m"), "eta_g": _within(0, 1, "", open_low=True),
+                 "eta_m": _within(0, 1, "", open_low=True)}
+    assert set(constants) == {f.name for f in fields(MotorParams)} - {"amp_gain"}
     got = where.table(data, {**calibrated, **constants})
     if set(got) & set(calibrated):
         if set(got) - set(calibrated) or len(got) != 2:
@@ -339,23 +364,28 @@ def parse_rig_file(data: dict, source: str = "<rig file>") -> RigFile:
     sections = ("name", "device", "pole_encoder", "cart_encoder", "actuator", "motor",
                 "switches", "track", "cart_pole", "friction")
     top.table(data, {k: (lambda w, key, v: v) for k in sections},
-              required=("pole_encoder", "cart_encoder", "actuator"))
+              required=("pole_encoder", "cart_encoder", "actuator", "motor"))
     name = _text(top, "name", data.get("name", Path(source).stem))
     device = _text(top, "device", data.get("device", ""))
     pole = _encoder(source, "pole_encoder", data["pole_encoder"], "counts_per_rev")
     cart = _encoder(source, "cart_encoder", data["cart_encoder"], "m_per_count")
     act = _actuator(source, data["actuator"])
-    motor = _motor(source, data.get("motor", {}))
+    motor = _motor(source, data["motor"])
     motor = replace(motor, amp_gain=act.amp_gain)
     switches = _Where(source, "switches").table(
         data.get("switches", {}), {"limit_left": _line, "limit_right": _line, "estop": _line})
     track = _Where(source, "track").table(
-        data.get("track", {}), {"limit_switch": _positive, "track_end": _positive})
+        data.get("track", {}), {"limit_switch": _within(0, 100, " m", open_low=True),
+                                "track_end": _within(0, 100, " m", open_low=True)})
     cp = _Where(source, "cart_pole").table(
-        data.get("cart_pole", {}), {k: _positive for k in ("m_p", "m_c", "L", "g")})
+        data.get("cart_pole", {}), {"m_p": _within(1e-3, 1e3, " kg"),
+                                    "m_c": _within(1e-3, 1e3, " kg"),
+                                    "L": _within(1e-2, 10, " m"),
+                                    "g": _within(0.1, 100, " m/s^2")})
     friction = _Where(source, "friction").table(
-        data.get("friction", {}), {"B_eq": _non_negative, "F_coulomb": _non_negative,
-                                   "B_p": _non_negative})
+        data.get("friction", {}), {"B_eq": _within(0, 1e3, " N s/m"),
+                                   "F_coulomb": _within(0, 1e3, " N"),
+                                   "B_p": _within(0, 10, " N m s/rad")})
     params = replace(_DEFAULT, motor=motor, cart_pole=replace(_DEFAULT.cart_pole, **cp),
                      pole_counts_per_rev=pole.counts_per_rev,
                      cart_m_per_count=cart.m_per_count, dac_bits=act.bits,
@@ -385,6 +415,10 @@ def load_rig_file(path) -> RigFile:
     """Read and validate the rig file at ``path``; raises InvalidValueError naming the file
     and what is wrong (a missing file, a TOML syntax error, a bad key or value)."""
     path = Path(path)
+    if path.exists() and not path.is_file():
+        # A folder, a FIFO, a device: reading one would fail or block for ever.
+        raise InvalidValueError(f"rig file {str(path)!r} is not allowed: it is not a regular "
+                                "file")
     try:
         text = path.read_bytes()
     except OSError as exc:
@@ -394,6 +428,9 @@ def load_rig_file(path) -> RigFile:
         data = tomllib.loads(text.decode("utf-8"))
     except (UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
         raise InvalidValueError(f"rig file {str(path)!r} is not valid TOML: {exc}") from None
+    except RecursionError:
+        raise InvalidValueError(f"rig file {str(path)!r} is not allowed: its tables or "
+                                "arrays are nested too deeply for a rig file") from None
     return parse_rig_file(data, str(path))
 
 

@@ -61,19 +61,27 @@ BAD = [
     (("track", "length"), 1.0, "unknown key 'length'"),
     (("cart_encoder", "channel"), "Dev1/ctr0", "three different channels"),
     (("pole_encoder", "lines"), ["a", "b"], "takes no 'lines'"),
+    # Bounded: a typo of many orders of magnitude is refused, not met in the physics.
+    (("actuator", "volts"), 1e308, "volts = 1e+308 is not allowed: a number in (0, 1000] V"),
+    (("actuator", "amp_gain"), 1e300, "amp_gain = 1e+300"),
+    (("cart_pole", "L"), 1e-300, "[cart_pole] L = 1e-300"),
+    (("cart_pole", "g"), 1e-300, "[cart_pole] g = 1e-300"),
+    (("cart_pole", "m_c"), 1e300, "[cart_pole] m_c = 1e+300"),
+    (("friction", "B_eq"), 1e300, "[friction] B_eq = 1e+300"),
+    (("cart_encoder", "m_per_count"), 1e300, "m_per_count = 1e+300"),
 ]
 
 
 @pytest.mark.parametrize("keys, value, named", BAD, ids=[b[2] for b in BAD])
 def test_a_bad_value_is_refused_naming_the_file_the_key_and_the_value(keys, value, named):
     data = copy.deepcopy(example("ni_pcie6321"))
-    data[keys[0]][keys[1]] = value
+    data.setdefault(keys[0], {})[keys[1]] = value
     with pytest.raises(ValueError) as err:
         parse_rig_file(data, "bench.toml")
     assert "bench.toml" in str(err.value) and named in str(err.value)
 
 
-@pytest.mark.parametrize("section", ["pole_encoder", "cart_encoder", "actuator"])
+@pytest.mark.parametrize("section", ["pole_encoder", "cart_encoder", "actuator", "motor"])
 def test_a_missing_section_is_named(section):
     data = example("ip02_sim")
     del data[section]
@@ -122,3 +130,24 @@ def test_pwm_from_two_8254_counters_takes_the_period_counter_and_the_clock_toget
     with pytest.raises(ValueError, match="pwm_clock = 10000000.0 is not allowed: only with "
                                          "kind = 'pwm'"):
         parse_rig_file(data, "bench.toml")
+
+
+def test_a_motor_constant_out_of_range_and_a_missing_motor_are_refused():
+    data = example("ip02_sim")
+    data["motor"]["Rm"] = 1e-300
+    with pytest.raises(ValueError, match=r"\[motor\] Rm = 1e-300 is not allowed"):
+        parse_rig_file(data, "bench.toml")
+
+
+def test_a_fifo_or_a_folder_is_refused_at_once_and_deep_nesting_is_named(tmp_path):
+    import os
+    fifo = tmp_path / "fifo.toml"
+    os.mkfifo(fifo)                                   # reading it would block for ever
+    with pytest.raises(ValueError, match="fifo.toml' is not allowed: it is not a regular file"):
+        load_rig_file(fifo)
+    with pytest.raises(ValueError, match="is not a regular file"):
+        load_rig_file(tmp_path)
+    deep = tmp_path / "deep.toml"
+    deep.write_text("x = " + "[" * 100000 + "]" * 100000 + "\n")
+    with pytest.raises(ValueError, match="deep.toml' is not allowed: .* nested too deeply"):
+        load_rig_file(deep)
