@@ -34,6 +34,7 @@ from plant.rig import dac_code, dac_volts
 from cartpole.errors import InvalidValueError, RunError
 from cartpole.hil.rig import RealClock, open_rig, rig_file_path
 from cartpole.hil.rigfile import load_rig_file, update_rig_file
+from cartpole.hil.rigs.sim import SimRig
 
 __all__ = ["CheckConfig", "CheckFailed", "rig_check", "StdinOperator", "fit_pulse",
            "ROLES", "POLE_TOLERANCE", "CART_TOLERANCE", "MAX_VOLTS_SHARE"]
@@ -117,6 +118,40 @@ class StdinOperator:
             raise CheckFailed(f"no answer at step {step!r} (end of input)") from None
 
 
+class SimHand:
+    """The operator's hands on the sim rig, which has no bench to touch: each prompt is shown
+    and done by the check itself (the pole turned, the cart moved or put at a switch, the
+    e-stop pressed) through :meth:`SimRig.hand`; questions (the write-back) go to
+    ``operator``. What ``cartpole rig-check --rig sim`` runs, as a demonstration."""
+
+    def __init__(self, rig, operator, distance: float):
+        self.rig, self.operator, self.distance = rig, operator, distance
+
+    def say(self, text: str) -> None:
+        self.operator.say(text)
+
+    def _at(self, x: float) -> None:
+        self.rig.hand([-math.pi, 0.0, x, 0.0])
+
+    def ask(self, step: str, text: str) -> str:
+        if step == "write":
+            return self.operator.ask(step, text)
+        self.operator.say(f"{text} [sim rig: done by the check]")
+        edge = self.rig.params.limit_switch + 0.005
+        x = self.rig.physics.x
+        if step == "pole_turn":
+            self.rig.hand([x[0] + 2.0 * math.pi, 0.0, x[2], 0.0])
+        elif step == "cart_move":
+            self.rig.hand([x[0], 0.0, x[2] + self.distance, 0.0])
+        elif step in ("cart_start", "pulse", "release_limit_left", "release_limit_right"):
+            self._at(0.0)
+        elif step in ("press_limit_left", "press_limit_right"):
+            self._at(-edge if step.endswith("left") else edge)
+        elif step in ("press_estop", "release_estop"):
+            self.rig.hand(estop=step == "press_estop")
+        return ""
+
+
 def fit_pulse(t, x, m_eff: float):
     """``(F0, c)``: the force at rest and the damping of ``m_eff dv/dt = F0 - c v`` from rest
     at ``t = 0`` fitted to positions ``x`` (least squares; the time constant on a grid)."""
@@ -157,6 +192,8 @@ def rig_check(cfg: CheckConfig, operator, rig=None, clock=None) -> dict:
     file = load_rig_file(path) if path else None
     clock = clock or getattr(rig, "clock", None) or RealClock()
     rig = rig if rig is not None else _open(cfg, clock)
+    if isinstance(rig, SimRig) and isinstance(operator, StdinOperator):
+        operator = SimHand(rig, operator, cfg.distance)
     # A card's sample clock (nidaqmx: a SampleClock) paces the reads and the pulse.
     clock = getattr(rig, "clock", None) or clock
     p = rig.params

@@ -327,3 +327,15 @@ def test_samples_whose_time_stands_still_stop_the_pulse_safely():
                                           "at t=0.000 s while its clock ran 0.60"):
         rig_check(CheckConfig(rig="sim"), sim_hand(rig), rig=rig)
     assert not rig.physics.armed and rig._pending == rig._active == zero_code(rig.params)
+
+
+@pytest.mark.parametrize("rig", ["sim", "sim:examples/rigs/ip02_sim.toml"])
+def test_the_cli_on_the_sim_rig_plays_the_hand_and_passes(capsys, monkeypatch, rig):
+    """The sim rig has no bench to touch: ``cartpole rig-check --rig sim`` does each prompt's
+    move itself (a new user's try found it could never pass)."""
+    monkeypatch.chdir(Path(__file__).resolve().parents[2])
+    monkeypatch.setattr("builtins.input", lambda prompt="": pytest.fail("asked " + prompt))
+    assert main(["rig-check", "--rig", rig, "--no-write"]) == 0
+    out, err = capsys.readouterr()
+    assert out.count("[sim rig: done by the check]") == 11
+    assert "force per volt 1.06 N/V" in out and "passed; not written" in err
