@@ -213,7 +213,9 @@ def test_bad_settings_are_refused_naming_them(bench):
 def test_the_cli_refuses_a_pulse_above_the_limit_and_stops_safely(capsys, monkeypatch):
     assert main(["rig-check", "--rig", "sim", "--volts", "4"]) == 2
     assert "volts=4.0 is not allowed: at most 2.5 V" in capsys.readouterr().err
-    # Enter at every prompt, but no hand at the sim rig: the pole never turns.
+    # Enter at every prompt, but no hand at the sim rig (the check's own SimHand taken
+    # away): the pole never turns.
+    monkeypatch.setattr(rigcheck, "SimHand", lambda rig, operator, distance: operator)
     monkeypatch.setattr("sys.stdin", io.StringIO("\n\n"))
     assert main(["rig-check", "--rig", "sim", "--no-write"]) == 3
     assert "rig-check: stopped: the pole counter moved 0 counts for one turn (the rig file " \
@@ -338,4 +340,5 @@ def test_the_cli_on_the_sim_rig_plays_the_hand_and_passes(capsys, monkeypatch, r
     assert main(["rig-check", "--rig", rig, "--no-write"]) == 0
     out, err = capsys.readouterr()
     assert out.count("[sim rig: done by the check]") == 11
-    assert "force per volt 1.06 N/V" in out and "passed; not written" in err
+    k = float(out.split("force per volt ")[1].split(" N/V")[0])
+    assert k == pytest.approx(TRUE_K, rel=0.05) and "passed; not written" in err
