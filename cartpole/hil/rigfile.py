@@ -26,10 +26,9 @@ from plant.model import CartPoleParams
 from plant.rig import CalibratedMotor, MotorParams, RigParams
 
 __all__ = ["Encoder", "Line", "Actuator", "RigFile", "load_rig_file", "parse_rig_file",
-           "update_rig_file", "require_channels", "BACKENDS", "ACTIVE_LEVELS",
+           "update_rig_file", "require_channels", "ACTIVE_LEVELS",
            "ACTUATOR_KINDS", "ENCODER_KINDS"]
 
-BACKENDS = ("sim", "udp", "nidaqmx", "comedi")
 ACTIVE_LEVELS = ("high", "low")
 ACTUATOR_KINDS = ("analog", "pwm")
 
@@ -59,18 +58,6 @@ class _Where:
         if missing:
             raise InvalidValueError(f"{self.source}: [{self.section}] needs {missing[0]!r}")
         return {k: keys[k](self, k, v) for k, v in data.items()}
-
-
-def _positive(where, key, v):
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
-        where.fail(key, v, "a finite number > 0")
-    return float(v)
-
-
-def _non_negative(where, key, v):
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
-        where.fail(key, v, "a finite number >= 0")
-    return float(v)
 
 
 def _finite(where, key, v):
