@@ -28,7 +28,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from controller.estimators import estimator_pair
-from controller.swingup import swing_up_force
+from controller.swingup import EnergyTarget, swing_up_force
 from plant import interface
 from plant.model import drift_and_gain
 
@@ -300,6 +300,7 @@ class Control:
         self.handover_v = preset.handover_v
         self.tau = pole_time_constant(params.cart_pole)
         self.mode = "swingup" if preset.swingup else "balance"
+        self.energy_target = EnergyTarget(preset.swingup or {}, self.cp.L, self.cp.g)
         self.balance_start = 0.0 if self.mode == "balance" else None
         self.t_fmu = 0.0
 
@@ -327,8 +328,9 @@ class Control:
     def swing_up_force(self, theta, omega, x, v) -> float:
         """The energy law's force [N] (:func:`controller.swingup.swing_up_force`)."""
         cp = self.cp
+        overshoot = self.energy_target.update(theta, omega)
         return swing_up_force(theta, omega, x, v, self.preset.swingup, cp.m_p, cp.m_c, cp.L,
-                              cp.g)
+                              cp.g, overshoot)
 
 
 class LogWriter:

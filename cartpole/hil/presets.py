@@ -127,14 +127,19 @@ def gains_for(preset: "Preset", method: int) -> dict:
     return dict(preset.method_gains[controller.METHODS[method - 1]])
 
 
-# The swing-up's settings: pump to 15 % above the upright energy, the acceleration capped at
-# 5 m/s^2, but at 1 m/s^2 within 0.8 rad (46 deg) of upright, where the pole coasts up: the
-# full cap's last push left the cart at 0.9 m/s at the handover, and the Kalman filter's
-# laws then ran it into the soft limit. The centring's damping k_v = 3 1/s outweighs the
-# negative damping the master's friction compensation gives a cart with half the calibrated
-# friction (0.5 x 5.4 N s/m over 1.17 kg: 2.3 1/s); at k_v = 1 those carts ran away.
-SWINGUP = {"k_energy": 3.0, "a_max": 5.0, "k_x": 8.0, "k_v": 3.0, "a_kick": 2.0,
-           "omega_kick": 0.2, "band": 0.1, "overshoot": 0.15, "coast": 0.8, "a_coast": 1.0}
+# The swing-up's settings. The pump asks for a cart speed of 0.45 m/s that reverses as the pole
+# passes the bottom (controller.swingup.swing_up_force), through a speed loop of 30 1/s, the
+# acceleration capped at 5 m/s^2, but at 1 m/s^2 within 0.8 rad (46 deg) of upright, where the
+# pole coasts up: a last push there left the cart running into the hands of the balancing
+# law. The energy target starts 15 % above the upright energy and is corrected by each pass's
+# miss (adapt = 1, controller.swingup.EnergyTarget): the model's energy is wrong on a rig whose
+# pole is not the calibrated one. The centring's damping k_v = 3 1/s outweighs the negative
+# damping the master's friction compensation gives a cart with half the calibrated friction
+# (0.5 x 5.4 N s/m over 1.17 kg: 2.3 1/s). v_pump, k_vel and k_x were chosen on the 17 rigs of
+# seed 1 (README, "Presets"): at 0.40 m/s or k_vel = 20 more rigs fail.
+SWINGUP = {"v_pump": 0.45, "q_band": 0.1, "k_vel": 30.0, "a_max": 5.0, "k_x": 8.0, "k_v": 3.0,
+           "a_kick": 2.0, "omega_kick": 0.2, "band": 0.1, "overshoot": 0.15, "adapt": 1.0,
+           "coast": 0.8, "a_coast": 1.0}
 # Every method's swing-up gains over its paper preset, for the Kalman filter's velocities
 # (cartpole rig-tune --stage swingup; README, "Presets"). After the handover the pole sits
 # still but the cart swings slowly against its Coulomb friction: a softer cart loop (phi_z

@@ -87,7 +87,9 @@ class RigStudy:
     candidates : dict
         ``{method: [gains, ...]}``: a tuning study. Each method runs each of its candidate
         gains (over its paper preset and the rig's model) on every variant instead of its rig
-        gains (:data:`cartpole.hil.presets.RIG_METHOD_GAINS`).
+        gains (:data:`cartpole.hil.presets.RIG_METHOD_GAINS`). A candidate's key
+        ``"swingup"`` holds swing-up settings over the preset's (a study of the swing-up
+        preset alone); with no other key the method keeps its rig gains.
     """
 
     methods: list = field(default_factory=lambda: list(controller.METHODS))
@@ -115,9 +117,11 @@ class RigStudy:
                                         "non-empty list of gain dicts for a method of the study")
             for g in grid:
                 try:
-                    controller.preset(m, **g)
+                    controller.preset(m, **{k: v for k, v in g.items() if k != "swingup"})
                 except (TypeError, ValueError) as exc:
                     raise InvalidValueError(f"candidate {g!r} of {m}: {exc}") from None
+                if "swingup" in g:
+                    _check_swingup_candidate(g["swingup"], self.presets)
         for name, allowed in (("methods", controller.METHODS), ("presets", PRESET_NAMES)):
             values = getattr(self, name)
             if not isinstance(values, (list, tuple)) or not values or any(
@@ -170,6 +174,19 @@ class RigStudy:
 
     def duration(self, preset: str) -> float:
         return self.duration_catch if preset == "catch" else self.duration_swingup
+
+
+def _check_swingup_candidate(swing, presets) -> None:
+    from controller.swingup import SWING_UP_SETTINGS
+
+    if list(presets) != ["swingup"]:
+        raise InvalidValueError(f"swing-up settings {swing!r} are not allowed with presets="
+                                f"{presets!r}: a study of the swingup preset alone")
+    if not isinstance(swing, dict) or not swing or any(
+            k not in SWING_UP_SETTINGS or isinstance(v, bool) or not isinstance(v, (int, float))
+            or not (math.isfinite(v) and v >= 0) for k, v in swing.items()):
+        raise InvalidValueError(f"swing-up settings {swing!r} are not allowed: give numbers "
+                                f">= 0 for some of {', '.join(SWING_UP_SETTINGS)}")
 
 
 def rig_variant(run: dict):
@@ -261,10 +278,12 @@ def run_case(run: dict, study_dict: dict, fmus) -> dict:
         code = controller.METHODS.index(run["method"]) + 1
         preset = PRESETS[run["preset"]]
         candidate = json.loads(run["gains"])
-        if candidate:                    # a tuning run: these gains over the rig's model
-            preset = dataclasses.replace(preset, method=code, gains={**RIG_MODEL, **candidate})
-        else:                            # the method's rig gains
-            preset = dataclasses.replace(preset, method=code, gains=gains_for(preset, code))
+        swing = candidate.pop("swingup", None)
+        # A tuning run's gains over the rig's model, else the method's rig gains.
+        gains = {**RIG_MODEL, **candidate} if candidate else gains_for(preset, code)
+        preset = dataclasses.replace(preset, method=code, gains=gains)
+        if swing:                        # a tuning run's swing-up settings over the preset's
+            preset = dataclasses.replace(preset, swingup={**preset.swingup, **swing})
         with tempfile.TemporaryDirectory(prefix="cartpole_rig_study_") as folder:
             log = Path(folder) / "run.csv"
             cfg = HilConfig(rig="sim", controller=fmus.paths()[0], preset=preset,

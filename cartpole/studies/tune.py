@@ -29,11 +29,11 @@ from cartpole.hil import presets
 
 __all__ = ["BALANCE_GRID", "SWING_GRID", "HANDOVER_GRID", "RATES", "GAIN_GRIDS", "variant",
            "run_point", "stage3", "tune", "gain_study", "tune_gains", "SWINGUP_GAIN_GRIDS",
-           "swingup_gain_study", "tune_swingup_gains"]
+           "swingup_gain_study", "tune_swingup_gains", "PUMP_GRID", "pump_study", "tune_pump"]
 
 BALANCE_GRID = {"lambda1": [4.0, 8.0], "lambda2": [1.0, 2.0], "z_U": [0.15, 0.3],
                 "phi_z": [0.5, 1.0], "L1": [10.0, 30.0]}
-SWING_GRID = {"k_energy": [3.0, 4.5], "k_x": [3.0, 8.0], "k_v": [1.0, 3.0],
+SWING_GRID = {"v_pump": [0.45, 0.5], "k_x": [5.0, 8.0], "k_v": [1.0, 3.0],
               "handover_deg": [25.0, 30.0]}
 HANDOVER_GRID = {"overshoot": [0.0, 0.05, 0.1], "a_max": [5.0, 10.0],
                  "handover_deg": [15.0, 25.0], "handover_x": [0.1, 0.15]}
@@ -125,6 +125,38 @@ def swingup_gain_study(methods=None, variants: int = SWINGUP_VARIANTS, seed: int
     return RigStudy(methods=methods, presets=["swingup"], variants=variants, seed=seed,
                     duration_swingup=duration,
                     candidates={m: _grid(SWINGUP_GAIN_GRIDS[m]) for m in methods})
+
+
+# Stage "pump": the swing-up's pump (cartpole.hil.presets.SWINGUP: the cart speed it asks for,
+# its speed loop, the centring's position gain), each candidate with ASTDTSMC and its swing-up
+# gains on the 60 s swing-up over the calibrated rig and PUMP_VARIANTS more (seed GAIN_SEED;
+# the rig study judges the winner on seed 0's). The pump's speed is bounded by the track (the
+# cart reverses each half swing: +-v_pump T/4 about the centre) and the motor's top speed.
+PUMP_GRID = {"v_pump": [0.4, 0.45, 0.5], "k_vel": [20.0, 30.0], "k_x": [5.0, 8.0]}
+PUMP_VARIANTS = 16
+
+
+def pump_study(variants: int = PUMP_VARIANTS, seed: int = GAIN_SEED,
+               duration: float = SWINGUP_DURATION):
+    """The tuning study of stage "pump": :data:`PUMP_GRID` over the swing-up's settings."""
+    from cartpole.studies.rig_study import RigStudy
+
+    return RigStudy(methods=["astdtsmc"], presets=["swingup"], variants=variants, seed=seed,
+                    duration_swingup=duration,
+                    candidates={"astdtsmc": [{"swingup": c} for c in _grid(PUMP_GRID)]})
+
+
+def tune_pump(out, workers=None, controller_fmu=paths.CONTROLLER_FMU) -> dict:
+    """Run :func:`pump_study` into ``out``; prints and returns the best candidate's entry
+    (:func:`cartpole.studies.rig_study.best_candidates`)."""
+    from cartpole.studies import rig_study
+
+    result = rig_study.run_rig_study(pump_study(), out, workers=workers,
+                                     controller_fmu=controller_fmu)
+    print(rig_study.markdown(result["table"]))
+    best = rig_study.best_candidates(result["table"])
+    print(rig_study.markdown([e for group in best.values() for e in group]))
+    return best
 
 
 def tune_swingup_gains(out, workers=None, controller_fmu=paths.CONTROLLER_FMU,

@@ -5,15 +5,18 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 from controller.estimators import FilteredDifference
-from controller.swingup import OPTIONAL, SWING_UP_SETTINGS, pole_energy, swing_up_force
+import dataclasses
+
+from controller.swingup import (OPTIONAL, OVERSHOOT_RANGE, SWING_UP_SETTINGS, EnergyTarget,
+                                pole_energy, swing_up_force)
 from plant import CartPole, scenario
 from plant.model import rk4_step
 from plant.rig import RigParams, RigPhysics
 
 RIG = RigParams().cart_pole
 MODEL = (RIG.m_p, RIG.m_c, RIG.L, RIG.g)
-SETTINGS = {"k_energy": 3.0, "a_max": 5.0, "k_x": 8.0, "k_v": 1.0, "a_kick": 2.0,
-            "omega_kick": 0.2, "band": 0.1, "overshoot": 0.1}
+SETTINGS = {"v_pump": 0.45, "q_band": 0.1, "k_vel": 30.0, "a_max": 5.0, "k_x": 8.0,
+            "k_v": 1.0, "a_kick": 2.0, "omega_kick": 0.2, "band": 0.1, "overshoot": 0.1}
 
 
 # ---- the velocity filter ---------------------------------------------------------
@@ -55,27 +58,116 @@ angles = st.floats(-math.pi, math.pi)
 rates = st.floats(-15.0, 15.0)
 
 
-@settings(max_examples=300, deadline=None)
-@given(theta=angles, omega=rates)
-def test_swing_up_pumps_energy_towards_the_target(theta, omega):
-    """Cart at rest in the centre (no centring term): the force's power into the pole,
-    ``m_p L omega cos(theta) xddot``, is positive below the target energy and negative
-    above it (no kick: the pole moves or is away from hanging)."""
-    e = pole_energy(theta, omega, RIG.m_p, RIG.L, RIG.g)
-    e_up = RIG.m_p * RIG.g * RIG.L
-    kick = abs(omega) < SETTINGS["omega_kick"] and e < -0.9 * e_up
-    f = swing_up_force(theta, omega, 0.0, 0.0, SETTINGS, *MODEL)
-    power = omega * math.cos(theta) * f
-    target = 1.1 * e_up
-    if not kick and abs(omega * math.cos(theta)) > 1e-6 and abs(e - target) > 1e-9:
-        assert (power > 0) == (e < target), (e, target, f)
+def _swing(params: RigParams, settings: dict, x0, seconds: float, period: float = 1e-3):
+    """The swing-up law on the rig's physics at ``period``, as the master runs it (the
+    calibrated back-EMF and viscous friction added, the DAC's +-10 V). Returns the pole's
+    energy (the model's, over the upright energy) at each turning point and each pass over
+    the top, in order, and the largest |x|."""
+    cal = RigParams()
+    kb = cal.motor.back_emf_damping + cal.B_eq
+    rig = RigPhysics(params, x0=x0)
+    rig.armed = True
+    cp, e_up = cal.cart_pole, cal.cart_pole.m_p * cal.cart_pole.g * cal.cart_pole.L
+    peaks, x_max, prev = [], 0.0, None
+    for _ in range(int(round(seconds / period))):
+        theta, omega, x, v = rig.x
+        theta = math.remainder(theta, 2 * math.pi)
+        if prev is not None and ((prev[1] > 0) != (omega > 0) or (
+                (prev[0] > 0) != (theta > 0) and abs(theta) < 1.0)):
+            peaks.append(pole_energy(theta, omega, cp.m_p, cp.L, cp.g) / e_up)
+        prev = theta, omega
+        u = swing_up_force(theta, omega, x, v, settings, cp.m_p, cp.m_c, cp.L, cp.g)
+        volts = (u + kb * v) / cal.motor.force_per_volt
+        rig.volts = max(-cal.dac_range, min(cal.dac_range, volts))
+        rig.advance(period)
+        x_max = max(x_max, abs(rig.x[2]))
+    return peaks, x_max
+
+
+PRESET_PUMP = {**SETTINGS, "k_v": 3.0, "coast": 0.8, "a_coast": 1.0, "overshoot": 0.0}
+
+
+@pytest.mark.parametrize("friction", [1.0, 1.8])
+def test_swing_up_pumps_to_the_target_on_a_cart_with_a_top_speed(friction):
+    """From a small swing the pump raises the pole's energy at every turning point until it
+    is within its band of the target, the cart inside the soft limits, and holds it there:
+    on the calibrated rig and on one with 1.8 times its friction, where the motor tops out
+    at 0.72 m/s (the acceleration pump of before stalled there, 120 deg short of upright)."""
+    rig = RigParams()
+    rig = dataclasses.replace(rig, B_eq=rig.B_eq * friction,
+                              F_coulomb=rig.F_coulomb * friction, B_p=rig.B_p * friction)
+    peaks, x_max = _swing(rig, PRESET_PUMP, (math.pi - 0.2, 0.0, 0.0, 0.0), 15.0)
+    first = next(i for i, e in enumerate(peaks) if e > 1.0 - PRESET_PUMP["band"])
+    assert all(b > a for a, b in zip(peaks[:first], peaks[1:first + 1])), peaks
+    assert first <= 16, peaks
+    assert all(0.8 < e < 1.05 for e in peaks[first:]), peaks
+    assert x_max < 0.30
+
+
+def test_swing_up_takes_energy_out_above_its_target():
+    """A pole with half again the upright energy, which would go over the top on its own: the
+    pump takes the surplus out before it gets there, and the pole turns back within its
+    target's band at every turning point after."""
+    omega = math.sqrt(2.5 * RIG.g / ((2.0 / 3.0) * RIG.L))       # 1.5 E_up at the bottom
+    peaks, _ = _swing(RigParams(), PRESET_PUMP, (math.pi, omega, 0.0, 0.0), 8.0)
+    assert len(peaks) >= 3 and all(0.9 < e < 1.0 for e in peaks), peaks
+    coasting, _ = _swing(RigParams(), {**PRESET_PUMP, "v_pump": 0.0, "a_kick": 0.0},
+                         (math.pi, omega, 0.0, 0.0), 2.0)
+    assert coasting[0] > 1.2                     # without the pump: over the top
 
 
 @settings(max_examples=300, deadline=None)
 @given(theta=angles, omega=rates, gain=st.floats(0.1, 1e4))
 def test_swing_up_acceleration_is_capped(theta, omega, gain):
-    f = swing_up_force(theta, omega, 0.0, 0.0, {**SETTINGS, "k_energy": gain}, *MODEL)
+    f = swing_up_force(theta, omega, 0.0, 0.0, {**SETTINGS, "k_vel": gain}, *MODEL)
     assert abs(f) <= (RIG.m_p + RIG.m_c) * SETTINGS["a_max"] * (1 + 1e-12)
+
+
+# ---- the energy target, pass by pass ---------------------------------------------
+
+ADAPT = {"overshoot": 0.15, "coast": 0.8, "adapt": 1.0}
+
+
+def _pass(target, samples):
+    for theta, omega in samples:
+        out = target.update(theta, omega)
+    return out
+
+
+def test_energy_target_takes_a_pass_over_the_top_off():
+    """Over the top at omega: (2/3) L omega^2 / g of the upright energy too much, once."""
+    t = EnergyTarget(ADAPT, RIG.L, RIG.g)
+    over = _pass(t, [(-0.5, 2.0), (-0.01, 2.0), (0.01, 2.0), (-0.01, -2.0), (0.01, 2.0)])
+    miss = 2.0 * RIG.L * 4.0 / (3.0 * RIG.g)
+    assert t.misses == [pytest.approx(miss)]
+    assert over == pytest.approx(0.15 - miss)
+    _pass(t, [(0.9, 2.0), (-0.5, 2.0), (-0.01, 1.0), (0.01, 1.0)])   # a new pass
+    assert len(t.misses) == 2 and t.overshoot == pytest.approx(over - miss / 4)
+
+
+def test_energy_target_adds_a_pass_that_turns_back():
+    """Turned back at 30 deg: 1 - cos(30 deg) short, added once; with adapt = 0.5, half."""
+    t = EnergyTarget({**ADAPT, "adapt": 0.5}, RIG.L, RIG.g)
+    th = math.radians(30)
+    out = _pass(t, [(-0.7, 2.0), (-th - 0.01, 0.3), (-th, 0.0), (-th - 0.01, -0.3),
+                    (-th, 0.01), (-th - 0.02, -0.3)])
+    assert t.misses == [pytest.approx(math.cos(th) - 1.0)]
+    assert out == pytest.approx(0.15 + 0.5 * (1.0 - math.cos(th)))
+
+
+@settings(max_examples=100, deadline=None)
+@given(omegas=st.lists(st.floats(0.1, 30.0), min_size=1, max_size=30))
+def test_energy_target_stays_in_its_range(omegas):
+    t = EnergyTarget(ADAPT, RIG.L, RIG.g)
+    for w in omegas:             # one pass over the top each, then out of the zone
+        _pass(t, [(-0.1, w), (0.1, w), (1.0, w)])
+    assert OVERSHOOT_RANGE[0] <= t.overshoot <= OVERSHOOT_RANGE[1]
+    assert len(t.misses) == len(omegas)
+
+
+def test_energy_target_without_adapt_stays_put():
+    t = EnergyTarget({**ADAPT, "adapt": 0.0}, RIG.L, RIG.g)
+    assert _pass(t, [(-0.1, 5.0), (0.1, 5.0)]) == 0.15 and t.misses == []
 
 
 def test_swing_up_kicks_from_rest_and_centres_the_cart():
@@ -93,7 +185,7 @@ def test_swing_up_coasts_near_upright():
     ``a_max``; the centring acts everywhere."""
     m = RIG.m_p + RIG.m_c
     coasting = {**SETTINGS, "coast": math.radians(45), "a_coast": 1.0}
-    for theta, omega in ((math.radians(30), -3.0), (math.radians(-40), 4.0)):
+    for theta, omega in ((math.radians(30), -3.0), (math.radians(-40), 8.0)):
         assert abs(swing_up_force(theta, omega, 0.0, 0.0, SETTINGS, *MODEL)) > 2 * m
         f = swing_up_force(theta, omega, 0.0, 0.0, coasting, *MODEL)
         assert f == pytest.approx(math.copysign(m * 1.0, f))

@@ -73,7 +73,7 @@ def test_catch_balances_through_the_ctypes_path(fmus, tmp_path, bench, text, lay
 
 def test_swingup_from_hanging_balances(fmus, tmp_path, bench):
     path, sim, rig = bench(comedi_rigs.COUNTERS_AO, COUNTERS_AO, cart_sign=-1)
-    s = hil(fmus, tmp_path, path, rig, preset="swingup", duration=12.0)
+    s = hil(fmus, tmp_path, path, rig, preset="swingup", duration=30.0)
     cols = read_log(tmp_path / "log.csv")
     assert abs(abs(cols["theta"][0]) - math.pi) < 0.01
     assert cols["mode"][0] == "swingup" and cols["mode"][-1] == "balance"

@@ -95,7 +95,7 @@ def test_the_backend_sets_up_x4_counters_on_the_outputs_sample_clock(fmus, tmp_p
 
 def test_a_swing_up_from_hanging_on_the_card(fmus, tmp_path, card):
     c = card(placed=None)
-    s = run(fmus, tmp_path, c, preset="swingup", duration=16.0, rate=500.0)
+    s = run(fmus, tmp_path, c, preset="swingup", duration=30.0, rate=500.0)
     cols = read_log(tmp_path / "log.csv")
     assert abs(abs(cols["theta"][0]) - math.pi) < 0.02
     assert cols["mode"][0] == "swingup" and cols["mode"][-1] == "balance"

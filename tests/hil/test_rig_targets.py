@@ -71,3 +71,19 @@ def test_astdtsmc_and_lqr_balance_the_rig_studys_high_friction_variants(fmus, me
         row = run_case(run, asdict(study), worker)
         assert row["balanced"], (run["variant"], row["stop_reason"])
         assert row["max_abs_x_m"] <= TARGETS["max_abs_x_m"]
+
+
+# The swing-up over the rig study's variants (seed 0): 1 (pole 18 % short, friction x1.54,
+# 200 Hz) and 2 (friction x1.83), where the motor's top speed stalled the acceleration pump
+# of before 100 and 118 deg short of upright, and 6 (pole 19 % long), where the model's
+# energy sent the pole over the top pass after pass.
+@pytest.mark.parametrize("method", ["astdtsmc", "lqr"])
+def test_astdtsmc_and_lqr_swing_up_the_rig_studys_hard_variants(fmus, method):
+    study = RigStudy(methods=[method], presets=["swingup"], variants=16, seed=0)
+    runs = [r for r in study.runs() if r["variant"] in (1, 2, 6)]
+    assert [round(r["L_scale"], 2) for r in runs] == [0.82, 1.09, 1.19]
+    worker = types.SimpleNamespace(paths=lambda: (str(fmus[0]),))
+    for run in runs:
+        row = run_case(run, asdict(study), worker)
+        assert row["balanced"], (run["variant"], row["stop_reason"])
+        assert row["max_abs_x_m"] <= TARGETS["max_abs_x_m"]

@@ -207,6 +207,30 @@ def test_candidates_are_checked_by_the_law_that_takes_them():
         R.RigStudy(methods=["dsmc"], candidates={"lqr": [{}]})
 
 
+def test_swingup_candidates_are_checked_and_run(fmus):
+    """A candidate's "swingup" settings: refused outside a study of the swing-up alone or
+    with a setting the law does not read, and run over the preset's (no kick: the pole
+    hangs still) with the method's rig gains."""
+    import types
+    from dataclasses import asdict
+
+    with pytest.raises(ValueError, match="a study of the swingup preset alone"):
+        R.RigStudy(methods=["lqr"], candidates={"lqr": [{"swingup": {"v_pump": 0.4}}]})
+    with pytest.raises(ValueError, match="give numbers >= 0 for some of v_pump"):
+        R.RigStudy(methods=["lqr"], presets=["swingup"],
+                   candidates={"lqr": [{"swingup": {"k_energy": 3.0}}]})
+    with pytest.raises(ValueError, match="give numbers >= 0"):
+        R.RigStudy(methods=["lqr"], presets=["swingup"],
+                   candidates={"lqr": [{"swingup": {"v_pump": -0.4}}]})
+    study = R.RigStudy(methods=["lqr"], presets=["swingup"], variants=0, duration_swingup=3.0,
+                       candidates={"lqr": [{"swingup": {"a_kick": 0.0}}, {}]})
+    worker = types.SimpleNamespace(paths=lambda: (str(fmus[0]),))
+    still, pumping = [R.run_case(run, asdict(study), worker) for run in study.runs()]
+    assert still["gains"] == '{"swingup": {"a_kick": 0.0}}' and pumping["gains"] == "{}"
+    assert still["stop_reason"] == pumping["stop_reason"] == "duration reached"
+    assert still["max_abs_x_m"] < 1e-4 < 0.05 < pumping["max_abs_x_m"]    # no kick: no swing
+
+
 def test_the_readme_quotes_the_rig_gains_that_run():
     """README "Rig gains" quotes the tuning study's winners: each is what the catch runs."""
     import json
