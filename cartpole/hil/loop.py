@@ -299,6 +299,10 @@ class Control:
         self.handover_mode = math.radians(preset.handover_mode_deg)
         self.handover_v = preset.handover_v
         self.tau = pole_time_constant(params.cart_pole)
+        # A stall longer than this stops the run (the silence bound is a tenth of it).
+        self.catch_up_max = max(1, int(self.tau / period))
+        self.t_last = None               # the FMU's last sample [s of the rig's clock]
+        self.last_inputs = None
         self.mode = "swingup" if preset.swingup else "balance"
         self.energy_target = EnergyTarget(preset.swingup or {}, self.cp.L, self.cp.g)
         self.balance_start = 0.0 if self.mode == "balance" else None
@@ -313,16 +317,37 @@ class Control:
             self.mode = "balance"
             self.balance_start = t
             self.t_fmu = 0.0
+            self.t_last = None
             return True
         return False
 
-    def fmu_force(self, theta, omega, x, v) -> float:
-        """Set the FMU's inputs, step it one period and read ``u`` [N]."""
+    def fmu_force(self, theta, omega, x, v, t: float) -> float:
+        """Set the FMU's inputs, step it one period and read ``u`` [N].
+
+        A sample ``n`` periods after the last (a stall of the loop or the link) steps the
+        FMU ``n`` times, its inputs on the straight line from the last sample's to this
+        one's: the law's clock keeps the rig's. Stepped once, the law reads the whole
+        stall's change of ``z`` as one period's (its finite-difference ``zdot``): on this
+        VM a sample 3.5 ms late doubled ASTDTSMC's force, to the limit, for one period.
+        """
         c = self.ctrl
         inputs = c.in_values
+        n = 1 if self.t_last is None else int((t - self.t_last) / self.period + 0.5)
+        n = max(1, min(n, self.catch_up_max))
+        if n > 1:
+            last = self.last_inputs
+            for k in range(1, n):
+                f = k / n
+                inputs[0] = last[0] + f * (theta - last[0])
+                inputs[1] = last[1] + f * (omega - last[1])
+                inputs[2] = last[2] + f * (x - last[2])
+                inputs[3] = last[3] + f * (v - last[3])
+                c.step(self.t_fmu, self.period)
+                self.t_fmu += self.period
         inputs[0], inputs[1], inputs[2], inputs[3] = theta, omega, x, v
         u = c.step(self.t_fmu, self.period)[0]     # raises naming the call that failed
         self.t_fmu += self.period
+        self.t_last, self.last_inputs = t, (theta, omega, x, v)
         return u
 
     def swing_up_force(self, theta, omega, x, v) -> float:
@@ -739,7 +764,7 @@ def run_loop(rig, ctrl, clock, cfg, stats: Stats, log: LogWriter, stop, progress
             stats.balance_start = sample.t
         if control.mode == "balance":
             safety.check_balancing(theta, sample.t)
-            u = control.fmu_force(theta_hat, omega, x_hat, v)
+            u = control.fmu_force(theta_hat, omega, x_hat, v, sample.t)
         else:
             u = control.swing_up_force(theta, omega, x, v)
         t_computed = clock.now()

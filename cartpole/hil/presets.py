@@ -152,8 +152,8 @@ SWINGUP_METHOD_GAINS = {
               "K": 150.0, "phi1": 10.0},
     "adtsmc": {**RIG_MODEL, "lambda1": 5.0, "lambda2": 1.0, "z_U": 0.15, "phi_z": 2.0,
                "K": 100.0, "phi1": 10.0, "kappa1": 0.05},
-    "astdtsmc": {**RIG_MODEL, "lambda1": 4.0, "lambda2": 1.0, "z_U": 0.15, "phi_z": 2.0,
-                 "L1": 6.5, "L2": 20.0},
+    "astdtsmc": {**RIG_MODEL, "lambda1": 4.0, "lambda2": 1.0, "z_U": 0.15, "phi_z": 1.5,
+                 "L1": 8.0, "L2": 20.0},
     "lqr": {**RIG_MODEL, "q_theta": 0.2, "q_x": 0.25, "r_u": 3.0},
 }
 

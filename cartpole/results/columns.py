@@ -144,7 +144,8 @@ _RIG_STUDY = {
     "method": ("", "control law"),
     "gains": ("", "the gains it ran over the method's paper preset and the rig's model, as JSON; "
                   "{} for the method's rig gains (cartpole.hil.presets.RIG_METHOD_GAINS), a "
-                  "candidate's in a tuning study"),
+                  "candidate's in a tuning study; its key swingup: the swing-up settings it ran "
+                  "over the preset's (cartpole rig-tune --stage pump)"),
     "estimator": ("", "where the laws' velocities came from (controller.estimators)"),
     "variant": ("1", "rig variant; 0 is the calibrated rig at 1 kHz, the same variants for "
                      "every method and preset"),

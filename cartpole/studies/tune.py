@@ -132,8 +132,11 @@ def swingup_gain_study(methods=None, variants: int = SWINGUP_VARIANTS, seed: int
 # gains on the 60 s swing-up over the calibrated rig and PUMP_VARIANTS more (seed GAIN_SEED;
 # the rig study judges the winner on seed 0's). The pump's speed is bounded by the track (the
 # cart reverses each half swing: +-v_pump T/4 about the centre) and the motor's top speed.
-PUMP_GRID = {"v_pump": [0.4, 0.45, 0.5], "k_vel": [20.0, 30.0], "k_x": [5.0, 8.0]}
-PUMP_VARIANTS = 16
+# A first round over 16 variants also tried v_pump = 0.5 m/s (65 to 71 % balanced: the cart's
+# excursion then reaches the soft limits) and tied 0.40 and 0.45 m/s (k_vel 30, k_x 8) at 16 of
+# 17 rigs; 32 variants tell them apart.
+PUMP_GRID = {"v_pump": [0.4, 0.45], "k_vel": [20.0, 30.0], "k_x": [5.0, 8.0]}
+PUMP_VARIANTS = 32
 
 
 def pump_study(variants: int = PUMP_VARIANTS, seed: int = GAIN_SEED,

@@ -239,6 +239,69 @@ def test_the_handover_waits_for_a_state_the_balancing_law_takes_like_a_catch():
     assert not control.handed_over(theta, coming_up, 0.0, cart_v, 2.1)   # once
 
 
+class LawAsFmu:
+    """The controller FMU's law without FMI: one sample per step, as the FMU takes them."""
+
+    def __init__(self, law):
+        self.law, self.in_values, self.steps = law, [0.0] * 4, []
+
+    def step(self, t, h):
+        self.steps.append((t, tuple(self.in_values)))
+        return [self.law.step(*self.in_values)]
+
+
+def _rig_law():
+    import controller
+    from cartpole.hil.presets import RIG_GAINS
+
+    return controller.make_controller(controller.preset("astdtsmc", Ts=1e-3, **RIG_GAINS))
+
+
+def _state(t):                  # a smooth balancing motion: the pole and cart swaying
+    w = 2 * math.pi
+    return (0.02 * math.sin(w * t), 0.02 * w * math.cos(w * t), 0.05 * math.sin(w * t / 2),
+            0.05 * w / 2 * math.cos(w * t / 2))
+
+
+@pytest.mark.parametrize("late", [2, 4, 8])
+def test_a_late_sample_steps_the_law_through_the_periods_it_missed(late):
+    """A sample ``late`` periods after the last (a stall): the FMU is stepped once per period
+    that passed, its inputs on the straight line between the two samples, so the force is the
+    one of a law that saw every sample (within 2 %); stepped once, the law's finite-difference
+    zdot reads the stall's change of z as one period's and the force jumps."""
+    period = 1e-3
+    reference = LawAsFmu(_rig_law())
+    ctrl = loop.Control(reference, PRESETS["catch"], RigParams(), period)
+    times = [k * period for k in range(100)] + [(99 + late) * period]
+    for t in times[:-1] + [k * period for k in range(100, 100 + late)]:
+        u_every = ctrl.fmu_force(*_state(t), t)
+    stalled = LawAsFmu(_rig_law())
+    ctrl = loop.Control(stalled, PRESETS["catch"], RigParams(), period)
+    for t in times:
+        u = ctrl.fmu_force(*_state(t), t)
+    assert len(stalled.steps) == 100 + late
+    assert [s[0] for s in stalled.steps] == pytest.approx([k * period for k in range(100 + late)])
+    assert stalled.steps[-1][1] == pytest.approx(_state(times[-1]))
+    assert u == pytest.approx(u_every, rel=0.02)
+    once = _rig_law()
+    for t in times:
+        u_once = once.step(*_state(t))
+    assert abs(u_once - u_every) > 10 * abs(u - u_every)
+
+
+def test_the_law_is_stepped_once_per_sample_on_time_and_after_a_handover():
+    law = LawAsFmu(_rig_law())
+    ctrl = loop.Control(law, PRESETS["swingup"], RigParams(), 1e-3)
+    ctrl.mode = "swingup"
+    for k, t in enumerate((5.0, 5.00102, 5.00198, 5.0033)):    # jitter, then 1.3 periods
+        ctrl.fmu_force(*_state(t), t)
+        assert len(law.steps) == k + 1
+    ctrl.t_last = 0.0                                   # long ago: a handover starts afresh
+    assert ctrl.handed_over(0.01, -0.05, 0.0, 0.0, 9.0)
+    ctrl.fmu_force(*_state(9.0), 9.0)
+    assert len(law.steps) == 5 and law.steps[-1][0] == 0.0
+
+
 @pytest.mark.parametrize("field, value", [("handover_mode_deg", 0.0), ("handover_v", -1.0),
                                           ("handover_v", math.nan), ("handover_deg", "15")])
 def test_a_preset_refuses_a_handover_window_that_is_not_one(field, value):

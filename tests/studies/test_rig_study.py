@@ -270,3 +270,26 @@ def test_the_readme_quotes_the_swingup_gains_that_run_and_the_stage_tried_them()
         runs = {k: v for k, v in SWINGUP_METHOD_GAINS[method].items() if k not in RIG_MODEL}
         assert gains == runs, method
         assert gains in study.candidates[method], method
+
+
+def test_the_readme_quotes_the_pump_that_runs_and_the_stage_tried_it():
+    """README "Presets" has stage pump's table: one row per candidate of its grid, the best
+    balanced the swing-up's settings (cartpole rig-tune --stage pump), chosen on other
+    variants than the rig study's."""
+    from pathlib import Path
+
+    from cartpole.hil.presets import SWINGUP
+    from cartpole.studies import tune
+
+    readme = (Path(__file__).resolve().parents[2] / "README.md").read_text()
+    section = readme.split("**Presets.**", 1)[1].split("**Rig gains.**", 1)[0]
+    rows = [[c.strip() for c in line.strip("|").split("|")] for line in section.splitlines()
+            if line.startswith("| 0.")]
+    quoted = {(float(r[0]), float(r[1]), float(r[2])): float(r[3].rstrip("%")) for r in rows}
+    study = tune.pump_study()
+    grid = {(c["swingup"]["v_pump"], c["swingup"]["k_vel"], c["swingup"]["k_x"])
+            for c in study.candidates["astdtsmc"]}
+    assert set(quoted) == grid and len(rows) == len(grid)
+    assert max(quoted, key=quoted.get) == (SWINGUP["v_pump"], SWINGUP["k_vel"], SWINGUP["k_x"])
+    assert study.seed != R.RigStudy().seed and study.variants == tune.PUMP_VARIANTS
+    assert f"{tune.PUMP_VARIANTS} variants drawn" in section
