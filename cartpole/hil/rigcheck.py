@@ -154,16 +154,30 @@ class SimHand:
 
 def fit_pulse(t, x, m_eff: float):
     """``(F0, c)``: the force at rest and the damping of ``m_eff dv/dt = F0 - c v`` from rest
-    at ``t = 0`` fitted to positions ``x`` (least squares; the time constant on a grid)."""
+    fitted to positions ``x`` at times ``t`` (least squares; the time constant on a grid).
+
+    When the force started is fitted too, between the first two samples: the output is
+    written after the first, a card's acts at once, the sim rig's at the next sample, and a
+    stall between the two starts it late (fitted from ``t = 0`` on a busy machine, the sim
+    rig's 1.07 N/V read as 1.01).
+    """
     t, x = np.asarray(t, float), np.asarray(x, float)
+    onsets = np.concatenate(([0.0], np.linspace(t[0], t[min(1, len(t) - 1)], 11)))
+    taus = np.geomspace(0.01, 5.0, 400)
     best = None
-    for tau in np.geomspace(0.01, 5.0, 400):
-        # x = F0/c (t - tau (1 - e^(-t/tau))) = F0 * g(t), c = m_eff / tau
-        g = tau / m_eff * (t - tau * (1.0 - np.exp(-t / tau)))
-        f0 = float(g @ x / (g @ g))
-        err = float(np.sum((x - f0 * g) ** 2))
-        if best is None or err < best[0]:
-            best = (err, f0, float(m_eff / tau))
+    for t_on in np.unique(onsets):
+        s = np.clip(t - t_on, 0.0, None)[None, :]
+        # x = F0/c (s - tau (1 - e^(-s/tau))) = F0 * g(s), c = m_eff / tau
+        g = taus[:, None] / m_eff * (s - taus[:, None] * (1.0 - np.exp(-s / taus[:, None])))
+        gg = np.einsum("ij,ij->i", g, g)
+        ok = gg > 0
+        if not ok.any():
+            continue
+        f0 = np.where(ok, g @ x / np.where(ok, gg, 1.0), 0.0)
+        err = np.sum((x[None, :] - f0[:, None] * g) ** 2, axis=1)
+        i = int(np.argmin(np.where(ok, err, np.inf)))
+        if best is None or err[i] < best[0]:
+            best = (float(err[i]), float(f0[i]), float(m_eff / taus[i]))
     return best[1], best[2]
 
 

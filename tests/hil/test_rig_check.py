@@ -90,7 +90,7 @@ def test_the_sim_rig_passes_and_measures_its_force_per_volt():
     assert got["cart_counts"] == pytest.approx(0.10 / 22.75e-6, abs=1)
     assert got["force_per_volt"] == pytest.approx(TRUE_K, rel=0.05)
     # the README's figures (Bring-up: cartpole rig-check)
-    assert (round(got["force_per_volt"], 2), round(TRUE_K, 2)) == (1.06, 1.07)
+    assert (round(got["force_per_volt"], 2), round(TRUE_K, 2)) == (1.09, 1.07)
     assert got["updates"] == {} and not got["written"]
     assert hand.steps == ["pole_rest", "pole_turn", "cart_start", "cart_move",
                           "press_limit_left", "release_limit_left", "press_limit_right",
@@ -342,3 +342,21 @@ def test_the_cli_on_the_sim_rig_plays_the_hand_and_passes(capsys, monkeypatch, r
     assert out.count("[sim rig: done by the check]") == 11
     k = float(out.split("force per volt ")[1].split(" N/V")[0])
     assert k == pytest.approx(TRUE_K, rel=0.05) and "passed; not written" in err
+
+
+@pytest.mark.parametrize("onset", [0.0, 0.002, 0.012])
+def test_the_pulse_fit_finds_the_force_whenever_it_started(onset):
+    """The cart from rest under F0 against damping c, the force acting from ``onset`` (the sim
+    rig's next sample, or later after a stall between the first two samples): the fit gives
+    F0 and c back."""
+    import numpy as np
+
+    from cartpole.hil.rigcheck import fit_pulse
+
+    m_eff, f0, c = 1.05, 0.8, 9.0
+    tau = m_eff / c
+    t = np.concatenate(([0.0], np.arange(max(onset, 0.002), 0.3, 0.002)))   # the stall
+    s = np.clip(t - onset, 0.0, None)
+    x = f0 / c * (s - tau * (1.0 - np.exp(-s / tau)))
+    got_f0, got_c = fit_pulse(t, x, m_eff)
+    assert got_f0 == pytest.approx(f0, rel=0.01) and got_c == pytest.approx(c, rel=0.02)
