@@ -10,8 +10,8 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 
-__all__ = ["SWING_UP_SETTINGS", "OPTIONAL", "OVERSHOOT_RANGE", "EnergyTarget", "pole_energy",
-           "swing_up_force"]
+__all__ = ["SWING_UP_SETTINGS", "OPTIONAL", "POSITIVE", "OVERSHOOT_RANGE", "EnergyTarget",
+           "check_settings", "pole_energy", "swing_up_force"]
 
 # The settings swing_up_force reads (those of OPTIONAL may be left out: 0), and
 # what each means.
@@ -32,6 +32,33 @@ SWING_UP_SETTINGS = {
     "k_x": "cart centring: position gain [1/s^2]",
     "k_v": "cart centring: speed gain [1/s]",
 }
+
+
+# The settings the law divides by: > 0; every other one >= 0.
+POSITIVE = ("band", "q_band")
+
+
+def check_settings(settings: Mapping) -> dict:
+    """A copy of swing-up ``settings`` once each is one of :data:`SWING_UP_SETTINGS`, every one
+    not in :data:`OPTIONAL` is there, and each is a finite number >= 0 (> 0 for
+    :data:`POSITIVE`); raises ValueError naming the first bad one and what is allowed."""
+    if not isinstance(settings, Mapping):
+        raise ValueError(f"swing-up settings {settings!r} are not allowed: give a mapping of "
+                         f"{', '.join(SWING_UP_SETTINGS)}")
+    for name in settings:
+        if name not in SWING_UP_SETTINGS:
+            raise ValueError(f"swing-up setting {name!r} is not allowed: choose from "
+                             f"{', '.join(SWING_UP_SETTINGS)}")
+    missing = [n for n in SWING_UP_SETTINGS if n not in OPTIONAL and n not in settings]
+    if missing:
+        raise ValueError(f"swing-up settings lack {', '.join(missing)}: each is needed")
+    for name, v in settings.items():
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not (
+                math.isfinite(v) and (v > 0 if name in POSITIVE else v >= 0)):
+            raise ValueError(f"swing-up setting {name}={v!r} is not allowed: a finite number "
+                             f"{'> 0' if name in POSITIVE else '>= 0'} "
+                             f"({SWING_UP_SETTINGS[name]})")
+    return {k: float(v) for k, v in settings.items()}
 
 
 def pole_energy(theta: float, omega: float, m_p: float, L: float, g: float) -> float:

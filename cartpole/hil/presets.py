@@ -72,6 +72,13 @@ class Preset:
     method_gains: dict | None = None
 
     def __post_init__(self):
+        from controller.swingup import check_settings
+
+        if self.swingup is not None:
+            try:
+                check_settings(self.swingup)
+            except ValueError as exc:
+                raise InvalidValueError(str(exc)) from None
         for name in ("handover_deg", "handover_x", "handover_mode_deg", "handover_v"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not v > 0:

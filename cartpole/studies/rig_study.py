@@ -177,16 +177,19 @@ class RigStudy:
 
 
 def _check_swingup_candidate(swing, presets) -> None:
-    from controller.swingup import SWING_UP_SETTINGS
+    from cartpole.hil.presets import PRESETS
+    from controller.swingup import check_settings
 
     if list(presets) != ["swingup"]:
         raise InvalidValueError(f"swing-up settings {swing!r} are not allowed with presets="
                                 f"{presets!r}: a study of the swingup preset alone")
-    if not isinstance(swing, dict) or not swing or any(
-            k not in SWING_UP_SETTINGS or isinstance(v, bool) or not isinstance(v, (int, float))
-            or not (math.isfinite(v) and v >= 0) for k, v in swing.items()):
-        raise InvalidValueError(f"swing-up settings {swing!r} are not allowed: give numbers "
-                                f">= 0 for some of {', '.join(SWING_UP_SETTINGS)}")
+    if not isinstance(swing, dict) or not swing:
+        raise InvalidValueError(f"swing-up settings {swing!r} are not allowed: give a "
+                                "non-empty dict over the swingup preset's")
+    try:
+        check_settings({**PRESETS["swingup"].swingup, **swing})
+    except ValueError as exc:
+        raise InvalidValueError(f"candidate {{'swingup': {swing!r}}}: {exc}") from None
 
 
 def rig_variant(run: dict):

@@ -8,7 +8,7 @@ from controller.estimators import FilteredDifference
 import dataclasses
 
 from controller.swingup import (OPTIONAL, OVERSHOOT_RANGE, SWING_UP_SETTINGS, EnergyTarget,
-                                pole_energy, swing_up_force)
+                                check_settings, pole_energy, swing_up_force)
 from plant import CartPole, scenario
 from plant.model import rk4_step
 from plant.rig import RigParams, RigPhysics
@@ -235,3 +235,28 @@ def test_plant_and_rig_integrate_alike():
         plant.advance(0.0, 1e-3)
     assert rig.x == pytest.approx(plant.x, rel=1e-9, abs=1e-12)
     assert abs(rig.x[0] - x0[0]) > 1.0           # it moved: the comparison means something
+
+
+@pytest.mark.parametrize("change, message", [
+    ({"k_energy": 3.0}, "setting 'k_energy' is not allowed: choose from v_pump"),
+    ({"band": 0.0}, r"band=0.0 is not allowed: a finite number > 0"),
+    ({"q_band": math.nan}, r"q_band=nan is not allowed: a finite number > 0"),
+    ({"v_pump": -0.1}, r"v_pump=-0.1 is not allowed: a finite number >= 0"),
+    ({"k_x": True}, r"k_x=True is not allowed"),
+    ({"a_max": "5"}, r"a_max='5' is not allowed"),
+])
+def test_swing_up_settings_are_checked_by_name(change, message):
+    with pytest.raises(ValueError, match=message):
+        check_settings({**SETTINGS, **change})
+    without = {k: v for k, v in SETTINGS.items() if k != "k_vel"}
+    with pytest.raises(ValueError, match="swing-up settings lack k_vel"):
+        check_settings(without)
+    assert check_settings(SETTINGS) == SETTINGS
+
+
+def test_a_preset_refuses_swing_up_settings_the_law_cannot_take():
+    from cartpole.hil.presets import PRESETS
+
+    spec = PRESETS["swingup"]
+    with pytest.raises(ValueError, match=r"band=0 is not allowed: a finite number > 0"):
+        dataclasses.replace(spec, swingup={**spec.swingup, "band": 0})

@@ -463,8 +463,8 @@ def test_a_tuning_point_runs_its_variant_and_leaves_the_presets_alone(fmus):
     from cartpole.studies import tune
 
     before = dict(PRESETS)
-    v = tune.variant("swingup", {"lambda1": 5.5}, {"k_energy": 4.5, "handover_deg": 25.0})
-    assert v.gains["lambda1"] == 5.5 and v.swingup["k_energy"] == 4.5
+    v = tune.variant("swingup", {"lambda1": 5.5}, {"v_pump": 0.5, "handover_deg": 25.0})
+    assert v.gains["lambda1"] == 5.5 and v.swingup["v_pump"] == 0.5
     assert v.handover_deg == 25.0 and "handover_deg" not in v.swingup
     s = tune.run_point("catch", {"lambda1": 5.5}, None, str(fmus[0]), 0.5)
     assert PRESETS == before

@@ -216,12 +216,15 @@ def test_swingup_candidates_are_checked_and_run(fmus):
 
     with pytest.raises(ValueError, match="a study of the swingup preset alone"):
         R.RigStudy(methods=["lqr"], candidates={"lqr": [{"swingup": {"v_pump": 0.4}}]})
-    with pytest.raises(ValueError, match="give numbers >= 0 for some of v_pump"):
+    with pytest.raises(ValueError, match="setting 'k_energy' is not allowed: choose from v_pump"):
         R.RigStudy(methods=["lqr"], presets=["swingup"],
                    candidates={"lqr": [{"swingup": {"k_energy": 3.0}}]})
-    with pytest.raises(ValueError, match="give numbers >= 0"):
+    with pytest.raises(ValueError, match=r"v_pump=-0.4 is not allowed: a finite number >= 0"):
         R.RigStudy(methods=["lqr"], presets=["swingup"],
                    candidates={"lqr": [{"swingup": {"v_pump": -0.4}}]})
+    with pytest.raises(ValueError, match=r"band=0.0 is not allowed: a finite number > 0"):
+        R.RigStudy(methods=["lqr"], presets=["swingup"],
+                   candidates={"lqr": [{"swingup": {"band": 0.0}}]})
     study = R.RigStudy(methods=["lqr"], presets=["swingup"], variants=0, duration_swingup=3.0,
                        candidates={"lqr": [{"swingup": {"a_kick": 0.0}}, {}]})
     worker = types.SimpleNamespace(paths=lambda: (str(fmus[0]),))
