@@ -8,6 +8,7 @@ corrects its energy target pass by pass for a rig other than the model.
 from __future__ import annotations
 
 import math
+import numbers
 from collections.abc import Mapping
 
 __all__ = ["SWING_UP_SETTINGS", "OPTIONAL", "POSITIVE", "OVERSHOOT_RANGE", "EnergyTarget",
@@ -39,9 +40,10 @@ POSITIVE = ("band", "q_band")
 
 
 def check_settings(settings: Mapping) -> dict:
-    """A copy of swing-up ``settings`` once each is one of :data:`SWING_UP_SETTINGS`, every one
-    not in :data:`OPTIONAL` is there, and each is a finite number >= 0 (> 0 for
-    :data:`POSITIVE`); raises ValueError naming the first bad one and what is allowed."""
+    """A copy of swing-up ``settings`` (as floats) once each is one of
+    :data:`SWING_UP_SETTINGS`, every one not in :data:`OPTIONAL` is there, and each is a
+    finite real number >= 0 (> 0 for :data:`POSITIVE`; ``overshoot`` within
+    :data:`OVERSHOOT_RANGE`); raises ValueError naming the first bad one and what is allowed."""
     if not isinstance(settings, Mapping):
         raise ValueError(f"swing-up settings {settings!r} are not allowed: give a mapping of "
                          f"{', '.join(SWING_UP_SETTINGS)}")
@@ -52,13 +54,22 @@ def check_settings(settings: Mapping) -> dict:
     missing = [n for n in SWING_UP_SETTINGS if n not in OPTIONAL and n not in settings]
     if missing:
         raise ValueError(f"swing-up settings lack {', '.join(missing)}: each is needed")
+    out = {}
+    lo, hi = OVERSHOOT_RANGE
     for name, v in settings.items():
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not (
-                math.isfinite(v) and (v > 0 if name in POSITIVE else v >= 0)):
-            raise ValueError(f"swing-up setting {name}={v!r} is not allowed: a finite number "
-                             f"{'> 0' if name in POSITIVE else '>= 0'} "
+        allowed = (f"a number in [{lo:g}, {hi:g}]" if name == "overshoot" else
+                   "a finite number > 0" if name in POSITIVE else "a finite number >= 0")
+        try:
+            f = float(v) if isinstance(v, numbers.Real) and not isinstance(v, bool) else None
+        except (OverflowError, ValueError):
+            f = None
+        ok = f is not None and math.isfinite(f) and (
+            lo <= f <= hi if name == "overshoot" else f > 0 if name in POSITIVE else f >= 0)
+        if not ok:
+            raise ValueError(f"swing-up setting {name}={v!r} is not allowed: {allowed} "
                              f"({SWING_UP_SETTINGS[name]})")
-    return {k: float(v) for k, v in settings.items()}
+        out[name] = f
+    return out
 
 
 def pole_energy(theta: float, omega: float, m_p: float, L: float, g: float) -> float:
@@ -104,7 +115,8 @@ class EnergyTarget:
     """
 
     def __init__(self, settings: Mapping, L: float, g: float):
-        self.overshoot = float(settings.get("overshoot", 0.0))
+        lo, hi = OVERSHOOT_RANGE
+        self.overshoot = max(lo, min(hi, float(settings.get("overshoot", 0.0))))
         self.gain = float(settings.get("adapt", 0.0))
         self.zone = float(settings.get("coast", 0.0))
         self.ke_per_omega2 = 2.0 * L / (3.0 * g)
@@ -113,7 +125,13 @@ class EnergyTarget:
         self._counted = False      # this pass's miss is in
 
     def update(self, theta: float, omega: float) -> float:
-        """Take a sample of the pole (angle from upright [rad], rate [rad/s]); the overshoot."""
+        """Take a sample of the pole (angle from upright [rad], rate [rad/s]); the overshoot.
+
+        A sample that is not finite is no sample (the force refuses it,
+        :func:`swing_up_force`)."""
+        if not (math.isfinite(theta) and math.isfinite(omega)):
+            return self.overshoot
+        theta = math.remainder(theta, 2.0 * math.pi)
         if self.gain == 0.0 or abs(theta) >= self.zone:
             self._prev, self._counted = None, False      # out of the zone: a new pass next
             return self.overshoot
@@ -176,15 +194,25 @@ def swing_up_force(theta: float, omega: float, x: float, v: float, settings: Map
     -------
     float
         ``(m_p + m_c)`` times the cart acceleration asked for.
+
+    Raises
+    ------
+    ValueError
+        If the state or the overshoot is not finite (``theta`` may be any angle: it is
+        taken modulo 2 pi).
     """
     s = settings
+    if overshoot is None:
+        overshoot = s.get("overshoot", 0.0)
+    if not all(map(math.isfinite, (theta, omega, x, v, overshoot))):
+        raise ValueError(f"no swing-up force for theta={theta!r}, omega={omega!r}, x={x!r}, "
+                         f"v={v!r}, overshoot={overshoot!r}: each must be finite")
+    theta = math.remainder(theta, 2.0 * math.pi)
     e = pole_energy(theta, omega, m_p, L, g)
     e_up = m_p * g * L
     if abs(omega) < s["omega_kick"] and e < -0.9 * e_up:
         a = s["a_kick"]
     else:
-        if overshoot is None:
-            overshoot = s.get("overshoot", 0.0)
         shortfall = max(-1.0, min(1.0, ((1.0 + overshoot) * e_up - e) / (s["band"] * e_up)))
         q = math.sin(theta) * (omega * omega * 4.0 * L / (3.0 * g) - math.cos(theta))
         v_ref = s["v_pump"] * shortfall * max(-1.0, min(1.0, q / s["q_band"]))

@@ -568,6 +568,8 @@ class Stats:
                             "p999": self.hist.percentile(99.9), "max": self.hist.max_us},
             "balanced": bool(ended_well and balancing and steady),
             "balanced_s": self.balanced_s,
+            # When the FMU took over [s of the rig's clock]: a swing-up's handover (None: never).
+            "balance_start_s": self.balance_start,
             "max_abs_x_m": self.max_abs_x,
             "max_abs_theta_deg": self.max_abs_theta_bal,
             "iae_theta_deg_s": self.iae_theta,

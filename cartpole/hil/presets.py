@@ -12,6 +12,7 @@ virtual-clock runs (:data:`SWINGUP`, the ``swingup`` preset; README, "Presets").
 from __future__ import annotations
 
 import math
+import types
 from dataclasses import dataclass
 
 from plant.rig import RigParams
@@ -76,9 +77,11 @@ class Preset:
 
         if self.swingup is not None:
             try:
-                check_settings(self.swingup)
+                checked = check_settings(self.swingup)
             except ValueError as exc:
                 raise InvalidValueError(str(exc)) from None
+            # read-only, a copy: what was checked is what runs (not the caller's dict)
+            object.__setattr__(self, "swingup", types.MappingProxyType(checked))
         for name in ("handover_deg", "handover_x", "handover_mode_deg", "handover_v"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not v > 0:

@@ -260,3 +260,55 @@ def test_a_preset_refuses_swing_up_settings_the_law_cannot_take():
     spec = PRESETS["swingup"]
     with pytest.raises(ValueError, match=r"band=0 is not allowed: a finite number > 0"):
         dataclasses.replace(spec, swingup={**spec.swingup, "band": 0})
+
+
+def test_swing_up_settings_take_any_real_number_and_name_one_too_large():
+    import fractions
+
+    import numpy as np
+
+    for v in (np.int64(30), np.float32(30.0), fractions.Fraction(30)):
+        assert check_settings({**SETTINGS, "k_vel": v})["k_vel"] == 30.0
+    with pytest.raises(ValueError, match=r"k_vel=1000000000.* is not allowed: a finite number"):
+        check_settings({**SETTINGS, "k_vel": 10 ** 400})
+    assert check_settings({**SETTINGS, "overshoot": -0.1})["overshoot"] == -0.1
+    with pytest.raises(ValueError, match=r"overshoot=-0.7 is not allowed: a number in \[-0.6, 1\]"):
+        check_settings({**SETTINGS, "overshoot": -0.7})
+
+
+def test_a_presets_swing_up_settings_are_what_was_checked():
+    """A copy, read-only: changing the dict it was made from, or it, changes nothing that runs."""
+    from cartpole.hil.presets import PRESETS, SWINGUP
+
+    spec = PRESETS["swingup"]
+    mine = dict(SWINGUP)
+    made = dataclasses.replace(spec, swingup=mine)
+    mine["band"] = 0.0
+    assert made.swingup["band"] == SWINGUP["band"] > 0
+    with pytest.raises(TypeError):
+        made.swingup["band"] = 0.0
+    with pytest.raises(TypeError):
+        spec.swingup["k_vel"] = math.nan
+
+
+def test_swing_up_refuses_a_state_that_is_not_finite_and_wraps_the_angle():
+    for bad in ((math.nan, 1.0, 0.0, 0.0), (0.5, math.nan, 0.0, 0.0), (0.5, 1.0, math.inf, 0.0),
+                (0.5, 1.0, 0.0, -math.inf)):
+        with pytest.raises(ValueError, match="each must be finite"):
+            swing_up_force(*bad, SETTINGS, *MODEL)
+    with pytest.raises(ValueError, match="overshoot=nan"):
+        swing_up_force(0.5, 1.0, 0.0, 0.0, SETTINGS, *MODEL, overshoot=math.nan)
+    coasting = {**SETTINGS, "coast": 0.8, "a_coast": 1.0}
+    for k in (-2, 1, 3):
+        assert swing_up_force(0.1 + 2 * math.pi * k, -1.0, 0.0, 0.0, coasting, *MODEL) == \
+            pytest.approx(swing_up_force(0.1, -1.0, 0.0, 0.0, coasting, *MODEL))
+
+
+def test_energy_target_wraps_the_angle_skips_a_sample_that_is_not_finite_and_starts_in_range():
+    t = EnergyTarget(ADAPT, RIG.L, RIG.g)
+    _pass(t, [(2 * math.pi - 0.1, 2.0), (2 * math.pi + 0.1, 2.0)])
+    assert len(t.misses) == 1                    # over the top, seen through 2 pi
+    t = EnergyTarget(ADAPT, RIG.L, RIG.g)
+    _pass(t, [(-0.1, 2.0), (0.1, math.nan), (0.1, 2.0)])
+    assert all(math.isfinite(m) for m in t.misses) and len(t.misses) == 1
+    assert EnergyTarget({**ADAPT, "overshoot": 5.0}, RIG.L, RIG.g).overshoot == OVERSHOOT_RANGE[1]

@@ -20,7 +20,8 @@ from cartpole.hil.presets import PRESETS, SWINGUP_GAINS
 from plant.rig import RigParams, RigPhysics, dac_code, dac_volts, zero_code
 
 ROOT = Path(__file__).resolve().parents[2]
-SUMMARY_KEYS = {"samples", "overruns", "lateness_us", "balanced", "balanced_s", "max_abs_x_m",
+SUMMARY_KEYS = {"samples", "overruns", "lateness_us", "balanced", "balanced_s",
+                "balance_start_s", "max_abs_x_m",
                 "max_abs_theta_deg", "iae_theta_deg_s", "stop_reason"}
 
 
@@ -82,11 +83,13 @@ def test_implicit_super_twisting_with_the_rig_force_limit_balances(fmus, tmp_pat
 
 
 def test_swingup_from_hanging_balances_within_the_track(fmus, tmp_path):
-    # 35 s: on the calibrated rig the handover window opens on a pass at 29 s.
+    # 35 s: on the calibrated rig the handover window opens on a pass at 16.4 s.
     s = run_hil(config(fmus, tmp_path, preset="swingup", duration=35.0))
     cols = log_is_complete(tmp_path, s)
     assert abs(abs(cols["theta"][0]) - math.pi) < 0.01          # starts hanging
     assert cols["mode"][0] == "swingup" and cols["mode"][-1] == "balance"
+    first = cols["mode"].index("balance")                       # the summary says when
+    assert s["balance_start_s"] == pytest.approx(cols["t_sample"][first], abs=1e-6)   # log: us
     assert s["balanced"] and s["max_abs_x_m"] < 0.3 and s["balanced_s"] > 5.0
 
 
