@@ -6,8 +6,9 @@ README quotes both): every method's catch gains by ``--stage gains``, candidates
 on the sim rig over rig variants with the Kalman filter's velocities
 (:data:`RIG_METHOD_GAINS`, :data:`RIG_GAINS`); every method's swing-up gains by
 ``--stage swingup``, on the 60 s swing-up with the Kalman filter's velocities
-(:data:`SWINGUP_METHOD_GAINS`), its settings and handover window chosen by hand from
-virtual-clock runs (:data:`SWINGUP`, the ``swingup`` preset; README, "Presets").
+(:data:`SWINGUP_METHOD_GAINS`); the swing-up's pump by ``--stage pump``, over rig
+variants (:data:`SWINGUP`), its handover window by hand from virtual-clock runs (the
+``swingup`` preset; README, "Presets").
 """
 from __future__ import annotations
 
@@ -36,8 +37,9 @@ class Preset:
         Controller parameters over the method's paper preset (used as given).
     placed : tuple or None
         Where the operator puts pole and cart after homing (sim rig only).
-    swingup : dict or None
-        Energy swing-up settings; None starts balancing at once.
+    swingup : Mapping or None
+        Energy swing-up settings (:data:`controller.swingup.SWING_UP_SETTINGS`), kept as a
+        read-only copy once checked; None starts balancing at once.
     handover_deg, handover_x : float
         Hand over from the swing-up to the FMU below this angle from upright
         [deg] with the cart within this distance of the centre [m]; otherwise
@@ -145,8 +147,8 @@ def gains_for(preset: "Preset", method: int) -> dict:
 # miss (adapt = 1, controller.swingup.EnergyTarget): the model's energy is wrong on a rig whose
 # pole is not the calibrated one. The centring's damping k_v = 3 1/s outweighs the negative
 # damping the master's friction compensation gives a cart with half the calibrated friction
-# (0.5 x 5.4 N s/m over 1.17 kg: 2.3 1/s). v_pump, k_vel and k_x were chosen on the 17 rigs of
-# seed 1 (README, "Presets"): at 0.40 m/s or k_vel = 20 more rigs fail.
+# (0.5 x 5.4 N s/m over 1.17 kg: 2.3 1/s). v_pump, k_vel and k_x: cartpole rig-tune --stage
+# pump, over 33 rigs of seed 1 (README, "Presets"): at 0.40 m/s or k_vel = 20 more rigs fail.
 SWINGUP = {"v_pump": 0.45, "q_band": 0.1, "k_vel": 30.0, "a_max": 5.0, "k_x": 8.0, "k_v": 3.0,
            "a_kick": 2.0, "omega_kick": 0.2, "band": 0.1, "overshoot": 0.15, "adapt": 1.0,
            "coast": 0.8, "a_coast": 1.0}
