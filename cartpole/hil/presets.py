@@ -169,6 +169,10 @@ SWINGUP_METHOD_GAINS = {
     "lqr": {**RIG_MODEL, "q_theta": 0.2, "q_x": 0.25, "r_u": 3.0},
 }
 
+# The swing-up's handover window: within 15 deg of upright, the cart within 0.15 m and slower
+# than 0.25 m/s, and the pole's unstable mode within 3 deg (README, "Presets"). Which pass
+# reaches the window first depends on the loop's timing alone; with 6 deg, passes racing over
+# the top at a mode of 5.7 to 6 deg ran DTSMC and ADTSMC into the soft limit.
 PRESETS = {
     "catch": Preset("catch", "balance from 6 degrees off upright, cart at the centre", 4,
                     RIG_GAINS, placed=(math.radians(6.0), 0.0, 0.0, 0.0),
@@ -176,7 +180,7 @@ PRESETS = {
     "swingup": Preset("swingup", "from hanging (-pi) to upright: energy swing-up, then the "
                                  "FMU near upright", 4, SWINGUP_METHOD_GAINS["astdtsmc"],
                       placed=None, swingup=SWINGUP, handover_deg=15.0, handover_x=0.15,
-                      handover_mode_deg=6.0, handover_v=0.25, estimator="kalman",
+                      handover_mode_deg=3.0, handover_v=0.25, estimator="kalman",
                       method_gains=SWINGUP_METHOD_GAINS),
 }
 

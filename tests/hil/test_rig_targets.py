@@ -24,11 +24,11 @@ from plant.rig import RigParams
 MEETING = ("dsmc", "dtsmc", "adtsmc", "astdtsmc", "lqr")
 
 
-def run(fmus, tmp_path, method, preset, duration):
-    log = tmp_path / f"{preset}_{method}.csv"
+def run(fmus, tmp_path, method, preset, duration, seed=0):
+    log = tmp_path / f"{preset}_{method}_{seed}.csv"
     cfg = HilConfig(rig="sim", controller=str(fmus[0]), preset=preset,
                     method=controller.METHODS.index(method) + 1, rate=1000.0,
-                    duration=duration, log=str(log), clock="virtual", plots=False)
+                    duration=duration, log=str(log), clock="virtual", plots=False, seed=seed)
     summary = run_hil(cfg)
     quality = balance_quality(read_log(log), RigParams().max_force)
     return {**quality, "balanced": summary["duration_reached"] and summary["balanced"]}, summary
@@ -55,6 +55,19 @@ def test_the_swingup_gains_meet_every_target_on_the_calibrated_rig(fmus, tmp_pat
     assert summary["estimator"] == "kalman"
     assert row["balanced"], summary["stop_reason"]
     assert row["balance_start_s"] < 50.0         # the last 10 s are balancing
+    assert meets_targets(row), missed
+
+
+# Sample jitter seed 2: the pass that comes into the window first races over the top (with a
+# 6 degree mode window it was handed over at -14.9 deg, 1.84 rad/s: DTSMC's cart reached
+# 0.274 m, ADTSMC's its soft limit). The window waits for the next pass.
+@pytest.mark.parametrize("method", ["dtsmc", "adtsmc"])
+def test_the_swingup_meets_every_target_whichever_pass_comes_first(fmus, tmp_path, method):
+    row, summary = run(fmus, tmp_path, method, "swingup", 60.0, seed=2)
+    missed = {k: row[k] for k, bound in TARGETS.items()
+              if not (math.isfinite(row[k]) and row[k] <= bound)}
+    assert row["balanced"], summary["stop_reason"]
+    assert row["balance_start_s"] < 50.0
     assert meets_targets(row), missed
 
 
