@@ -97,7 +97,9 @@ class EnergyTarget:
     units of the upright energy: over the top, ``(2/3) L omega^2 / g`` too much
     (its kinetic share at upright); turned back at ``theta``, ``1 - cos(theta)``
     too little; and takes ``adapt`` times it off the overshoot (kept within
-    :data:`OVERSHOOT_RANGE`). ``adapt = 0``: the overshoot stays as set.
+    :data:`OVERSHOOT_RANGE`). ``adapt = 0``: the overshoot stays as set. A sample
+    exactly at upright (a quantized encoder's upright count) is on neither side: the
+    next one decides.
 
     Parameters
     ----------
@@ -134,6 +136,12 @@ class EnergyTarget:
         theta = math.remainder(theta, 2.0 * math.pi)
         if self.gain == 0.0 or abs(theta) >= self.zone:
             self._prev, self._counted = None, False      # out of the zone: a new pass next
+            return self.overshoot
+        if theta == 0.0:
+            # On the upright count itself (a quantized encoder reads exactly 0, or -0.0):
+            # on neither side, so the next sample tells whether the pole went over or
+            # turned back. Taken as a side, a pole racing over the top read as turned
+            # back at upright, a miss of 0, pass after pass on the real clock.
             return self.overshoot
         prev, self._prev = self._prev, (theta, omega)
         if prev is None or self._counted:

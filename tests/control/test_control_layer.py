@@ -145,6 +145,22 @@ def test_energy_target_takes_a_pass_over_the_top_off():
     assert len(t.misses) == 2 and t.overshoot == pytest.approx(over - miss / 4)
 
 
+@pytest.mark.parametrize("upright", [0.0, -0.0])
+@pytest.mark.parametrize("direction", [1.0, -1.0])
+def test_energy_target_sees_a_pass_over_the_upright_count_as_over_the_top(upright, direction):
+    """A quantized encoder reads exactly 0 (or -0.0) at upright: a pole racing over the top
+    through that count is over the top, not turned back at 0 with no miss (on the real clock
+    such passes came at 1.6 to 1.9 rad/s, pass after pass, and never into the window)."""
+    t = EnergyTarget(ADAPT, RIG.L, RIG.g)
+    w = 1.8 * direction
+    step = 0.0015 * direction
+    _pass(t, [(-0.5 * direction, w), (-step, w), (upright, w), (step, w), (2 * step, w)])
+    assert t.misses == [pytest.approx(2.0 * RIG.L * w * w / (3.0 * RIG.g))]
+    t = EnergyTarget(ADAPT, RIG.L, RIG.g)   # one that does turn back on that count
+    _pass(t, [(-0.5 * direction, w), (-step, 0.1 * w), (upright, 0.0), (-step, -0.1 * w)])
+    assert t.misses == [pytest.approx(math.cos(step) - 1.0)]
+
+
 def test_energy_target_adds_a_pass_that_turns_back():
     """Turned back at 30 deg: 1 - cos(30 deg) short, added once; with adapt = 0.5, half."""
     t = EnergyTarget({**ADAPT, "adapt": 0.5}, RIG.L, RIG.g)

@@ -239,20 +239,6 @@ def test_the_handover_waits_for_a_state_the_balancing_law_takes_like_a_catch():
     assert not control.handed_over(theta, coming_up, 0.0, cart_v, 2.1)   # once
 
 
-@pytest.mark.parametrize("theta_deg, omega", [(-14.94, 1.84), (13.10, -1.70), (-14.94, 0.92)])
-def test_the_handover_refuses_the_passes_that_strained_the_laws(theta_deg, omega):
-    """Passes handed over with a 6 degree mode window, their unstable mode 4.6 to 6 degrees
-    (README, "Presets"): racing over the top (jitter seed 2, and the timing of a real-clock
-    run replayed: DTSMC and ADTSMC ran into the soft limit), lagging (seed 9: DSMC's force
-    at its limit for 19 ms). The cart at rest at the centre: only the mode decides."""
-    spec = PRESETS["swingup"]
-    control = loop.Control(None, spec, RigParams(), 1e-3)
-    mode = math.degrees(math.radians(theta_deg) + control.tau * omega)
-    assert 3.0 < abs(mode) < 6.0
-    assert not control.handed_over(math.radians(theta_deg), omega, 0.0, 0.0, 2.0)
-    assert control.mode == "swingup"
-
-
 class LawAsFmu:
     """The controller FMU's law without FMI: one sample per step, as the FMU takes them."""
 

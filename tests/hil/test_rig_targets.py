@@ -58,11 +58,11 @@ def test_the_swingup_gains_meet_every_target_on_the_calibrated_rig(fmus, tmp_pat
     assert meets_targets(row), missed
 
 
-# Sample jitter seed 2: the pass that comes into the window first races over the top (with a
-# 6 degree mode window it was handed over at -14.9 deg, 1.84 rad/s: DTSMC's cart reached
-# 0.274 m, ADTSMC's its soft limit). The window waits for the next pass.
+# Sample jitter seed 2: with the energy target reading the encoder's upright count as a turn
+# back (no miss), its passes raced over the top uncorrected until one came into the window at
+# 1.84 rad/s; DTSMC's cart then reached 0.274 m, ADTSMC's its soft limit.
 @pytest.mark.parametrize("method", ["dtsmc", "adtsmc"])
-def test_the_swingup_meets_every_target_whichever_pass_comes_first(fmus, tmp_path, method):
+def test_the_swingup_meets_every_target_with_another_jitter_seed(fmus, tmp_path, method):
     row, summary = run(fmus, tmp_path, method, "swingup", 60.0, seed=2)
     missed = {k: row[k] for k, bound in TARGETS.items()
               if not (math.isfinite(row[k]) and row[k] <= bound)}

@@ -277,7 +277,7 @@ def test_the_readme_quotes_the_swingup_gains_that_run_and_the_stage_tried_them()
 
 def test_the_readme_quotes_the_pump_that_runs_and_the_stage_tried_it():
     """README "Presets" has stage pump's table: one row per candidate of its grid, the best
-    (most balanced, then most meeting every target) the swing-up's settings (cartpole rig-tune --stage pump), chosen on other
+    balanced the swing-up's settings (cartpole rig-tune --stage pump), chosen on other
     variants than the rig study's."""
     from pathlib import Path
 
@@ -288,10 +288,7 @@ def test_the_readme_quotes_the_pump_that_runs_and_the_stage_tried_it():
     section = readme.split("**Presets.**", 1)[1].split("**Rig gains.**", 1)[0]
     rows = [[c.strip() for c in line.strip("|").split("|")] for line in section.splitlines()
             if line.startswith("| 0.")]
-    # the stage's order after the calibrated rig: the most balanced, then the most meeting
-    # every target
-    quoted = {(float(r[0]), float(r[1]), float(r[2])): (float(r[3].rstrip("%")),
-                                                        float(r[4].rstrip("%"))) for r in rows}
+    quoted = {(float(r[0]), float(r[1]), float(r[2])): float(r[3].rstrip("%")) for r in rows}
     study = tune.pump_study()
     grid = {(c["swingup"]["v_pump"], c["swingup"]["k_vel"], c["swingup"]["k_x"])
             for c in study.candidates["astdtsmc"]}
