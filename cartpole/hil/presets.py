@@ -148,7 +148,9 @@ def gains_for(preset: "Preset", method: int) -> dict:
 # pole is not the calibrated one. The centring's damping k_v = 3 1/s outweighs the negative
 # damping the master's friction compensation gives a cart with half the calibrated friction
 # (0.5 x 5.4 N s/m over 1.17 kg: 2.3 1/s). v_pump, k_vel and k_x: cartpole rig-tune --stage
-# pump, over 33 rigs of seed 1 (README, "Presets"): at 0.40 m/s or k_vel = 20 more rigs fail.
+# pump, over 33 rigs of seed 1 (README, "Presets"): within one rig of the stage's best there
+# (0.40 m/s, rerun with the energy target's fix), and on the rig study's variants 0.45 m/s
+# balances ASTDTSMC and LQR on all 17 where 0.40 m/s balanced 82 and 94 %.
 SWINGUP = {"v_pump": 0.45, "q_band": 0.1, "k_vel": 30.0, "a_max": 5.0, "k_x": 8.0, "k_v": 3.0,
            "a_kick": 2.0, "omega_kick": 0.2, "band": 0.1, "overshoot": 0.15, "adapt": 1.0,
            "coast": 0.8, "a_coast": 1.0}

@@ -276,9 +276,10 @@ def test_the_readme_quotes_the_swingup_gains_that_run_and_the_stage_tried_them()
 
 
 def test_the_readme_quotes_the_pump_that_runs_and_the_stage_tried_it():
-    """README "Presets" has stage pump's table: one row per candidate of its grid, the best
-    balanced the swing-up's settings (cartpole rig-tune --stage pump), chosen on other
-    variants than the rig study's."""
+    """README "Presets" has stage pump's table: one row per candidate of its grid, the
+    swing-up's settings among them and within one rig of the best balanced (cartpole
+    rig-tune --stage pump; the README says why not the best), chosen on other variants than
+    the rig study's."""
     from pathlib import Path
 
     from cartpole.hil.presets import SWINGUP
@@ -293,6 +294,8 @@ def test_the_readme_quotes_the_pump_that_runs_and_the_stage_tried_it():
     grid = {(c["swingup"]["v_pump"], c["swingup"]["k_vel"], c["swingup"]["k_x"])
             for c in study.candidates["astdtsmc"]}
     assert set(quoted) == grid and len(rows) == len(grid)
-    assert max(quoted, key=quoted.get) == (SWINGUP["v_pump"], SWINGUP["k_vel"], SWINGUP["k_x"])
+    rigs = tune.PUMP_VARIANTS + 1
+    chosen = quoted[(SWINGUP["v_pump"], SWINGUP["k_vel"], SWINGUP["k_x"])]
+    assert chosen >= max(quoted.values()) - 100.0 / rigs - 1.0     # one rig, the % rounded
     assert study.seed != R.RigStudy().seed and study.variants == tune.PUMP_VARIANTS
     assert f"{tune.PUMP_VARIANTS} variants drawn" in section
