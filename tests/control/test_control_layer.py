@@ -150,7 +150,7 @@ def test_energy_target_takes_a_pass_over_the_top_off():
 def test_energy_target_sees_a_pass_over_the_upright_count_as_over_the_top(upright, direction):
     """A quantized encoder reads exactly 0 (or -0.0) at upright: a pole racing over the top
     through that count is over the top, not turned back at 0 with no miss (on the real clock
-    such passes came at 1.6 to 1.9 rad/s, pass after pass, and never into the window)."""
+    such passes came at 1.5 to 1.9 rad/s, pass after pass, and never into the window)."""
     t = EnergyTarget(ADAPT, RIG.L, RIG.g)
     w = 1.8 * direction
     step = 0.0015 * direction
