@@ -78,6 +78,9 @@ class SlidingModeController:
         self.w = 0.0
         self._z_prev = None
         self.u = self.S1 = self.S2 = self.z = self.zdot = 0.0
+        # The low pass on zdot: its weight on a new difference (1: unfiltered).
+        fc = self.p.zdot_cutoff
+        self._zdot_gain = 1.0 if fc == 0.0 else -math.expm1(-2.0 * math.pi * fc * self.p.Ts)
 
     def get_state(self):
         """The whole internal state as a tuple of floats (restorable bit for bit)."""
@@ -90,6 +93,16 @@ class SlidingModeController:
         (self.beta, self.w, z_prev, has_prev, self.u, self.S1, self.S2, self.z,
          self.zdot) = (float(v) for v in state)
         self._z_prev = z_prev if has_prev else None
+
+    def _zdot(self, z: float) -> float:
+        """This sample's ``zdot``: the difference of ``z`` over the sample (0 at the first),
+        through the low pass of ``zdot_cutoff`` (its state: the last ``zdot``)."""
+        if self._z_prev is None:
+            return 0.0
+        difference = (z - self._z_prev) / self.p.Ts
+        if self._zdot_gain == 1.0:
+            return difference
+        return self.zdot + self._zdot_gain * (difference - self.zdot)
 
     def reaching(self, S1: float) -> float:
         """The reaching term ``R`` with the current integrators."""
@@ -121,7 +134,7 @@ class SlidingModeController:
             self._fault(x1, x2, x3, x4)
         p = self.p
         S1, S2, z = sliding_surfaces(x1, x2, x3, x4, p)
-        zdot = 0.0 if self._z_prev is None else (z - self._z_prev) / p.Ts
+        zdot = self._zdot(z)
         f01, b1 = self._model(x1, x2, self._nominal)[:2]
         ae = abs(x1 - z)
         if ae < p.eps:
@@ -272,6 +285,8 @@ class ASTDTSMC(SlidingModeController):
     def reaching(self, S1):
         p = self.p
         if p.discretization == "explicit":
+            if abs(S1) < p.phi_st:           # the boundary layer: linear, continuous at phi_st
+                return p.L1 * S1 / math.sqrt(p.phi_st) + self.w + self.beta
             return p.L1 * math.copysign(math.sqrt(abs(S1)), S1) + self.w + self.beta
         k2 = self._k2()
         W = self.w + self.beta
@@ -294,7 +309,7 @@ class ASTDTSMC(SlidingModeController):
     def adapt(self, S1):
         p = self.p
         if p.discretization == "explicit":
-            s = sign(S1)
+            s = S1 / p.phi_st if abs(S1) < p.phi_st else sign(S1)
             self.w += p.Ts * p.L2 * s
             self.beta += p.Ts * s / p.Gamma
             return

@@ -76,6 +76,17 @@ class ControllerParams:
         Where the velocities come from (:func:`controller.make_controller`):
         ``'inputs'`` (the default) the measured ``omega``, ``v`` as given; otherwise
         estimated from ``theta`` and ``x`` (:mod:`controller.estimators`).
+    zdot_cutoff : float
+        Cut-off [Hz] of a first-order low pass on ``zdot``, the finite difference of
+        ``z`` in the equivalent control of the four sliding-mode laws (>= 0; 0:
+        unfiltered, the paper's law). On quantized encoders ``zdot`` is a difference of
+        a velocity estimate, an acceleration: the loudest noise in the law.
+    phi_st : float
+        Boundary layer [rad/s] of ASTDTSMC's explicit super-twisting term (>= 0; 0: the
+        paper's law): within ``|S1| < phi_st`` the term ``|S1|^(1/2) sign(S1)`` becomes
+        ``S1 / phi_st^(1/2)`` (continuous, of finite slope) and the integrators'
+        ``sign(S1)`` becomes ``S1 / phi_st``. No effect on the other laws or the implicit
+        discretization.
     """
 
     method: str = METHOD_CODES[_START["method"]]
@@ -106,6 +117,8 @@ class ControllerParams:
     q_v: float = _START["q_v"]
     r_u: float = _START["r_u"]
     estimator: str = ESTIMATOR_CODES[_START["estimator"]]
+    zdot_cutoff: float = _START["zdot_cutoff"]
+    phi_st: float = _START["phi_st"]
 
     def __post_init__(self):
         validate(self)

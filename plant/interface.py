@@ -37,7 +37,7 @@ UNITS = {
     "m": dict(m=1), "m/s": dict(m=1, s=-1), "m/s2": dict(m=1, s=-2),
     "N": dict(kg=1, m=1, s=-2), "s": dict(s=1), "kg": dict(kg=1), "1": {},
     "rad/s/rad": dict(s=-1), "1/s": dict(s=-1), "1/s2": dict(s=-2),
-    "rad/s/m": dict(rad=1, s=-1, m=-1),
+    "rad/s/m": dict(rad=1, s=-1, m=-1), "Hz": dict(s=-1),
 }
 
 
@@ -207,6 +207,15 @@ CONTROLLER = (
            "velocities the law uses: 0 inputs (omega and v as given); 1 difference (filtered "
            "differences of theta and x), 2 kalman (a steady-state kinematic Kalman filter of "
            "theta and x); with 1 and 2 the inputs omega and v are ignored"),
+    # The rig designs' two cures of the quantized rig's limit cycle (README, "Chattering on
+    # the rig"); 0 runs the paper's law. Appended last: earlier value references stay.
+    _param("zdot_cutoff", "Hz", "cut-off of a first-order low pass on zdot, the finite "
+          "difference of z in the equivalent control (DSMC, DTSMC, ADTSMC, ASTDTSMC); "
+          "0: unfiltered, the paper's law", 0.0, 0.0, zero="unfiltered"),
+    _param("phi_st", "rad/s", "boundary layer of ASTDTSMC's explicit super-twisting term: "
+          "within |S1| < phi_st, |S1|^(1/2) sign(S1) becomes S1/phi_st^(1/2) and the "
+          "integrators' sign(S1) becomes S1/phi_st; 0: the paper's law", 0.0, 0.0,
+          zero="the paper's law"),
 )
 
 PLANT = (

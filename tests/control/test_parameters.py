@@ -91,6 +91,8 @@ CONTROLLER_VALUES = {
     "discretization": st.sampled_from(controller.DISCRETIZATIONS),
     **{n: st.floats(0.05, 10.0) for n in ("q_theta", "q_omega", "q_x", "q_v", "r_u")},
     "estimator": st.sampled_from(controller.ESTIMATORS),
+    "zdot_cutoff": st.just(0.0) | st.floats(0.0, 1000.0),
+    "phi_st": st.just(0.0) | st.floats(0.0, 10.0),
 }
 PLANT_VALUES = {
     "m_p": MASS, "m_c": MASS, "L": MASS, "g": st.floats(0.1, 20.0),

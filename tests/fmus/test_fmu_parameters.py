@@ -27,6 +27,8 @@ CONTROLLER_BAD = {
     "q_theta": (-0.1, POSITIVE), "q_omega": (0.0, POSITIVE), "q_x": (-1.0, POSITIVE),
     "q_v": (-0.5, POSITIVE), "r_u": (0.0, POSITIVE),
     "estimator": (3, "use 0 (inputs), 1 (difference), 2 (kalman)"),
+    "zdot_cutoff": (-1.0, "it must be >= 0 (0: unfiltered)"),
+    "phi_st": (-0.1, "it must be >= 0 (0: the paper's law)"),
 }
 PLANT_BAD = {
     "m_p": (-0.05, MASS), "m_c": (2e4, MASS), "L": (100.5, "it must lie in (0, 100] m"),

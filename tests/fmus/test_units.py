@@ -162,6 +162,12 @@ class DimensionalMath:
         return Q(math.sqrt(float(x)), tuple(a / 2 for a in Q._d(x)))
 
     @staticmethod
+    def expm1(x):
+        if Q._d(x) != NONE:
+            raise DimensionError(f"expm1 of [{show(Q._d(x))}]")
+        return Q(math.expm1(float(x)))
+
+    @staticmethod
     def copysign(x, y):
         return Q(math.copysign(float(x), float(y)), Q._d(x))
 
@@ -231,14 +237,16 @@ OUTPUTS = ("u", "S1", "S2", "z", "beta_hat", "w")
 LAW_STATE = {"beta_hat": "beta", "w": "w", "u": "u", "S1": "S1", "S2": "S2", "z": "z"}
 
 
-def run_law(method, discretization, dims, count_rad, patch):
+def run_law(method, discretization, dims, count_rad, patch, **extra):
     """Two samples of one law on quantities; each output must carry its declared unit."""
     m = DimensionalMath(count_rad)
     for module in (laws, surfaces):
         patch.setattr(module, "math", m)
     base = preset(method, discretization=discretization).as_dict()
-    # The linear surfaces (see the module docstring) and a force limit that clips.
-    values = {**base, "gamma1": 1.0, "gamma2": 1.0, "u_max": 1e-3}
+    # The linear surfaces (see the module docstring), a force limit that clips, and the
+    # rig designs' low pass on zdot (the paper's law: without, where extra says 0).
+    values = {**base, "gamma1": 1.0, "gamma2": 1.0, "u_max": 1e-3, "zdot_cutoff": 5.0,
+              **extra}
     params = types.SimpleNamespace(**{
         n: (Q(v, dims[n]) if dims.get(n) is not None else v) for n, v in values.items()})
     if count_rad:
@@ -261,8 +269,10 @@ def run_law(method, discretization, dims, count_rad, patch):
     return m.odd_angles
 
 
-CASES = [("dsmc", "explicit"), ("adtsmc", "explicit"), ("astdtsmc", "explicit"),
-         ("astdtsmc", "implicit")]
+# The super-twisting term outside (phi_st = 0, the paper's) and inside its boundary layer.
+CASES = [("dsmc", "explicit", {}), ("adtsmc", "explicit", {}), ("astdtsmc", "explicit", {}),
+         ("astdtsmc", "explicit", {"phi_st": 100.0, "zdot_cutoff": 0.0}),
+         ("astdtsmc", "implicit", {})]
 
 
 LQR_SIGNALS = ("theta", "omega", "x", "v", "u")
@@ -291,8 +301,8 @@ def analyse(units=None, patch=None):
             patch.setattr(model, "drift_and_gain", _stub_model(True))
         odd += run_model(plant_dims, count_rad, patch)
         patch.undo()
-        for method, disc in CASES:
-            run_law(method, disc, ctl_dims, count_rad, patch)
+        for method, disc, extra in CASES:
+            run_law(method, disc, ctl_dims, count_rad, patch, **extra)
             patch.undo()
         run_lqr(ctl_dims)
     return odd
@@ -346,8 +356,8 @@ def _analyse_one(fmu, units, patch):
                 patch.setattr(model, "drift_and_gain", _REAL_DRIFT)
         else:
             dims = declared("controller", count_rad, units)
-            for method, disc in CASES:
-                run_law(method, disc, dims, count_rad, patch)
+            for method, disc, extra in CASES:
+                run_law(method, disc, dims, count_rad, patch, **extra)
             run_lqr(dims)
 
 
@@ -363,7 +373,7 @@ def _parse(name):
             if factor == "1":
                 continue
             base, exp = re.fullmatch(r"([a-zA-Z]+)(\d*)", factor).groups()
-            expanded = {"N": dict(kg=1, m=1, s=-2)}.get(base, {base: 1})
+            expanded = {"N": dict(kg=1, m=1, s=-2), "Hz": dict(s=-1)}.get(base, {base: 1})
             for b, e in expanded.items():
                 out[b] = out.get(b, 0) + sign * e * int(exp or 1)
     return {b: e for b, e in out.items() if e}
