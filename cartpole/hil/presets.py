@@ -103,26 +103,35 @@ RIG_LQR = {"q_x": 0.25}
 # study and of the implicit law's test; the swing-up now runs SWINGUP_METHOD_GAINS.
 SWINGUP_GAINS = {**RIG_MODEL, "lambda1": 8.0, "lambda2": 1.0, "z_U": 0.15, "phi_z": 1.0,
                  "L1": 30.0, **RIG_LQR}
-# ASTDTSMC over its preset, from cartpole rig-tune --stage gains (README, "Rig gains"):
-# z_U caps the pole tilt the cart loop may ask for; a gentle pole surface (lambda1 = 4) and
-# L1 = 8 keep the force off its limit with the Kalman filter's estimates; the integral gain
-# L2 = 20 takes up the friction the master does not compensate (with the paper's L2 = 1 the
-# cart ran into its soft limit on the rig variants with friction x1.5 to x1.8).
-RIG_GAINS = {**RIG_MODEL, "lambda1": 4.0, "lambda2": 1.0, "z_U": 0.15, "phi_z": 1.0, "L1": 8.0,
-             "L2": 20.0}
+# The rig designs' cure of the 8-10 Hz limit cycle that quantized encoders drive through the
+# Kalman filter's lag (docs/chattering.md): zdot, the finite difference of z (an acceleration
+# of the cart's velocity estimate), through a 1 Hz low pass; for ASTDTSMC also a boundary
+# layer of its super-twisting term at the S1 noise the filter leaves (phi_st = 0.2 rad/s).
+CURE = {"zdot_cutoff": 1.0}
+# ASTDTSMC over its preset: z_U caps the pole tilt the cart loop may ask for; a gentle pole
+# surface (lambda1 = 4) keeps the force off its limit with the Kalman filter's estimates; the
+# integral gain L2 = 20 takes up the friction the master does not compensate (with the
+# paper's L2 = 1 the cart ran into its soft limit on the rig variants with friction x1.5 to
+# x1.8). With the cure, a gentler cart surface (lambda2 = 0.3) damps the slow cycle the cart's
+# Coulomb friction drives, and L1 = 6 (L1/phi_st^(1/2) = 13 in the layer) holds the pole
+# within 0.4 deg (a grid over lambda2, phi_z, phi_st and L1 on the calibrated catch; README,
+# "Rig gains"). The swing-up runs the same gains.
+RIG_GAINS = {**RIG_MODEL, "lambda1": 4.0, "lambda2": 0.3, "z_U": 0.15, "phi_z": 1.0, "L1": 6.0,
+             "L2": 20.0, "phi_st": 0.2, **CURE}
 # Every method's rig gains over its paper preset (cartpole rig-tune --stage gains picks
 # them; the README quotes the study). A preset runs its own method with its own gains; asked
 # for another method (cartpole hil --method), it runs that method with these.
 RIG_METHOD_GAINS = {
     "dsmc": {**RIG_MODEL, "lambda1": 6.0, "lambda2": 1.0, "z_U": 0.15, "phi_z": 1.0,
-             "K": 150.0, "phi1": 10.0},
+             "K": 150.0, "phi1": 10.0, **CURE},
     # A softer cart surface (lambda2 = 0.5) damps the slow cycle the cart's Coulomb friction
     # drives (with 1, DTSMC's pole swung +-1 deg); ADTSMC's fixed gain K/phi2 = 10, not 20,
     # which the Kalman filter's lag turned into a cycle at the force limit.
     "dtsmc": {**RIG_MODEL, "lambda1": 4.0, "lambda2": 0.5, "z_U": 0.15, "phi_z": 1.0,
-              "K": 150.0, "phi1": 10.0},
-    "adtsmc": {**RIG_MODEL, "lambda1": 5.0, "lambda2": 0.5, "z_U": 0.15, "phi_z": 1.0,
-               "K": 50.0, "phi1": 10.0, "kappa1": 0.05},
+              "K": 150.0, "phi1": 10.0, **CURE},
+    # With the cure, ADTSMC's cart surface 0.3 holds the pole within 1 deg (0.5: 1.1 deg).
+    "adtsmc": {**RIG_MODEL, "lambda1": 5.0, "lambda2": 0.3, "z_U": 0.15, "phi_z": 1.0,
+               "K": 50.0, "phi1": 10.0, "kappa1": 0.05, **CURE},
     "astdtsmc": RIG_GAINS,
     "lqr": {**RIG_MODEL, "q_theta": 0.2, "q_x": 0.25, "r_u": 3.0},
 }
@@ -161,13 +170,12 @@ SWINGUP = {"v_pump": 0.45, "q_band": 0.1, "k_vel": 30.0, "a_max": 5.0, "k_x": 8.
 # surface (lambda1) holds the angle closer.
 SWINGUP_METHOD_GAINS = {
     "dsmc": {**RIG_MODEL, "lambda1": 6.0, "lambda2": 1.0, "z_U": 0.15, "phi_z": 1.0,
-             "K": 150.0, "phi1": 10.0},
+             "K": 150.0, "phi1": 10.0, **CURE},
     "dtsmc": {**RIG_MODEL, "lambda1": 5.0, "lambda2": 1.0, "z_U": 0.15, "phi_z": 1.5,
-              "K": 150.0, "phi1": 10.0},
+              "K": 150.0, "phi1": 10.0, **CURE},
     "adtsmc": {**RIG_MODEL, "lambda1": 5.0, "lambda2": 1.0, "z_U": 0.15, "phi_z": 2.0,
-               "K": 100.0, "phi1": 10.0, "kappa1": 0.05},
-    "astdtsmc": {**RIG_MODEL, "lambda1": 4.0, "lambda2": 1.0, "z_U": 0.15, "phi_z": 1.5,
-                 "L1": 8.0, "L2": 20.0},
+               "K": 100.0, "phi1": 10.0, "kappa1": 0.05, **CURE},
+    "astdtsmc": RIG_GAINS,
     "lqr": {**RIG_MODEL, "q_theta": 0.2, "q_x": 0.25, "r_u": 3.0},
 }
 
