@@ -3,7 +3,9 @@
 Both discretizations at ``Ts`` = 1, 5 and 10 ms, on both paper scenarios (through the
 two FMUs, communication step = ``Ts``, plant RK4 at 0.25 ms) and on the rig preset
 ``catch`` (the HIL master on the sim rig, virtual clock, rate ``1/Ts``, with the
-amplifier's force limit given to the controller). Extra rows of ``indices.csv``
+amplifier's force limit given to the controller, and the paper's super-twisting term:
+the preset's boundary layer ``phi_st`` is set to 0, so that only the discretization
+differs). Extra rows of ``indices.csv``
 (method ``astdtsmc`` or ``astdtsmc-implicit``) and the figure ``chattering.png``.
 """
 from __future__ import annotations
@@ -70,10 +72,15 @@ def run_file(scenario: str, method: str, Ts: float) -> str:
 
 
 def run_rig(method: str, Ts: float, stop_time: float, controller_fmu, log_path) -> tuple:
-    """The rig preset ``catch`` for one variant; returns ``(result, stop_reason)``."""
+    """The rig preset ``catch`` for one variant, with the paper's super-twisting term
+    (``phi_st = 0``: only the discretization differs); returns ``(result, stop_reason)``."""
+    import dataclasses
+
     from cartpole.hil.master import HilConfig, run_hil
 
-    cfg = HilConfig(rig="sim", controller=str(controller_fmu), preset="catch", rate=1.0 / Ts,
+    preset = dataclasses.replace(PRESETS["catch"], gains={**PRESETS["catch"].gains,
+                                                          "phi_st": 0.0})
+    cfg = HilConfig(rig="sim", controller=str(controller_fmu), preset=preset, rate=1.0 / Ts,
                     duration=stop_time, log=str(log_path), clock="virtual", plots=False,
                     discretization=VARIANTS[method], u_max=rig_force_limit())
     summary = run_hil(cfg)
