@@ -12,13 +12,15 @@ import math
 
 import numpy as np
 
+from cartpole.errors import InvalidValueError
 from cartpole.results.csvio import cells, read_columns, write_rows
 from plant import interface
 
 __all__ = ["FIELDS", "UNITS", "RESULT_DTYPE", "INDEX_COLUMNS", "INDEX_UNITS",
-           "CHATTERING_COLUMNS", "CHATTERING_UNITS", "REST_OMEGA_DEG_S", "REST_V",
+           "CHATTERING_COLUMNS", "CHATTERING_UNITS", "PSD_SEGMENT_S", "REST_OMEGA_DEG_S", "REST_V",
            "as_result", "write_csv", "write_csv_header", "append_csv_rows", "read_csv",
-           "indices", "RunningIndices", "late_start", "total_variation_per_s", "rms_above",
+           "indices", "RunningIndices", "late_start", "total_variation_per_s", "psd", "rms_above",
+           "dominant_frequency",
            "chattering", "tail"]
 
 # Row k: plant outputs at t_k and the controller outputs of the sample taken at
@@ -37,6 +39,9 @@ INDEX_UNITS = ("deg s", "m s", "deg s^2", "m s^2",
 CHATTERING_COLUMNS = ("u_tv_per_s", "u_rms_above_50hz", "s1_band", "u_reversals",
                       "u_step_p50")
 CHATTERING_UNITS = ("N/s", "N", interface.variable(interface.CONTROLLER, "S1").unit, "1", "N")
+
+# [s]: Welch's segments for a force's PSD (0.25 Hz bins), its figure's and its peak's.
+PSD_SEGMENT_S = 4.0
 
 # At rest over the tail of a run: the pole's rate and the cart's speed stay below these.
 REST_OMEGA_DEG_S = 5.0
@@ -135,22 +140,90 @@ def total_variation_per_s(t, u, after: float) -> float:
     return float(np.abs(np.diff(u[late])).sum() / duration) if duration > 0 else math.nan
 
 
+def _held(t, u, after: float, resolution: float) -> np.ndarray:
+    """``u`` held between its samples at ``t``, resampled every ``resolution`` s over
+    ``after <= t < t[-1]`` (empty when nothing is there)."""
+    if not len(t):
+        return np.empty(0)
+    grid = np.arange(after, t[-1], resolution)
+    return u[np.clip(np.searchsorted(t, grid, side="right") - 1, 0, len(u) - 1)]
+
+
+def psd(t, u, after: float, resolution: float = 1e-3,
+        segment_s: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The one-sided power spectral density of ``u`` over ``t >= after``, from ``u`` held
+    between its samples and resampled every ``resolution`` s.
+
+    Parameters
+    ----------
+    t, u : array_like
+        The samples' times [s] (increasing) and values.
+    after : float
+        Where the stretch starts [s]; it ends at ``t[-1]``.
+    resolution : float
+        The resampling period [s] (a slow controller's staircase counts, as the cart
+        feels it).
+    segment_s : float or None
+        None: one segment, the whole stretch, without a window (the periodogram, whose bins
+        sum exactly to the variance: :func:`rms_above`). Else Welch's estimate: the average
+        of Hann-windowed segments of this length [s], overlapping by half, each less its
+        own mean (one segment of the whole stretch if that is shorter).
+
+    Returns
+    -------
+    freqs : numpy.ndarray
+        The bins' frequencies [Hz], 0 to the Nyquist frequency of ``resolution``.
+    psd : numpy.ndarray
+        The density [unit of u squared / Hz], the mean removed, every bin but 0 doubled:
+        the periodogram's ``sum(psd) * freqs[1]`` is the variance, Welch's about it. The
+        Nyquist bin of an even length is doubled too, as :func:`rms_above` always had it
+        (so a +-A alternation at every grid point reads A sqrt(2) there, not A).
+
+    Raises
+    ------
+    ValueError
+        For a ``resolution`` or ``segment_s`` that is no finite number > 0.
+    """
+    for name, v in (("resolution", resolution), ("segment_s", segment_s)):
+        if v is not None and (isinstance(v, bool) or not (
+                isinstance(v, (int, float)) and math.isfinite(v) and v > 0)):
+            raise InvalidValueError(f"{name}={v!r} is not allowed: a finite number > 0 [s]")
+    held = _held(np.asarray(t, float), np.asarray(u, float), after, resolution)
+    if len(held) < 2:
+        return np.empty(0), np.empty(0)
+    n = len(held) if segment_s is None else min(len(held), max(2, round(segment_s / resolution)))
+    window = np.ones(n) if segment_s is None else np.hanning(n + 1)[:-1]   # periodic Hann
+    starts = range(0, len(held) - n + 1, max(1, n // 2))
+    segments = np.stack([held[s:s + n] for s in starts])
+    # The whole stretch's mean when it is one segment (as the periodogram always was).
+    segments = segments - (held.mean() if segment_s is None else segments.mean(1, keepdims=True))
+    power = np.mean(np.abs(np.fft.rfft(segments * window, axis=1)) ** 2, axis=0)
+    density = power * resolution / np.sum(window ** 2)
+    density[1:] *= 2.0                   # one-sided: the negative frequencies folded in
+    return np.fft.rfftfreq(n, resolution), density
+
+
 def rms_above(t, u, after: float, cutoff_hz: float = 50.0, resolution: float = 1e-3) -> float:
     """RMS of the content of ``u`` above ``cutoff_hz`` over ``t >= after``, from ``u`` held
     between its samples and resampled every ``resolution`` s (a slow controller's staircase
-    counts, as the cart feels it)."""
-    t, u = np.asarray(t), np.asarray(u)
-    if not len(t):
+    counts, as the cart feels it): Parseval over the periodogram of :func:`psd`, the mean
+    removed [unit of u]. NaN when the stretch holds fewer than two resampled points."""
+    freqs, density = psd(t, u, after, resolution)
+    if not len(freqs):
         return math.nan
-    grid = np.arange(after, t[-1], resolution)
-    held = u[np.clip(np.searchsorted(t, grid, side="right") - 1, 0, len(u) - 1)]
-    if not len(held):
+    return float(np.sqrt(np.sum(density[freqs > cutoff_hz]) * freqs[1]))
+
+
+def dominant_frequency(t, u, after: float, cutoff_hz: float, resolution: float = 1e-3,
+                       segment_s: float = PSD_SEGMENT_S) -> float:
+    """The frequency [Hz] of the largest peak of Welch's :func:`psd` of ``u`` above
+    ``cutoff_hz`` over ``t >= after`` (segments of ``segment_s``, as a PSD figure draws it);
+    NaN when no bin is above the cut-off or there is no content there."""
+    freqs, density = psd(t, u, after, resolution, segment_s)
+    high = freqs > cutoff_hz
+    if not high.any() or not np.max(density[high]) > 0:
         return math.nan
-    spectrum = np.fft.rfft(held - held.mean())
-    freqs = np.fft.rfftfreq(len(held), resolution)
-    high = spectrum[freqs > cutoff_hz]
-    # Parseval: the RMS of the part of the signal above the cut-off.
-    return float(np.sqrt(2.0 * np.sum(np.abs(high) ** 2)) / len(held))
+    return float(freqs[high][np.argmax(density[high])])
 
 
 def chattering(result: np.ndarray, after: float = 1.0, cutoff_hz: float = 50.0,
