@@ -23,6 +23,8 @@ import json
 from dataclasses import dataclass
 from pathlib import Path
 
+from cartpole.results.balance import FORCE_CUTOFF_HZ, MA_WINDOW_S, MIN_STRETCH_S, SETTLE_S
+from cartpole.results.records import PSD_SEGMENT_S
 from plant import interface
 
 __all__ = ["Column", "Table", "tables", "markdown", "document", "csvw_table",
@@ -138,6 +140,10 @@ _SWEEP = {
                    "was tried"),
 }
 
+# The rig study's force figures: over the balanced stretch (cartpole.results.balance), which
+# the table's notes define.
+_STRETCH = "over the balanced stretch"
+
 _RIG_STUDY = {
     "run": ("1", "run number within the study"),
     "preset": ("", "the rig experiment: catch or swingup (cartpole.hil.presets)"),
@@ -159,16 +165,20 @@ _RIG_STUDY = {
     "balanced": ("", "True when the run lasted its whole duration and ended balanced "
                      "(the HIL summary's duration_reached and balanced)"),
     "balance_start_s": ("s", "when the FMU took over (0 for the catch); empty if never"),
+    "u_rms_above_2hz_n": ("N", f"RMS of the applied force's content above {FORCE_CUTOFF_HZ:g} "
+                               f"Hz (one-sided spectrum, mean removed), {_STRETCH}"),
+    "u_dominant_hz": ("Hz", f"frequency of the applied force's largest spectral peak above "
+                            f"{FORCE_CUTOFF_HZ:g} Hz (Welch, {PSD_SEGMENT_S:g} s segments), "
+                            f"{_STRETCH}"),
+    "u_peak_to_peak_n": ("N", f"largest minus smallest applied force, {_STRETCH}"),
+    "theta_std_deg": ("deg", f"standard deviation of theta, {_STRETCH}"),
     "sign_change_share": ("1", "share of samples whose force has the other sign than the "
-                               "sample before, after the first 0.5 s of balancing"),
-    "u_rms_above_ma_n": ("N", "RMS of the applied force minus its 20 ms moving average, "
-                              "after the first 0.5 s of balancing"),
-    "at_limit_share": ("1", "share of samples at the force limit, after the first 0.5 s of "
-                            "balancing"),
-    "u_tv_per_s": ("N/s", "total variation of the applied force per second, after the first "
-                          "0.5 s of balancing"),
-    "u_rms_above_50hz": ("N", "RMS of the applied force's content above 50 Hz, after the "
-                              "first 0.5 s of balancing"),
+                               f"sample before, {_STRETCH}"),
+    "u_rms_above_ma_n": ("N", f"RMS of the applied force minus its {MA_WINDOW_S * 1e3:g} ms "
+                              f"moving average, {_STRETCH}"),
+    "at_limit_share": ("1", f"share of samples at the force limit, {_STRETCH}"),
+    "u_tv_per_s": ("N/s", f"total variation of the applied force per second, {_STRETCH}"),
+    "u_rms_above_50hz": ("N", f"RMS of the applied force's content above 50 Hz, {_STRETCH}"),
     "iae_theta_deg_s": ("deg s", "integral of |theta| over the balancing"),
     "max_abs_x_m": ("m", "largest |x| over the run"),
     "max_abs_theta_last10_deg": ("deg", "largest |theta| over the last 10 s of balancing (its "
@@ -218,8 +228,11 @@ def tables() -> dict:
             "rig_study", "Rig study, one row per run",
             "`cartpole rig-study --out DIR`: `DIR/results.csv`, in the order the runs finish",
             tuple(Column(n, *_RIG_STUDY[n]) for n in rig_study.RESULT_FIELDS),
-            "Balancing figures are empty (NaN) for a run that never balanced; a run that "
-            "failed has every figure empty and its reason in `stop_reason`."),
+            f"The balanced stretch starts {SETTLE_S:g} s after the FMU took over (the catch "
+            "or the swing-up's handover) and runs to the end of the run; its figures are empty "
+            f"(NaN) when it is shorter than {MIN_STRETCH_S:g} s. Balancing figures are empty "
+            "for a run that never balanced; a run that failed has every figure empty and its "
+            "reason in `stop_reason`."),
     }
 
 

@@ -12,10 +12,13 @@ encoders' resolution), as on a bench. Variant 0 is the calibrated rig at 1 kHz; 
 others are drawn at random (seeded) from those ranges, the same for every method and
 preset, so the methods meet the same rigs.
 
-Each run is scored from its log by :func:`balance_quality` (after the first
-:data:`SETTLE_S` of balancing: force sign changes, RMS of the force above its 20 ms
-moving average, share at the force limit, TV per second, RMS above 50 Hz; over the
-whole run: the largest cart excursion, the IAE of the angle). ``DIR/results.csv``
+Each run is scored from its log by :func:`balance_quality`
+(:mod:`cartpole.results.balance`, which the HIL summary reads too). Over the balanced
+stretch, which starts :data:`SETTLE_S` after the FMU took over (the catch or the swing-up's
+handover): the force's RMS above 2 Hz, its dominant frequency and its peak-to-peak, the
+angle's standard deviation, the force's sign changes, its RMS above its 20 ms moving
+average, its share at the force limit, its TV per second and its RMS above 50 Hz; over the
+balancing, the IAE of the angle; over the whole run, the largest cart excursion. ``DIR/results.csv``
 holds a row per run (``--resume`` goes on after an interruption), ``DIR/table.md``
 the table per preset and method, ``DIR/rig_study.md`` the report with its verdict on
 the paper's experimental claim, and ``DIR/rig_study.png`` its figure.
@@ -37,10 +40,11 @@ from cartpole.cosim import paths
 from cartpole.errors import InvalidValueError
 from cartpole.results.csvio import read_rows
 from cartpole.results.plotting import figure
-from cartpole.results.records import rms_above, total_variation_per_s
+from cartpole.results.balance import (FORCE_CUTOFF_HZ, MA_WINDOW_S, METRICS, MIN_STRETCH_S,
+                                      SETTLE_S, balance_quality)
 
-__all__ = ["VARIANT_AXES", "RANGES", "RATES_HZ", "SETTLE_S", "MA_WINDOW_S", "TARGETS", "RESULT_FIELDS",
-           "METRICS", "RigStudy", "rig_variant", "balance_quality", "meets_targets",
+__all__ = ["VARIANT_AXES", "RANGES", "RATES_HZ", "SETTLE_S", "MA_WINDOW_S", "TARGETS",
+           "RESULT_FIELDS", "METRICS", "RigStudy", "rig_variant", "balance_quality", "meets_targets",
            "run_case", "run_rig_study", "summarize", "verdict"]
 
 # A run's rig: scales of the calibrated rig's figures, its encoder noise and the loop rate.
@@ -51,13 +55,10 @@ RANGES = {"m_p_scale": (0.8, 1.2), "m_c_scale": (0.8, 1.2), "L_scale": (0.8, 1.2
 RATES_HZ = (200.0, 250.0, 500.0, 1000.0)   # the loop rates drawn: round ones, as rigs run
 NOMINAL = {"m_p_scale": 1.0, "m_c_scale": 1.0, "L_scale": 1.0, "friction_scale": 1.0,
            "noise_counts": 0, "rate_hz": 1000.0}
-SETTLE_S = 0.5          # [s] of balancing before the force is judged
-MA_WINDOW_S = 0.020     # [s]: the moving average the force's chatter is measured against
-# Issue 14's targets for a force a rig can take (after SETTLE_S of balancing).
+# Issue 14's targets for a force a rig can take (over the balanced stretch, from SETTLE_S
+# after the FMU took over).
 TARGETS = {"at_limit_share": 0.0, "sign_change_share": 0.05, "u_rms_above_ma_n": 0.5,
            "max_abs_theta_last10_deg": 1.0, "max_abs_x_m": 0.25}
-METRICS = ("sign_change_share", "u_rms_above_ma_n", "at_limit_share", "u_tv_per_s",
-           "u_rms_above_50hz", "iae_theta_deg_s", "max_abs_x_m", "max_abs_theta_last10_deg")
 RESULT_FIELDS = ("run", "preset", "method", "gains", "estimator", "variant", *VARIANT_AXES,
                  "balanced", "balance_start_s", *METRICS, "stop_reason")
 # A run's identity on --resume: these as text, VARIANT_AXES as numbers.
@@ -135,9 +136,10 @@ class RigStudy:
         for name in ("duration_catch", "duration_swingup"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not (
-                    math.isfinite(v) and SETTLE_S < v <= 3600):
+                    math.isfinite(v) and SETTLE_S + MIN_STRETCH_S < v <= 3600):
+                # shorter, not even a catch from the start has a balanced stretch to judge
                 raise InvalidValueError(f"{name}={v!r} is not allowed: seconds in "
-                                        f"({SETTLE_S}, 3600]")
+                                        f"({SETTLE_S + MIN_STRETCH_S:g}, 3600]")
 
     def variant_points(self) -> list[dict]:
         """Variant 0 (the calibrated rig at 1 kHz), then ``variants`` drawn at random."""
@@ -203,55 +205,6 @@ def rig_variant(run: dict):
                                             m_c=cp.m_c * run["m_c_scale"],
                                             L=cp.L * run["L_scale"]),
         B_eq=base.B_eq * f, F_coulomb=base.F_coulomb * f, B_p=base.B_p * f)
-
-
-def balance_quality(cols: dict, u_max: float, settle_s: float = SETTLE_S) -> dict:
-    """How a HIL log balances, from its columns (:func:`cartpole.hil.master.read_log`).
-
-    After the first ``settle_s`` of balancing (the FMU's mode, ``mode == "balance"``),
-    of the force that reached the rig (``u_applied``): ``sign_change_share``, the share
-    of samples whose force has the other sign than the sample before; ``u_rms_above_ma_n``,
-    the RMS of the force minus its moving average over :data:`MA_WINDOW_S` [N];
-    ``at_limit_share``, the share of samples at the force limit ``u_max`` [N];
-    ``u_tv_per_s`` [N/s]; ``u_rms_above_50hz`` [N]. Over the balancing:
-    ``iae_theta_deg_s``; ``max_abs_theta_last10_deg`` over the last 10 s (the whole
-    balancing's second half if that is shorter than 20 s). Over the whole run:
-    ``max_abs_x_m``. ``balance_start_s``: when
-    the FMU took over (NaN, and every balancing figure NaN, if it never did).
-    """
-    t = np.asarray(cols["t_sample"], float)
-    u = np.asarray(cols["u_applied"], float)
-    theta = np.asarray(cols["theta"], float)
-    x = np.asarray(cols["x"], float)
-    balancing = np.array([m == "balance" for m in cols["mode"]], bool)
-    out = dict.fromkeys(METRICS, math.nan)
-    out["max_abs_x_m"] = float(np.abs(x).max()) if len(x) else math.nan
-    out["balance_start_s"] = math.nan
-    if not balancing.any():
-        return out
-    t0 = float(t[balancing][0])
-    out["balance_start_s"] = t0
-    on = balancing & (t >= t0)
-    tb, thb = t[on], theta[on]
-    if len(tb) > 1:
-        out["iae_theta_deg_s"] = float(np.degrees(np.sum(np.abs(thb[:-1]) * np.diff(tb))))
-    # The last 10 s, or the second half of a shorter balancing (its start is the catch).
-    last = tb >= max(tb[0], tb[-1] - min(10.0, (tb[-1] - tb[0]) / 2))
-    out["max_abs_theta_last10_deg"] = float(np.degrees(np.abs(thb[last]).max()))
-    late = on & (t >= t0 + settle_s)
-    tl, ul = t[late], u[late]
-    if len(tl) < 2:
-        return out
-    out["sign_change_share"] = float(np.mean(np.sign(ul[1:]) != np.sign(ul[:-1])))
-    period = float(np.median(np.diff(tl)))
-    n = max(1, int(round(MA_WINDOW_S / period)))
-    moving = np.convolve(ul, np.ones(n) / n, mode="same")
-    edge = slice(n // 2, len(ul) - n // 2) if len(ul) > n else slice(0, len(ul))
-    out["u_rms_above_ma_n"] = float(np.sqrt(np.mean((ul - moving)[edge] ** 2)))
-    out["at_limit_share"] = float(np.mean(np.abs(ul) >= u_max * (1 - 1e-9)))
-    out["u_tv_per_s"] = total_variation_per_s(tl, ul, tl[0])
-    out["u_rms_above_50hz"] = rms_above(tl, ul, tl[0])
-    return out
 
 
 def meets_targets(row: dict) -> bool:

@@ -1,11 +1,16 @@
 """The rig study: its variants, its scoring of a HIL log, and a small study on Dask."""
+import json
 import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from cartpole.hil.rig import VirtualClock
 from cartpole.hil.rigs.sim import SimRig
+from cartpole.results.balance import FORCE_METRICS, MIN_STRETCH_S
+from cartpole.results.records import PSD_SEGMENT_S
 from cartpole.studies import rig_study as R
 from plant.rig import RigParams
 
@@ -19,21 +24,23 @@ def columns(t, u, theta=None, x=None, mode=None):
 
 
 def test_a_square_wave_at_the_limit_is_all_chatter():
-    t = np.arange(2000) * 1e-3
-    u = np.where(np.arange(2000) % 2 == 0, 10.0, -10.0)
+    t = np.arange(4000) * 1e-3
+    u = np.where(np.arange(4000) % 2 == 0, 10.0, -10.0)
     q = R.balance_quality(columns(t, u), u_max=10.0)
     assert q["sign_change_share"] == 1.0
     assert q["at_limit_share"] == 1.0
     # the 20 ms moving average of +-10 N alternating is ~0 (20 samples: exactly 0)
     assert q["u_rms_above_ma_n"] == pytest.approx(10.0, rel=1e-9)
-    assert q["u_tv_per_s"] == pytest.approx(20.0 * 1499 / (t[-1] - 0.5), rel=1e-9)
+    steps = np.sum(t >= R.SETTLE_S) - 1
+    assert q["u_tv_per_s"] == pytest.approx(20.0 * steps / (t[-1] - R.SETTLE_S), rel=1e-9)
+    assert q["u_peak_to_peak_n"] == 20.0
 
 
 def test_a_slow_sine_below_the_limit_does_not_chatter():
     t = np.arange(3000) * 1e-3
     u = 3.0 * np.sin(2 * np.pi * 1.0 * t) + 0.1     # 1 Hz: two sign changes a second
     q = R.balance_quality(columns(t, u), u_max=10.0)
-    late = u[t >= 0.5]
+    late = u[t >= R.SETTLE_S]
     assert q["sign_change_share"] == pytest.approx(
         np.mean(np.sign(late[1:]) != np.sign(late[:-1])))
     assert q["sign_change_share"] < 0.005
@@ -43,20 +50,76 @@ def test_a_slow_sine_below_the_limit_does_not_chatter():
 
 
 def test_only_the_balancing_counts_and_x_counts_throughout():
-    t = np.arange(3000) * 1e-3
-    mode = ["swingup"] * 1000 + ["balance"] * 2000
+    t = np.arange(5000) * 1e-3
+    mode = ["swingup"] * 1000 + ["balance"] * 4000
     theta = np.where(t < 1.0, 3.0, 0.01)               # swinging, then 0.01 rad
     x = np.where(t < 1.0, 0.2, 0.05)
-    u = np.where(t < 1.5, 10.0, 1.0)                   # at the limit until 1.5 s
+    u = np.where(t < 2.5, 10.0, 1.0)                   # at the limit until 2.5 s
     q = R.balance_quality(columns(t, u, theta, x, mode), u_max=10.0)
     assert q["balance_start_s"] == pytest.approx(1.0)
     assert q["max_abs_x_m"] == pytest.approx(0.2)
     assert q["max_abs_theta_last10_deg"] == pytest.approx(math.degrees(0.01))
-    assert q["iae_theta_deg_s"] == pytest.approx(math.degrees(0.01) * 1.999, rel=1e-6)
-    assert q["at_limit_share"] == 0.0                  # judged from 1.5 s on
-    never = R.balance_quality(columns(t, u, theta, x, ["swingup"] * 3000), u_max=10.0)
-    assert math.isnan(never["balance_start_s"]) and math.isnan(never["sign_change_share"])
+    assert q["iae_theta_deg_s"] == pytest.approx(math.degrees(0.01) * 3.999, rel=1e-6)
+    # judged from SETTLE_S after the handover, 3 s: the force's limit and step are before
+    assert q["at_limit_share"] == 0.0 and q["u_peak_to_peak_n"] == 0.0
+    assert q["theta_std_deg"] == 0.0
+    never = R.balance_quality(columns(t, u, theta, x, ["swingup"] * 5000), u_max=10.0)
+    assert math.isnan(never["balance_start_s"])
+    assert all(math.isnan(never[k]) for k in R.METRICS if k != "max_abs_x_m")
     assert never["max_abs_x_m"] == pytest.approx(0.2)
+
+
+def limit_cycle(amplitude=1.0, freq_hz=9.0, seconds=30.0, handover_s=0.0):
+    """A 9 Hz force of ``amplitude`` on a slow ramp, the pole 0.2 deg off in phase with it,
+    the FMU in charge from ``handover_s``."""
+    t = np.arange(round(seconds * 1e3)) * 1e-3
+    u = amplitude * np.sin(2 * np.pi * freq_hz * t) + 0.5 + 0.01 * t
+    theta = np.radians(0.2) * np.sin(2 * np.pi * freq_hz * t)
+    mode = np.where(t < handover_s, "swingup", "balance")
+    return t, u, theta, mode
+
+
+@settings(max_examples=15, deadline=None)
+@given(amplitude=st.floats(0.3, 4.0), freq_hz=st.floats(4.0, 20.0),
+       handover_s=st.floats(0.0, 10.0))
+def test_the_force_figures_of_a_limit_cycle_are_its_own(amplitude, freq_hz, handover_s):
+    t, u, theta, mode = limit_cycle(amplitude, freq_hz, handover_s=handover_s)
+    q = R.balance_quality(columns(t, u, theta, mode=mode), u_max=10.0)
+    stretch = (mode == "balance") & (t >= q["balance_start_s"] + R.SETTLE_S)
+    assert q["u_rms_above_2hz_n"] == pytest.approx(amplitude / math.sqrt(2), rel=0.02)
+    assert abs(q["u_dominant_hz"] - freq_hz) <= 1 / PSD_SEGMENT_S          # within one bin
+    assert q["u_peak_to_peak_n"] == np.ptp(u[stretch])
+    assert q["u_peak_to_peak_n"] == pytest.approx(2 * amplitude + 0.01 * (t[-1] - t[stretch][0]),
+                                                  abs=0.02 * amplitude)
+    assert q["theta_std_deg"] == pytest.approx(0.2 / math.sqrt(2), rel=0.02)
+
+
+def test_a_force_with_nothing_above_2hz_has_no_oscillation():
+    t = np.arange(22_000) * 1e-3                    # 20 s of balanced stretch: whole cycles
+    u = 2.0 * np.sin(2 * np.pi * 0.5 * t) + 0.3
+    q = R.balance_quality(columns(t, u), u_max=10.0)
+    assert q["u_rms_above_2hz_n"] < 2e-3
+    assert q["u_peak_to_peak_n"] == pytest.approx(4.0, abs=1e-3)
+
+
+def test_a_balanced_stretch_under_a_second_has_no_figures():
+    t, u, theta, mode = limit_cycle(seconds=2.9)
+    q = R.balance_quality(columns(t, u, theta, mode=mode), u_max=10.0)
+    assert q["balance_start_s"] == 0.0 and math.isfinite(q["iae_theta_deg_s"])
+    assert all(math.isnan(q[k]) for k in (*FORCE_METRICS, "sign_change_share", "u_tv_per_s"))
+    t, u, theta, mode = limit_cycle(seconds=R.SETTLE_S + MIN_STRETCH_S)
+    q = R.balance_quality(columns(t, u, theta, mode=mode), u_max=10.0)
+    assert all(math.isfinite(q[k]) for k in FORCE_METRICS)
+
+
+@pytest.mark.parametrize("kw, message", [
+    ({"u_max": 0.0}, "u_max=0.0 is not allowed: a finite number > 0"),
+    ({"u_max": math.nan}, "u_max=nan is not allowed"),
+    ({"u_max": 10.0, "settle_s": -1.0}, "settle_s=-1.0 is not allowed: a finite number >= 0")])
+def test_a_bad_force_limit_or_settling_time_is_refused_by_name(kw, message):
+    t, u, theta, mode = limit_cycle(seconds=4.0)
+    with pytest.raises(ValueError, match=message):
+        R.balance_quality(columns(t, u, theta, mode=mode), **kw)
 
 
 def test_targets_need_balance_and_every_bound():
@@ -91,6 +154,7 @@ def test_variants_are_shared_seeded_and_inside_the_ranges():
     ({"presets": ["catch", "catch"]}, "presets=.*at most once"),
     ({"variants": -1}, "variants=-1 is not allowed"),
     ({"duration_catch": 0.2}, "duration_catch=0.2 is not allowed"),
+    ({"duration_catch": 3.0}, r"duration_catch=3.0 is not allowed: seconds in \(3, 3600\]"),
     ({"seed": True}, "seed=True is not allowed")])
 def test_a_bad_study_is_refused_by_name(fields, message):
     with pytest.raises(ValueError, match=message):
@@ -138,7 +202,7 @@ def test_encoder_noise_is_whole_counts_within_its_bound_and_none_by_default():
 
 def test_a_small_study_on_dask_writes_what_its_rows_say(fmus, tmp_path):
     study = R.RigStudy(methods=["astdtsmc"], presets=["catch"], variants=1,
-                       duration_catch=2.0)
+                       duration_catch=3.5)
     out = tmp_path / "study"
     result = R.run_rig_study(study, out, workers=1, controller_fmu=fmus[0], progress=False)
     rows = R.read_results(out / "results.csv")
@@ -162,7 +226,7 @@ def test_a_small_study_on_dask_writes_what_its_rows_say(fmus, tmp_path):
     assert again["table"] == result["table"]
     with pytest.raises(ValueError, match="differs in variants"):
         R.run_rig_study(R.RigStudy(methods=["astdtsmc"], presets=["catch"], variants=2,
-                                   duration_catch=2.0), out, resume=True,
+                                   duration_catch=3.5), out, resume=True,
                         controller_fmu=fmus[0], progress=False)
 
 
@@ -180,22 +244,25 @@ def test_the_command_refuses_a_bad_option_in_one_line(argv, message, capsys, tmp
 
 
 def test_a_tuning_study_runs_each_candidate_on_every_variant_and_picks_the_best(fmus, tmp_path):
-    grid = [{"K": 64.0, "phi1": 10.0}, {"K": 64.0, "phi1": 1e-3}]      # smooth, then a relay
-    study = R.RigStudy(methods=["dsmc"], presets=["catch"], variants=1, duration_catch=3.0,
+    """DSMC's rig gains against the same with a relay's boundary layer; on the calibrated rig
+    both outlast SETTLE_S (the relay not its 4 s), so both have a balanced stretch."""
+    rig = {"lambda1": 6.0, "lambda2": 1.0, "z_U": 0.15, "phi_z": 1.0, "K": 150.0}
+    grid = [{**rig, "phi1": 10.0}, {**rig, "phi1": 1e-3}]              # smooth, then a relay
+    smooth_gains, relay_gains = (json.dumps(g, sort_keys=True) for g in grid)
+    study = R.RigStudy(methods=["dsmc"], presets=["catch"], variants=1, duration_catch=4.0,
                        candidates={"dsmc": grid})
     runs = study.runs()
-    assert len(runs) == 2 * 2 and {r["gains"] for r in runs} == {
-        '{"K": 64.0, "phi1": 10.0}', '{"K": 64.0, "phi1": 0.001}'}
+    assert len(runs) == 2 * 2 and {r["gains"] for r in runs} == {smooth_gains, relay_gains}
     out = tmp_path / "tune"
     result = R.run_rig_study(study, out, workers=1, controller_fmu=fmus[0], progress=False)
     rows = R.read_results(out / "results.csv")
-    relay = [r for r in rows if r["gains"] == '{"K": 64.0, "phi1": 0.001}']
-    smooth = [r for r in rows if r["gains"] == '{"K": 64.0, "phi1": 10.0}']
+    relay = next(r for r in rows if r["gains"] == relay_gains and r["variant"] == 0)
+    smooth = next(r for r in rows if r["gains"] == smooth_gains and r["variant"] == 0)
     # a 1e-3 rad/s boundary layer is a relay: its force chatters far more
-    assert min(r["sign_change_share"] for r in relay) > max(r["sign_change_share"]
-                                                             for r in smooth)
+    assert relay["u_rms_above_ma_n"] > 2 * smooth["u_rms_above_ma_n"]
+    assert relay["u_rms_above_2hz_n"] > smooth["u_rms_above_2hz_n"]
     best = R.best_candidates(result["table"])
-    assert [e["gains"] for e in best["dsmc"]] == ['{"K": 64.0, "phi1": 10.0}']
+    assert [e["gains"] for e in best["dsmc"]] == [smooth_gains]
     assert R.markdown(best["dsmc"]) in (out / "tuning.md").read_text()
     assert all(r["estimator"] == "kalman" for r in rows)      # the study's
 
@@ -225,7 +292,7 @@ def test_swingup_candidates_are_checked_and_run(fmus):
     with pytest.raises(ValueError, match=r"band=0.0 is not allowed: a finite number > 0"):
         R.RigStudy(methods=["lqr"], presets=["swingup"],
                    candidates={"lqr": [{"swingup": {"band": 0.0}}]})
-    study = R.RigStudy(methods=["lqr"], presets=["swingup"], variants=0, duration_swingup=3.0,
+    study = R.RigStudy(methods=["lqr"], presets=["swingup"], variants=0, duration_swingup=3.5,
                        candidates={"lqr": [{"swingup": {"a_kick": 0.0}}, {}]})
     worker = types.SimpleNamespace(paths=lambda: (str(fmus[0]),))
     still, pumping = [R.run_case(run, asdict(study), worker) for run in study.runs()]
