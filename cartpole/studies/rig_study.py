@@ -55,9 +55,12 @@ RANGES = {"m_p_scale": (0.8, 1.2), "m_c_scale": (0.8, 1.2), "L_scale": (0.8, 1.2
 RATES_HZ = (200.0, 250.0, 500.0, 1000.0)   # the loop rates drawn: round ones, as rigs run
 NOMINAL = {"m_p_scale": 1.0, "m_c_scale": 1.0, "L_scale": 1.0, "friction_scale": 1.0,
            "noise_counts": 0, "rate_hz": 1000.0}
-# Issue 14's targets for a force a rig can take (over the balanced stretch, from SETTLE_S
-# after the FMU took over).
-TARGETS = {"at_limit_share": 0.0, "sign_change_share": 0.05, "u_rms_above_ma_n": 0.5,
+# The targets for a force a rig can take, over the balanced stretch (from SETTLE_S after the
+# FMU took over): issue 22's for every method, the force's oscillation above FORCE_CUTOFF_HZ
+# and its swing (a 9 Hz limit cycle passes the moving average and changes sign only twice a
+# cycle), then issue 14's.
+TARGETS = {"u_rms_above_2hz_n": 0.6, "u_peak_to_peak_n": 4.0, "at_limit_share": 0.0,
+           "sign_change_share": 0.05, "u_rms_above_ma_n": 0.5,
            "max_abs_theta_last10_deg": 1.0, "max_abs_x_m": 0.25}
 RESULT_FIELDS = ("run", "preset", "method", "gains", "estimator", "variant", *VARIANT_AXES,
                  "balanced", "balance_start_s", *METRICS, "stop_reason")
@@ -343,7 +346,8 @@ def best_candidates(entries: list[dict]) -> dict:
 
 def verdict(entries: list[dict]) -> list[str]:
     """Plain sentences on the paper's experimental claim and on ASTDTSMC against the
-    others, from :func:`table`'s entries."""
+    others, from :func:`table`'s entries: each method's median force above
+    :data:`FORCE_CUTOFF_HZ` (RMS and dominant frequency) over the runs that balanced."""
     lines = []
     for preset in dict.fromkeys(e["preset"] for e in entries):
         mine = {e["method"]: e for e in entries if e["preset"] == preset}
@@ -353,21 +357,30 @@ def verdict(entries: list[dict]) -> list[str]:
         holds = a["targets_share"] >= 0.95
         lines.append(
             f"- {preset}: ASTDTSMC balanced {a['balanced_share']:.0%} of the rig variants and "
-            f"met every target (no chattering: force sign changes <= "
-            f"{TARGETS['sign_change_share']:.0%} of samples, RMS above its 20 ms moving average "
-            f"<= {TARGETS['u_rms_above_ma_n']} N, no sample at the force limit; |theta| <= "
-            f"{TARGETS['max_abs_theta_last10_deg']} deg, |x| <= {TARGETS['max_abs_x_m']} m) "
-            f"in {a['targets_share']:.0%}: the paper's claim of a chattering-free experiment "
-            f"{'holds' if holds else 'does not hold'} on this rig with quantized encoders.")
+            f"met every target (no chattering: the force's RMS above {FORCE_CUTOFF_HZ:g} Hz "
+            f"<= {TARGETS['u_rms_above_2hz_n']} N, its peak-to-peak <= "
+            f"{TARGETS['u_peak_to_peak_n']} N, its sign changes <= "
+            f"{TARGETS['sign_change_share']:.0%} of samples, its RMS above its "
+            f"{MA_WINDOW_S * 1e3:g} ms moving average <= {TARGETS['u_rms_above_ma_n']} N, no "
+            f"sample at the force limit; |theta| <= {TARGETS['max_abs_theta_last10_deg']} deg, "
+            f"|x| <= {TARGETS['max_abs_x_m']} m) in {a['targets_share']:.0%}: the paper's "
+            f"claim of a chattering-free experiment {'holds' if holds else 'does not hold'} "
+            f"on this rig with quantized encoders; its median force above {FORCE_CUTOFF_HZ:g} "
+            f"Hz {_force(a)}.")
         others = sorted((m for m in mine if m != "astdtsmc"),
                         key=lambda m: controller.METHODS.index(m))
         for m in others:
             e = mine[m]
             lines.append(f"  - {m}: balanced {e['balanced_share']:.0%}, met the targets in "
-                         f"{e['targets_share']:.0%}; median TV of u {_fmt(e['u_tv_per_s'])} "
-                         f"N/s against ASTDTSMC's {_fmt(a['u_tv_per_s'])} N/s (over the runs "
-                         "that balanced).")
+                         f"{e['targets_share']:.0%}; median force above {FORCE_CUTOFF_HZ:g} "
+                         f"Hz {_force(e)} against ASTDTSMC's {_force(a)} (over the runs that "
+                         "balanced).")
     return lines
+
+
+def _force(entry: dict) -> str:
+    """An entry's median RMS above the cut-off and dominant frequency, in words."""
+    return (f"{_fmt(entry['u_rms_above_2hz_n'])} N RMS at {_fmt(entry['u_dominant_hz'])} Hz")
 
 
 def _count(n: int, noun: str) -> str:
@@ -417,9 +430,10 @@ def summarize(out, study: RigStudy) -> dict:
 
 
 def plot(rows: list[dict], study: RigStudy, path: Path) -> Path:
-    """Per preset: each method's TV of u per second and share at the force limit, one dot
-    per balanced run, and its balanced share."""
-    shown = ("u_tv_per_s", "u_rms_above_ma_n", "at_limit_share")
+    """Per preset: each method's force RMS above :data:`FORCE_CUTOFF_HZ`, peak-to-peak, RMS
+    above its moving average and share at the force limit, one dot per balanced run, each
+    target dashed, and its balanced share."""
+    shown = ("u_rms_above_2hz_n", "u_peak_to_peak_n", "u_rms_above_ma_n", "at_limit_share")
     with figure(path, 110, len(study.presets), len(shown) + 1,
                 figsize=(4 * (len(shown) + 1), 3.2 * len(study.presets)),
                 squeeze=False) as (fig, axes):
@@ -430,6 +444,8 @@ def plot(rows: list[dict], study: RigStudy, path: Path) -> Path:
                     ys = [r[key] for r in rows if r["preset"] == preset and r["method"] == m
                           and r["balanced"] and math.isfinite(r[key])]
                     ax.plot([k] * len(ys), ys, "o", alpha=0.5)
+                if key in TARGETS:
+                    ax.axhline(TARGETS[key], color="k", linestyle="--", linewidth=0.8)
                 ax.set_xticks(range(len(study.methods)), study.methods, fontsize=8)
                 ax.set_title(f"{preset}: {key}", fontsize=9)
             ax = axes[i][-1]

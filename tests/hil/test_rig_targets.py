@@ -3,10 +3,11 @@
 For each method of :data:`MEETING` the catch (30 s) with the method's rig gains
 (``cartpole.hil.presets.RIG_METHOD_GAINS``), for every method the swing-up (60 s) with its
 swing-up gains (``SWINGUP_METHOD_GAINS``), through the very controller FMU and with the
-presets' estimator: after the first 0.5 s of balancing no sample at the force limit,
-the force's sign changing at no more than 5 % of the samples, its RMS above its 20 ms
-moving average at most 0.5 N; |theta| at most 1 deg over the last 10 s; |x| at most
-0.25 m throughout (``cartpole.studies.rig_study.TARGETS``).
+presets' estimator: over the balanced stretch (from 2 s after the FMU took over) the
+force's RMS above 2 Hz at most 0.6 N and its peak-to-peak at most 4 N (issue 22), no sample
+at the force limit, the force's sign changing at no more than 5 % of the samples, its RMS
+above its 20 ms moving average at most 0.5 N; |theta| at most 1 deg over the last 10 s;
+|x| at most 0.25 m throughout (``cartpole.studies.rig_study.TARGETS``).
 """
 import math
 import types

@@ -122,14 +122,48 @@ def test_a_bad_force_limit_or_settling_time_is_refused_by_name(kw, message):
         R.balance_quality(columns(t, u, theta, mode=mode), **kw)
 
 
+# Issue 14's targets, which a limit cycle of the force passes (issue 22's bug).
+CHATTER_TARGETS = ("at_limit_share", "sign_change_share", "u_rms_above_ma_n",
+                   "max_abs_theta_last10_deg", "max_abs_x_m")
+
+
+def test_a_9hz_limit_cycle_passes_the_moving_average_and_fails_the_spectrum():
+    """A 2 N force at 9 Hz changes sign 18 times a second (1.8 % of samples) and a 20 ms
+    moving average follows 95 % of it: the old targets pass it, the RMS above 2 Hz (1.41 N)
+    and the peak-to-peak (over 4 N) do not."""
+    t, u, theta, mode = limit_cycle(amplitude=2.0, freq_hz=9.0)
+    row = {**R.balance_quality(columns(t, u, theta, mode=mode), u_max=10.0), "balanced": True}
+    assert all(row[k] <= R.TARGETS[k] for k in CHATTER_TARGETS), row
+    assert row["u_rms_above_ma_n"] < 0.1 and row["sign_change_share"] < 0.02
+    missed = {k for k, bound in R.TARGETS.items() if not row[k] <= bound}
+    assert missed == {"u_rms_above_2hz_n", "u_peak_to_peak_n"}
+    assert not R.meets_targets(row)
+    assert row["u_rms_above_2hz_n"] == pytest.approx(math.sqrt(2), rel=0.02)
+    assert row["u_dominant_hz"] == pytest.approx(9.0, abs=1 / PSD_SEGMENT_S)
+
+
 def test_targets_need_balance_and_every_bound():
-    good = {"balanced": True, "at_limit_share": 0.0, "sign_change_share": 0.01,
+    good = {"balanced": True, "u_rms_above_2hz_n": 0.3, "u_peak_to_peak_n": 2.0,
+            "at_limit_share": 0.0, "sign_change_share": 0.01,
             "u_rms_above_ma_n": 0.1, "max_abs_theta_last10_deg": 0.5, "max_abs_x_m": 0.1}
     assert R.meets_targets(good)
     assert not R.meets_targets({**good, "balanced": False})
     for key, bound in R.TARGETS.items():
         assert not R.meets_targets({**good, key: bound + 1e-6})
         assert not R.meets_targets({**good, key: math.nan})
+
+
+def test_the_verdict_names_the_force_bounds_and_each_methods_force():
+    entry = {"preset": "catch", "balanced_share": 1.0, "targets_share": 0.0,
+             "u_rms_above_2hz_n": 4.1, "u_dominant_hz": 8.5, "u_tv_per_s": 900.0}
+    lines = R.verdict([{**entry, "method": "astdtsmc"},
+                       {**entry, "method": "lqr", "u_rms_above_2hz_n": 0.2,
+                        "u_dominant_hz": 3.25}])
+    assert "RMS above 2 Hz <= 0.6 N, its peak-to-peak <= 4.0 N" in lines[0]
+    assert "does not hold" in lines[0] and "median force above 2 Hz 4.1 N RMS at 8.5 Hz" in lines[0]
+    assert lines[1].startswith("  - lqr:")
+    assert "median force above 2 Hz 0.2 N RMS at 3.25 Hz against ASTDTSMC's 4.1 N RMS at 8.5 Hz" \
+        in lines[1]
 
 
 def test_variants_are_shared_seeded_and_inside_the_ranges():
