@@ -323,22 +323,32 @@ def table(rows: list[dict], study: RigStudy) -> list[dict]:
 
 
 def best_candidates(entries: list[dict]) -> dict:
-    """Per method, a tuning study's best gains, over every preset it ran: meeting every
-    target on the calibrated rig (variant 0, where issue 14's targets are set) in each
-    preset, then the most runs balanced (its robustness target), then the most meeting
-    every target, then the smallest mean of the presets' median chatter (RMS above the
-    moving average). Returns ``{method: [the winner's entries, one per preset]}``."""
+    """Per method, a tuning study's best gains, over every preset it ran (the ``rig-tune``
+    objective).
+
+    In order: meeting every one of :data:`TARGETS` on the calibrated rig (variant 0) in each
+    preset; then the most runs balanced (the robustness target); then the most meeting every
+    target; then the smallest mean over the presets of the median IAE of theta
+    (``iae_theta_deg_s``): how close the pole is held, subject to the force's bounds, which
+    are targets (its RMS above :data:`FORCE_CUTOFF_HZ`, its peak-to-peak). A candidate with
+    no finite IAE comes last among its equals.
+
+    Returns
+    -------
+    dict
+        ``{method: [the winner's entries, one per preset]}``.
+    """
     groups = {}
     for e in entries:
         groups.setdefault((e["method"], e["gains"]), []).append(e)
     best = {}
     for (method, _), group in groups.items():
-        chatter = [e["u_rms_above_ma_n"] for e in group]
-        chatter = float(np.mean(chatter)) if all(map(math.isfinite, chatter)) else math.inf
+        iae = [e["iae_theta_deg_s"] for e in group]
+        iae = float(np.mean(iae)) if all(map(math.isfinite, iae)) else math.inf
         runs = sum(e["runs"] for e in group) or 1
         key = (all(e["nominal_meets"] for e in group),
                sum(e["balanced_share"] * e["runs"] for e in group) / runs,
-               sum(e["targets_share"] * e["runs"] for e in group) / runs, -chatter)
+               sum(e["targets_share"] * e["runs"] for e in group) / runs, -iae)
         if method not in best or key > best[method][0]:
             best[method] = (key, group)
     return {m: group for m, (_, group) in best.items()}

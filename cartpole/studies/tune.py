@@ -14,7 +14,12 @@ balances (the catch at the handover depends on where the sampling lands), ties
 broken by the cart excursion of the runs that balance. Prints every point and the
 winners. Stages "gains" and "swingup" (``--stage gains|swingup --out DIR``): every
 method's catch or swing-up gains, candidates over rig variants on Dask
-(:func:`tune_gains`, :func:`tune_swingup_gains`).
+(:func:`tune_gains`, :func:`tune_swingup_gains`); stage "pump" the swing-up's pump the
+same way (:func:`tune_pump`). Their objective is
+:func:`cartpole.studies.rig_study.best_candidates`: every target met on the calibrated rig
+(the force's bounds among them: its RMS above 2 Hz, its peak-to-peak), then the most
+variants balanced, then the most meeting every target, then the smallest median IAE of
+theta.
 """
 from __future__ import annotations
 
@@ -84,7 +89,8 @@ def gain_study(methods=None, variants: int = GAIN_VARIANTS, seed: int = GAIN_SEE
 
 
 def tune_gains(out, workers=None, controller_fmu=paths.CONTROLLER_FMU, methods=None) -> dict:
-    """Run :func:`gain_study` into ``out``; prints and returns each method's best entry."""
+    """Run :func:`gain_study` into ``out``; prints and returns each method's best entry
+    (:func:`cartpole.studies.rig_study.best_candidates`)."""
     from cartpole.studies import rig_study
 
     study = gain_study(methods)

@@ -301,6 +301,29 @@ def test_a_tuning_study_runs_each_candidate_on_every_variant_and_picks_the_best(
     assert all(r["estimator"] == "kalman" for r in rows)      # the study's
 
 
+def candidate(gains, preset="catch", **kw):
+    return {"method": "astdtsmc", "gains": gains, "preset": preset, "runs": 5,
+            "nominal_meets": True, "balanced_share": 1.0, "targets_share": 0.8,
+            "iae_theta_deg_s": 3.0, "u_rms_above_ma_n": 0.2, **kw}
+
+
+def test_best_candidates_picks_the_smallest_iae_of_theta_among_equals():
+    """Not the least chatter above the moving average: the force's bounds are targets now."""
+    tight = [candidate("A", iae_theta_deg_s=2.0, u_rms_above_ma_n=0.4),
+             candidate("A", "swingup", iae_theta_deg_s=4.0, u_rms_above_ma_n=0.4)]
+    smooth = [candidate("B", iae_theta_deg_s=2.5, u_rms_above_ma_n=0.01),
+              candidate("B", "swingup", iae_theta_deg_s=4.0, u_rms_above_ma_n=0.01)]
+    assert R.best_candidates(smooth + tight)["astdtsmc"] == tight        # mean 3.0 < 3.25
+    # the order before the IAE: every target on the calibrated rig, balanced, targets met
+    missing = [candidate("C", iae_theta_deg_s=0.1, nominal_meets=False)]
+    fragile = [candidate("D", iae_theta_deg_s=0.1, balanced_share=0.8, targets_share=1.0)]
+    loose = [candidate("E", iae_theta_deg_s=0.1, targets_share=0.6)]
+    unknown = [candidate("F", iae_theta_deg_s=math.nan)]
+    for worse in (missing, fragile, loose, unknown):
+        assert R.best_candidates(worse + tight)["astdtsmc"] == tight
+        assert R.best_candidates(tight + worse)["astdtsmc"] == tight
+
+
 def test_candidates_are_checked_by_the_law_that_takes_them():
     with pytest.raises(ValueError, match="candidate .* of dsmc: K=-1"):
         R.RigStudy(methods=["dsmc"], candidates={"dsmc": [{"K": -1.0}]})
