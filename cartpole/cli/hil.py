@@ -110,7 +110,7 @@ def run(args) -> int:
     import faulthandler
     import json
 
-    from cartpole.hil.master import HilConfig, progress_line, run_hil, summary_beside
+    from cartpole.hil.master import HilConfig, force_line, progress_line, run_hil, summary_beside
 
     if args.old_duration is not None:
         raise UsageError("--duration is now --stop-time, as in every other subcommand")
@@ -150,7 +150,8 @@ def run(args) -> int:
     summary = run_hil(cfg, progress=progress)
     print(json.dumps(summary, indent=2))
     files = summary["files"]
-    print(f"hil: stop: {summary['stop_reason']}; wrote {files['log']}, {files['metadata']}, "
+    print(f"hil: stop: {summary['stop_reason']}; {force_line(summary['force'])}; "
+          f"wrote {files['log']}, {files['metadata']}, "
           f"{files['summary']}"
           + "".join(f", {png}" for png in files.get("plots", [])), file=sys.stderr)
     return 0 if summary["duration_reached"] else INCOMPLETE_STATUS

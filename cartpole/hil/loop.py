@@ -555,7 +555,8 @@ class Stats:
         return p
 
     def summary(self, rig) -> dict:
-        """The run's summary (without its files and the controller's parameters)."""
+        """The run's summary (without its files, the controller's parameters and the force
+        figures its log gives: :func:`cartpole.hil.master.run_hil` adds them)."""
         cfg = self.cfg
         balancing = self.balance_start is not None
         ended_well = self.stop_reason == "duration reached"

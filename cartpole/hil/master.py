@@ -25,6 +25,8 @@ from plant.rig import RigParams
 
 from cartpole.cosim import paths
 from cartpole.hil import RESULTS_DIR
+from cartpole.results.balance import (FORCE_CUTOFF_HZ, FORCE_METRICS, MIN_STRETCH_S, SETTLE_S,
+                                      balance_quality)
 from cartpole.results.columns import write_file_metadata
 from cartpole.results.csvio import read_columns
 from cartpole.results.plotting import pyplot, save
@@ -239,8 +241,38 @@ def progress_line(p: dict) -> str:
             f"overruns {p['overruns']}")
 
 
+def force_line(force: dict) -> str:
+    """The summary's ``force`` figures in words, for ``cartpole hil``'s closing line."""
+    if force["u_rms_above_2hz_n"] is None:
+        return (f"force not judged: balanced under {SETTLE_S + MIN_STRETCH_S:g} s "
+                f"({SETTLE_S:g} s to settle, {MIN_STRETCH_S:g} s to measure)")
+    peak = force["u_dominant_hz"]
+    return (f"force above {FORCE_CUTOFF_HZ:g} Hz {force['u_rms_above_2hz_n']:.2f} N RMS "
+            + (f"at {peak:.1f} Hz" if peak is not None else "(no peak)")
+            + f", {force['u_peak_to_peak_n']:.1f} N peak-to-peak; "
+            f"theta std {force['theta_std_deg']:.2f} deg")
+
+
+def balanced_force(log_path, u_max: float) -> dict:
+    """The force figures of a run's balanced stretch, from its log: ``u_rms_above_2hz_n``,
+    ``u_dominant_hz``, ``u_peak_to_peak_n``, ``theta_std_deg``
+    (:func:`cartpole.results.balance.balance_quality`, as the rig study scores a run).
+
+    The stretch starts :data:`~cartpole.results.balance.SETTLE_S` after the FMU took over;
+    each figure is None when the run balanced less than ``SETTLE_S + MIN_STRETCH_S``
+    (:data:`~cartpole.results.balance.MIN_STRETCH_S`), or never (JSON has no NaN).
+    """
+    quality = balance_quality(read_log(log_path, ("t_sample", "mode", "theta", "x",
+                                                  "u_applied")), u_max)
+    return {k: quality[k] if math.isfinite(quality[k]) else None for k in FORCE_METRICS}
+
+
 def run_hil(cfg: HilConfig, progress=None, rig: Rig | None = None) -> dict:
     """Run one HIL experiment; returns the summary (also written to ``cfg.summary``).
+
+    The summary's ``force``: the force figures of the run's balanced stretch, from its log
+    (:func:`balanced_force`; each None when the run balanced less than ``SETTLE_S +
+    MIN_STRETCH_S`` of :mod:`cartpole.results.balance`).
 
     Everything the run acquires (the controller FMU's instance, the log file,
     the SIGINT/SIGTERM handlers, the rig) is released on every path out, in
@@ -393,8 +425,10 @@ def _drive(rig: Rig, ctrl, clock, cfg: HilConfig, stats: Stats, log: LogWriter, 
 
 def _finish(cfg: HilConfig, stats: Stats, rig, ran, log_path: Path,
             summary_path: Path | None, clock) -> dict:
-    """The summary with its files: the log's metadata, the PNGs, the summary itself."""
+    """The summary with what its log gives (the balanced stretch's force) and its files:
+    the log's metadata, the PNGs, the summary itself."""
     summary = stats.summary(rig)
+    summary["force"] = balanced_force(log_path, cfg.rig_params.max_force)
     summary["clock"] = "virtual" if clock.virtual else "real"   # a test's rig brings its own
     summary["rig_file"] = rig_file_path(cfg.rig, cfg.rig_file)
     summary["controller_parameters"] = ran
@@ -613,5 +647,6 @@ def log_figures(path, hist: LatenessHistogram, cfg: HilConfig | None = None,
 
 
 __all__ = ["HilConfig", "run_hil", "SafeStop", "attack_note", "read_log", "plot_log",
+           "balanced_force", "force_line",
            "log_figures", "envelope", "progress_line", "handover_time", "LatenessHistogram",
            "RESULTS_DIR", "LOG_FIELDS", "summary_beside", "MAX_RATE_HZ", "GIL_SWITCH_S"]

@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 
 from cartpole.hil import protocol as P
-from cartpole.hil.master import HilConfig, read_log, run_hil
+from cartpole.hil.master import HilConfig, handover_time, read_log, run_hil
 from controller.estimators import FilteredDifference
 from cartpole.hil.rig import VirtualClock, open_rig
 from cartpole.hil.rigs.sim import SimRig
@@ -22,7 +22,7 @@ from plant.rig import RigParams, RigPhysics, dac_code, dac_volts, zero_code
 ROOT = Path(__file__).resolve().parents[2]
 SUMMARY_KEYS = {"samples", "overruns", "lateness_us", "balanced", "balanced_s",
                 "balance_start_s", "max_abs_x_m",
-                "max_abs_theta_deg", "iae_theta_deg_s", "stop_reason"}
+                "max_abs_theta_deg", "iae_theta_deg_s", "stop_reason", "force"}
 
 
 def config(fmus, tmp_path, **kw):
@@ -62,6 +62,33 @@ def test_catch_balances_on_the_sim_rig(fmus, tmp_path):
         n: getattr(want, n) for n in ("lambda1", "L1", "z_U", "m_p", "Ts")}
     assert ran["gains"] == 0 and ran["L2"] == want.L2      # the preset's L2, as given
     assert [c["name"] for c in meta["tableSchema"]["columns"]][:3] == ["k", "t", "t_sample"]
+
+
+def test_the_summary_reports_the_force_of_the_balanced_stretch(fmus, tmp_path):
+    """A 5 s catch: its last 3 s (from SETTLE_S after the catch) are the balanced stretch;
+    a swing-up that has not handed over has none."""
+    import json
+
+    import numpy as np
+
+    from cartpole.results.balance import FORCE_METRICS, SETTLE_S
+
+    s = run_hil(config(fmus, tmp_path, preset="catch", duration=5.0))
+    assert s["stop_reason"] == "duration reached" and set(s["force"]) == set(FORCE_METRICS)
+    assert json.loads((tmp_path / "summary.json").read_text())["force"] == s["force"]
+    cols = log_is_complete(tmp_path, s)
+    t = np.asarray(cols["t_sample"])
+    stretch = t >= handover_time(cols) + SETTLE_S        # the log's first sample under the FMU
+    assert 2990 <= stretch.sum() <= 3000
+    assert s["force"]["u_peak_to_peak_n"] == pytest.approx(np.ptp(np.asarray(cols["u_applied"])[
+        stretch]), abs=1e-12)
+    assert s["force"]["theta_std_deg"] == pytest.approx(np.degrees(np.std(np.asarray(
+        cols["theta"])[stretch])))
+    assert 0 < s["force"]["u_rms_above_2hz_n"] <= s["force"]["u_peak_to_peak_n"] / 2
+    assert s["force"]["u_dominant_hz"] > 2.0
+    hanging = run_hil(config(fmus, tmp_path, preset="swingup", duration=2.0))
+    assert hanging["balance_start_s"] is None
+    assert hanging["force"] == dict.fromkeys(FORCE_METRICS)
 
 
 @pytest.mark.parametrize("rate", [1000.0, 100.0])

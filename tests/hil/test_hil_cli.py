@@ -10,6 +10,7 @@ import pytest
 
 from cartpole.cli import main
 from cartpole.hil.master import HilConfig, handover_time, log_figures, read_log, run_hil
+from cartpole.results.balance import FORCE_METRICS, balance_quality
 
 
 def cli(capsys, *argv):
@@ -212,7 +213,30 @@ def test_default_outputs_under_results_hil_and_progress_lines(fmus, capsys, tmp_
     cols = read_log(folder / "hil.csv")
     theta = math.degrees(cols["theta"][999])
     assert f"theta {theta:+7.2f} deg" in progress[0] and "overruns 0" in progress[0]
-    assert err.splitlines()[-1].startswith("hil: stop: duration reached; wrote results/hil/")
+    # 2.5 s of balancing: under SETTLE_S + 1 s, so no force figures, and the line says why
+    assert summary["force"] == dict.fromkeys(FORCE_METRICS)
+    assert err.splitlines()[-1].startswith("hil: stop: duration reached; force not judged: "
+                                           "balanced under 3 s (2 s to settle, 1 s to measure); "
+                                           "wrote results/hil/")
+
+
+def test_the_closing_line_and_the_summary_carry_the_balanced_force(fmus, capsys, tmp_path):
+    """A 5 s catch on the sim rig, virtual clock: the summary's force figures are the rig
+    study's scoring of its log, and the closing line quotes them."""
+    log = tmp_path / "catch.csv"
+    code, out, err = cli(capsys, "hil", "--clock", "virtual", "--stop-time", "5", "--no-plots",
+                         "--log", str(log), "--controller-fmu", str(fmus[0]))
+    assert code == 0, err
+    force = json.loads(out)["force"]
+    assert force == json.loads((tmp_path / "catch_summary.json").read_text())["force"]
+    quality = balance_quality(read_log(log), HilConfig().rig_params.max_force)
+    assert force == {k: quality[k] for k in FORCE_METRICS}
+    assert all(math.isfinite(v) and v >= 0 for v in force.values())
+    line = err.splitlines()[-1]
+    assert line.startswith("hil: stop: duration reached; force above 2 Hz ")
+    assert (f"force above 2 Hz {force['u_rms_above_2hz_n']:.2f} N RMS at "
+            f"{force['u_dominant_hz']:.1f} Hz, {force['u_peak_to_peak_n']:.1f} N peak-to-peak; "
+            f"theta std {force['theta_std_deg']:.2f} deg; wrote {log}") in line
 
 
 def _lines(ax):
