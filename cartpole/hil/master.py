@@ -25,8 +25,7 @@ from plant.rig import RigParams
 
 from cartpole.cosim import paths
 from cartpole.hil import RESULTS_DIR
-from cartpole.results.balance import (FORCE_CUTOFF_HZ, FORCE_METRICS, MIN_STRETCH_S, SETTLE_S,
-                                      balance_quality)
+from cartpole.results.balance import FORCE_CUTOFF_HZ, MIN_STRETCH_S, SETTLE_S, log_force_figures
 from cartpole.results.columns import write_file_metadata
 from cartpole.results.csvio import read_columns
 from cartpole.results.plotting import pyplot, save
@@ -253,18 +252,16 @@ def force_line(force: dict) -> str:
             f"theta std {force['theta_std_deg']:.2f} deg")
 
 
-def balanced_force(log_path, u_max: float) -> dict:
+def balanced_force(log_path) -> dict:
     """The force figures of a run's balanced stretch, from its log: ``u_rms_above_2hz_n``,
     ``u_dominant_hz``, ``u_peak_to_peak_n``, ``theta_std_deg``
-    (:func:`cartpole.results.balance.balance_quality`, as the rig study scores a run).
+    (:func:`cartpole.results.balance.log_force_figures`: the rig study's scoring, streamed).
 
     The stretch starts :data:`~cartpole.results.balance.SETTLE_S` after the FMU took over;
     each figure is None when the run balanced less than ``SETTLE_S + MIN_STRETCH_S``
     (:data:`~cartpole.results.balance.MIN_STRETCH_S`), or never (JSON has no NaN).
     """
-    quality = balance_quality(read_log(log_path, ("t_sample", "mode", "theta", "x",
-                                                  "u_applied")), u_max)
-    return {k: quality[k] if math.isfinite(quality[k]) else None for k in FORCE_METRICS}
+    return {k: v if math.isfinite(v) else None for k, v in log_force_figures(log_path).items()}
 
 
 def run_hil(cfg: HilConfig, progress=None, rig: Rig | None = None) -> dict:
@@ -428,7 +425,7 @@ def _finish(cfg: HilConfig, stats: Stats, rig, ran, log_path: Path,
     """The summary with what its log gives (the balanced stretch's force) and its files:
     the log's metadata, the PNGs, the summary itself."""
     summary = stats.summary(rig)
-    summary["force"] = balanced_force(log_path, cfg.rig_params.max_force)
+    summary["force"] = balanced_force(log_path)
     summary["clock"] = "virtual" if clock.virtual else "real"   # a test's rig brings its own
     summary["rig_file"] = rig_file_path(cfg.rig, cfg.rig_file)
     summary["controller_parameters"] = ran

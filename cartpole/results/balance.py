@@ -16,14 +16,16 @@ frequency and its peak-to-peak.
 from __future__ import annotations
 
 import math
+from array import array
 
 import numpy as np
 
 from cartpole.errors import InvalidValueError
+from cartpole.results.csvio import iter_columns
 from cartpole.results.records import dominant_frequency, rms_above, total_variation_per_s
 
 __all__ = ["SETTLE_S", "MIN_STRETCH_S", "FORCE_CUTOFF_HZ", "MA_WINDOW_S", "FORCE_METRICS",
-           "METRICS", "balance_quality", "force_figures"]
+           "METRICS", "balance_quality", "force_figures", "log_force_figures"]
 
 SETTLE_S = 2.0          # [s]: the balanced stretch starts SETTLE_S after the FMU took over
 MIN_STRETCH_S = 1.0     # [s]: the shortest stretch judged (its spectrum's bins 1 Hz apart)
@@ -90,7 +92,7 @@ def balance_quality(cols: dict, u_max: float, settle_s: float = SETTLE_S) -> dic
     # The last 10 s, or the second half of a shorter balancing (its start is the catch).
     last = tb >= max(tb[0], tb[-1] - min(10.0, (tb[-1] - tb[0]) / 2))
     out["max_abs_theta_last10_deg"] = float(np.degrees(np.abs(thb[last]).max()))
-    late = on & (t >= t0 + settle_s)
+    late = on & (t >= t0 + settle_s)    # the stretch, as log_force_figures streams it
     out.update(_stretch_figures(t[late], u[late], theta[late], u_max))
     return out
 
@@ -114,6 +116,26 @@ def force_figures(t, u, theta) -> dict:
             "u_dominant_hz": dominant_frequency(t, u, t[0], FORCE_CUTOFF_HZ, period),
             "u_peak_to_peak_n": float(u.max() - u.min()),
             "theta_std_deg": float(np.degrees(np.std(theta)))}
+
+
+def log_force_figures(path, settle_s: float = SETTLE_S) -> dict:
+    """:func:`force_figures` of the balanced stretch of the HIL log at ``path``, as
+    :func:`balance_quality` finds it (the samples under the FMU from ``settle_s`` after its
+    first), streamed: memory of three floats a sample of the stretch, not the whole log as
+    Python objects (the summary of an hour-long run reads it)."""
+    _check("settle_s", settle_s, lambda v: v >= 0, "a finite number >= 0 [s]")
+    stretch = {name: array("d") for name in ("t", "u", "theta")}
+    t0 = None
+    for t, mode, theta, u in iter_columns(path, ("t_sample", "mode", "theta", "u_applied")):
+        if mode != "balance":
+            continue
+        t = float(t)
+        t0 = t if t0 is None else t0
+        if t >= t0 + settle_s:
+            for name, value in (("t", t), ("u", float(u)), ("theta", float(theta))):
+                stretch[name].append(value)
+    return force_figures(*(np.frombuffer(a, float) if len(a) else np.empty(0)
+                           for a in stretch.values()))
 
 
 def _check(name: str, value, ok, allowed: str) -> None:

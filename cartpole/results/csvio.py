@@ -14,7 +14,7 @@ import os
 from pathlib import Path
 from cartpole.errors import InvalidValueError
 
-__all__ = ["cells", "write_rows", "appender", "read_rows", "read_columns"]
+__all__ = ["cells", "write_rows", "appender", "read_rows", "iter_columns", "read_columns"]
 
 
 def cells(values) -> list:
@@ -87,6 +87,26 @@ def read_rows(path, types: dict | None = None) -> list[dict]:
              for name, cell in zip(header, row)} for header, row in _rows(path)]
 
 
+def iter_columns(path, columns):
+    """The cells (strings) of ``columns`` of each complete row of ``path``, a tuple a row, as
+    they are read: a long file is never held whole.
+
+    Raises
+    ------
+    ValueError
+        If a column asked for is not in the header.
+    """
+    with open(path, newline="") as f:
+        header = next(csv.reader(f), [])
+    missing = [c for c in columns if c not in header]
+    if missing:
+        raise InvalidValueError(f"{path}: column {missing[0]!r} is not in its header: it has "
+                         f"{', '.join(header)}")
+    picks = [header.index(name) for name in columns]
+    for _, row in _rows(path):
+        yield tuple(row[i] for i in picks)
+
+
 def read_columns(path, columns=None, types: dict | None = None, default=float) -> dict:
     """The complete rows of ``path`` as ``{column: list}``, for ``columns`` (all by default).
 
@@ -98,17 +118,13 @@ def read_columns(path, columns=None, types: dict | None = None, default=float) -
         If a column asked for is not in the header.
     """
     types = types or {}
-    with open(path, newline="") as f:
-        header = next(csv.reader(f), [])
-    columns = list(header if columns is None else columns)
-    missing = [c for c in columns if c not in header]
-    if missing:
-        raise InvalidValueError(f"{path}: column {missing[0]!r} is not in its header: it has "
-                         f"{', '.join(header)}")
+    if columns is None:
+        with open(path, newline="") as f:
+            columns = next(csv.reader(f), [])
+    columns = list(columns)
     out = {name: [] for name in columns}
-    picks = [(header.index(name), types.get(name, default), out[name].append)
-             for name in columns]
-    for _, row in _rows(path):
-        for i, convert, append in picks:
-            append(convert(row[i]))
+    picks = [(types.get(name, default), out[name].append) for name in columns]
+    for cells_ in iter_columns(path, columns):
+        for cell, (convert, append) in zip(cells_, picks):
+            append(convert(cell))
     return out

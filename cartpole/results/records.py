@@ -145,8 +145,9 @@ def _held(t, u, after: float, resolution: float) -> np.ndarray:
     ``after <= t < t[-1]`` (empty when nothing is there)."""
     if not len(t):
         return np.empty(0)
-    grid = np.arange(after, t[-1], resolution)
-    return u[np.clip(np.searchsorted(t, grid, side="right") - 1, 0, len(u) - 1)]
+    last = np.searchsorted(t, np.arange(after, t[-1], resolution), side="right")
+    last -= 1                            # in place: the summary scores long logs
+    return u[np.clip(last, 0, len(u) - 1, out=last)]
 
 
 def psd(t, u, after: float, resolution: float = 1e-3,
@@ -191,14 +192,19 @@ def psd(t, u, after: float, resolution: float = 1e-3,
     held = _held(np.asarray(t, float), np.asarray(u, float), after, resolution)
     if len(held) < 2:
         return np.empty(0), np.empty(0)
-    n = len(held) if segment_s is None else min(len(held), max(2, round(segment_s / resolution)))
-    window = np.ones(n) if segment_s is None else np.hanning(n + 1)[:-1]   # periodic Hann
-    starts = range(0, len(held) - n + 1, max(1, n // 2))
-    segments = np.stack([held[s:s + n] for s in starts])
-    # The whole stretch's mean when it is one segment (as the periodogram always was).
-    segments = segments - (held.mean() if segment_s is None else segments.mean(1, keepdims=True))
-    power = np.mean(np.abs(np.fft.rfft(segments * window, axis=1)) ** 2, axis=0)
-    density = power * resolution / np.sum(window ** 2)
+    if segment_s is None:                # the periodogram: no window (its power is n)
+        n = len(held)
+        held -= held.mean()              # in place: the summary scores long logs
+        density = np.abs(np.fft.rfft(held)) ** 2 * (resolution / n)
+    else:                                # one segment at a time: memory of one segment
+        n = min(len(held), max(2, round(segment_s / resolution)))
+        window = np.hanning(n + 1)[:-1]  # periodic Hann, as scipy.signal.welch
+        starts = range(0, len(held) - n + 1, max(1, n // 2))
+        density = np.zeros(n // 2 + 1)
+        for s in starts:
+            segment = held[s:s + n]
+            density += np.abs(np.fft.rfft((segment - segment.mean()) * window)) ** 2
+        density *= resolution / (np.sum(window ** 2) * len(starts))
     density[1:] *= 2.0                   # one-sided: the negative frequencies folded in
     return np.fft.rfftfreq(n, resolution), density
 
