@@ -143,7 +143,9 @@ def test_the_limit_switch_line_stops_the_run(fmus, tmp_path, bench):
             sim.pushed = True
             sim.physics.x[3] += 3.0
     sim.advance = push
-    s = hil(fmus, tmp_path, path, rig, preset="catch", duration=4.0, soft_limit_x=0.39)
+    # The shove tips the pole at 6.8 rad/s: the angle bound opened, the switch comes first.
+    s = hil(fmus, tmp_path, path, rig, preset="catch", duration=4.0, soft_limit_x=0.39,
+            angle_limit_deg=80.0)
     assert s["stop_reason"].startswith("limit switch right at t=2."), s["stop_reason"]
     assert 0.38 <= read_log(tmp_path / "log.csv")["x"][-1] + 0.01
     assert_safe(sim)

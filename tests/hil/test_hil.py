@@ -167,7 +167,10 @@ def sim_rig(**faults):
 ])
 def test_each_fault_ends_in_a_safe_stop(fmus, tmp_path, faults, reason):
     rig = sim_rig(**faults)
-    s = run_hil(config(fmus, tmp_path, preset="catch", duration=5.0), rig=rig)
+    # The shove tips the pole by 3 cos(theta) dv / (4 L) = 6.8 rad/s: the angle bound is
+    # opened so that the soft limit, the stop under test, comes first.
+    extra = {"angle_limit_deg": 80.0} if "push_at" in faults else {}
+    s = run_hil(config(fmus, tmp_path, preset="catch", duration=5.0, **extra), rig=rig)
     assert s["stop_reason"].startswith(reason), s["stop_reason"]
     if "glitch_at" in faults:
         jump = int(s["stop_reason"][len(reason):].split()[0])
