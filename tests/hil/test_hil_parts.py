@@ -206,6 +206,33 @@ def test_the_laws_get_the_estimators_angle_and_position_on_the_samples_scale(nam
         assert errors == raw
 
 
+@pytest.mark.parametrize("extra", [0, 1, 2])
+def test_the_sim_rig_holds_a_command_back_extra_delay_samples_beyond_the_daqs_one(extra):
+    rig = SimRig(VirtualClock(), placed=(0.0, 0.0, 0.0, 0.0), extra_delay_samples=extra)
+    rig.open()
+    rig.arm()
+    zero = zero_code(rig.params)
+    reached = []
+    for k in range(8):
+        rig.clock.sleep_until(k * 1e-3)
+        rig.read()
+        reached.append(rig._active)          # what reaches the DAC at this sample
+        rig.write_code(zero + 100 + k)       # written in period k
+    # the command of period k reaches the DAC at sample k + 1 + extra
+    assert reached == [zero] * (1 + extra) + [zero + 100 + k for k in range(7 - extra)]
+    rig.zero_output()                        # nothing still on its way comes out after it
+    for k in range(8, 8 + extra + 2):
+        rig.clock.sleep_until(k * 1e-3)
+        rig.read()
+        assert rig._active == zero
+
+
+@pytest.mark.parametrize("bad", [-1, 1.0, True, 101, "1"])
+def test_the_sim_rig_refuses_an_extra_delay_that_is_not_one(bad):
+    with pytest.raises(ValueError, match=f"extra_delay_samples={bad!r} is not allowed"):
+        SimRig(VirtualClock(), extra_delay_samples=bad)
+
+
 def test_angle_limit_applies_while_balancing():
     safety = loop.Safety(CFG, RigParams(), 1e-3)
     safety.check_balancing(math.radians(29.9), 1.0)

@@ -2,7 +2,8 @@
 
 Behaves like the hardware: the pole and cart are sampled at the read instant
 plus jitter, quantized by the encoders; a command written during one period
-reaches the DAC at the next sample (one-sample computation delay).
+reaches the DAC at the next sample (one-sample computation delay), or
+``extra_delay_samples`` samples later still (a slower DAQ, a study of the delay's effect).
 
 The operator lets go of the placed pole when the amplifier is enabled: the
 physics start at :meth:`SimRig.arm`, so a run's outcome does not depend on how
@@ -10,6 +11,7 @@ long the master took to start (loading the FMU, homing) before it armed.
 """
 from __future__ import annotations
 
+import collections
 import random
 
 from plant.rig import Encoders, RigParams, RigPhysics, dac_volts, jitter, zero_code
@@ -19,9 +21,13 @@ from cartpole.hil.rig import Rig, RigSample
 from cartpole.hil.rigfile import load_rig_file
 from cartpole.errors import InvalidValueError, RunError
 
-__all__ = ["SimRig", "FAULTS", "MAX_NOISE_COUNTS", "check_faults", "check_url", "open_rig"]
+__all__ = ["SimRig", "FAULTS", "MAX_NOISE_COUNTS", "MAX_EXTRA_DELAY_SAMPLES", "check_faults",
+           "check_url", "open_rig"]
 
 MAX_NOISE_COUNTS = 1000
+# A command held back this many samples beyond the DAQ's one: far past the pole's time constant
+# (~0.2 s) at any loop rate the master runs, so no study needs more.
+MAX_EXTRA_DELAY_SAMPLES = 100
 
 
 class SimRig(Rig):
@@ -45,6 +51,9 @@ class SimRig(Rig):
         at arming, e.g. near upright for a catch; default: hanging at rest.
     seed : int
         Seed of the sample jitter.
+    extra_delay_samples : int
+        Samples of actuator delay beyond the DAQ's one (0, the default: a command written
+        in one period reaches the DAC at the next sample; ``n``: ``n`` samples later).
     faults : dict, optional
         Fault injection at times of the run's clock [s], the names of
         :data:`FAULTS`: ``estop_at``, ``glitch_at`` (the pole counter jumps by
@@ -55,11 +64,16 @@ class SimRig(Rig):
 
     def __init__(self, clock, params: RigParams = RigParams(), placed=None, seed: int = 0,
                  faults: dict | None = None, physics_params: RigParams | None = None,
-                 noise_counts: int = 0):
+                 noise_counts: int = 0, extra_delay_samples: int = 0):
         if isinstance(noise_counts, bool) or not isinstance(noise_counts, int) or not (
                 0 <= noise_counts <= MAX_NOISE_COUNTS):
             raise InvalidValueError(f"noise_counts={noise_counts!r} is not allowed: a whole "
                                     f"number of counts 0-{MAX_NOISE_COUNTS}")
+        n = extra_delay_samples
+        if isinstance(n, bool) or not isinstance(n, int) or not 0 <= n <= MAX_EXTRA_DELAY_SAMPLES:
+            raise InvalidValueError(f"extra_delay_samples={n!r} is not allowed: a whole number "
+                                    f"of samples 0-{MAX_EXTRA_DELAY_SAMPLES}")
+        self.extra_delay_samples = n
         self.clock = clock
         self.params = params
         self.noise_counts = noise_counts
@@ -72,6 +86,8 @@ class SimRig(Rig):
         self.encoders = Encoders(params)
         self._zero = zero_code(params)
         self._active = self._pending = self._zero
+        # The commands on their way to the DAC beyond the one-sample delay, oldest first.
+        self._delayed = collections.deque([self._zero] * n)
         self.opened = False
 
     def open(self):
@@ -116,8 +132,13 @@ class SimRig(Rig):
         t = max(self.physics.t, now + jitter(self._rng, self.params))
         self._advance_to(t)
         faults.at_sample(now, self.physics)
-        # The command of the previous period reaches the DAC now.
-        self._active = self._pending
+        # The command of the previous period reaches the DAC now (or, delayed further,
+        # the one of extra_delay_samples periods before it).
+        if self._delayed:
+            self._delayed.append(self._pending)
+            self._active = self._delayed.popleft()
+        else:
+            self._active = self._pending
         pole, cart = self.encoders.counts(self.physics.x)
         if self.noise_counts:
             n = self.noise_counts
@@ -143,6 +164,8 @@ class SimRig(Rig):
 
     def zero_output(self):
         self._pending = self._active = self._zero
+        # nothing still on its way may reach the DAC after a zeroing
+        self._delayed = collections.deque([self._zero] * self.extra_delay_samples)
 
 
 def _rig_file(url: str):
