@@ -247,15 +247,16 @@ class Estimator:
     """What the laws get from the encoder counts: the pair of
     :func:`controller.estimators.estimator_pair` named ``cfg.estimator``
     (``difference``: cut-offs from ``cfg``, the angle and position as sampled; ``kalman``:
-    designed for the loop's period and the rig's encoder resolutions, the angle and
-    position filtered too). Safety and the log keep the samples."""
+    designed for the loop's period, the rig's encoder resolutions and
+    ``cfg.kalman_noise_counts`` of encoder noise, the angle and position filtered too).
+    Safety and the log keep the samples."""
 
     def __init__(self, cfg, params):
         self.res_pole = params.pole_rad_per_count
         self.res_cart = params.cart_m_per_count
         self.pole, self.cart = estimator_pair(
             cfg.estimator, 1.0 / cfg.rate, self.res_pole, self.res_cart,
-            cfg.cutoff_pole_hz, cfg.cutoff_cart_hz)
+            cfg.cutoff_pole_hz, cfg.cutoff_cart_hz, cfg.kalman_noise_counts)
 
     def update(self, sample) -> tuple[float, float, float, float]:
         """``(theta, omega, x, v)`` [rad, rad/s, m, m/s] the laws get after this sample."""

@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import controller
-from controller.estimators import ESTIMATORS
+from controller.estimators import ESTIMATORS, NOISE_COUNTS
 from plant import interface
 from plant.rig import RigParams
 
@@ -78,6 +78,8 @@ class HilConfig:
     cutoff_pole_hz: float = 40.0
     cutoff_cart_hz: float = 40.0
     estimator: str | None = None       # controller.estimators.ESTIMATORS; None: the preset's
+    # The encoder noise the Kalman filter is designed for [counts] (no effect on `difference`).
+    kalman_noise_counts: int = NOISE_COUNTS
     seed: int = 0
     faults: dict = field(default_factory=dict)   # sim only: cartpole.hil.rigs.sim.FAULTS
     discretization: int = 1            # the FMU's: 1 explicit, 2 implicit super-twisting
@@ -130,7 +132,7 @@ class HilConfig:
             raise InvalidValueError(f"u_max={self.u_max!r} is not allowed: it must be a finite number")
         if not self.u_max >= u_max.min:
             raise InvalidValueError(f"u_max={self.u_max!r} is not allowed: {interface.allowed(u_max)}")
-        for name, low in (("max_late_periods", 1), ("seed", 0)):
+        for name, low in (("max_late_periods", 1), ("seed", 0), ("kalman_noise_counts", 0)):
             v = getattr(self, name)
             if v is None and name == "max_late_periods":
                 continue                               # derived
@@ -321,14 +323,23 @@ def _open_log(log_path: Path, summary_path: Path | None):
                          f"({exc.strerror}); choose a writable path") from None
 
 
-def _initialize(ctrl: FmuInstance, cfg: HilConfig, method: int, period: float,
-                nominal) -> dict:
-    """Set up and initialize the controller FMU with the preset's gains over the nominal
-    model ``nominal`` (the rig's ``CartPoleParams``); what it runs, as it reports it."""
+def controller_params(cfg: HilConfig, method: int, period: float,
+                      nominal) -> controller.ControllerParams:
+    """The law the controller FMU runs in ``cfg``: the preset's gains for FMU method code
+    ``method`` over the nominal model ``nominal`` (the rig's ``CartPoleParams``), sampled every
+    ``period`` [s], with ``cfg``'s discretization and force limit; its velocities the master's
+    (``estimator='inputs'``)."""
     gains = {**gains_for(cfg.preset_spec, method),
              **{name: getattr(nominal, name) for name in NOMINAL}}
-    values = controller.fmu_parameters(controller.preset(
-        method, Ts=period, **gains, discretization=cfg.discretization, u_max=cfg.u_max))
+    return controller.preset(method, Ts=period, **gains, discretization=cfg.discretization,
+                             u_max=cfg.u_max)
+
+
+def _initialize(ctrl: FmuInstance, cfg: HilConfig, method: int, period: float,
+                nominal) -> dict:
+    """Set up and initialize the controller FMU with :func:`controller_params`; what it runs,
+    as it reports it."""
+    values = controller.fmu_parameters(controller_params(cfg, method, period, nominal))
     ctrl.initialize(values, 0.0, cfg.duration)
     return ctrl.parameters()
 
@@ -612,6 +623,6 @@ def log_figures(path, hist: LatenessHistogram, cfg: HilConfig | None = None,
     return out
 
 
-__all__ = ["HilConfig", "run_hil", "SafeStop", "attack_note", "read_log", "plot_log",
+__all__ = ["HilConfig", "run_hil", "controller_params", "SafeStop", "attack_note", "read_log", "plot_log",
            "log_figures", "envelope", "progress_line", "handover_time", "LatenessHistogram",
            "RESULTS_DIR", "LOG_FIELDS", "summary_beside", "MAX_RATE_HZ", "GIL_SWITCH_S"]

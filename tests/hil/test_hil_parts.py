@@ -233,6 +233,20 @@ def test_the_sim_rig_refuses_an_extra_delay_that_is_not_one(bad):
         SimRig(VirtualClock(), extra_delay_samples=bad)
 
 
+def test_the_kalman_filter_is_designed_for_the_configs_encoder_noise():
+    from controller.estimators import JERK_CART, JERK_POLE, NOISE_COUNTS, kalman_gain
+
+    p = RigParams()
+    assert HilConfig().kalman_noise_counts == NOISE_COUNTS
+    for n in (0, NOISE_COUNTS, 5):
+        est = loop.Estimator(HilConfig(estimator="kalman", kalman_noise_counts=n), p)
+        assert est.pole.M == kalman_gain(1e-3, JERK_POLE, p.pole_rad_per_count, n)[0]
+        assert est.cart.M == kalman_gain(1e-3, JERK_CART, p.cart_m_per_count, n)[0]
+    for bad in (-1, 2.0, True):
+        with pytest.raises(ValueError, match=f"kalman_noise_counts={bad!r} is not allowed"):
+            HilConfig(kalman_noise_counts=bad)
+
+
 def test_angle_limit_applies_while_balancing():
     safety = loop.Safety(CFG, RigParams(), 1e-3)
     safety.check_balancing(math.radians(29.9), 1.0)
