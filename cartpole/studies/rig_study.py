@@ -35,6 +35,7 @@ from pathlib import Path
 import numpy as np
 
 import controller
+from controller.estimators import NOISE_COUNTS
 
 from cartpole.cosim import paths
 from cartpole.errors import InvalidValueError
@@ -44,8 +45,9 @@ from cartpole.results.balance import (FORCE_CUTOFF_HZ, MA_WINDOW_S, METRICS, MIN
                                       SETTLE_S, balance_quality)
 
 __all__ = ["VARIANT_AXES", "RANGES", "RATES_HZ", "SETTLE_S", "MA_WINDOW_S", "TARGETS",
-           "RESULT_FIELDS", "METRICS", "RigStudy", "rig_variant", "balance_quality", "meets_targets",
-           "run_case", "run_rig_study", "summarize", "verdict"]
+           "RESULT_FIELDS", "METRICS", "RUN_OPTIONS", "RigStudy", "calibrated_rig",
+           "rig_variant", "balance_quality", "meets_targets", "run_case", "run_rig_study",
+           "summarize", "verdict"]
 
 # A run's rig: scales of the calibrated rig's figures, its encoder noise and the loop rate.
 VARIANT_AXES = ("m_p_scale", "m_c_scale", "L_scale", "friction_scale", "noise_counts",
@@ -64,6 +66,14 @@ RESULT_FIELDS = ("run", "preset", "method", "gains", "estimator", "variant", *VA
 # A run's identity on --resume: these as text, VARIANT_AXES as numbers.
 IDENTITY = ("preset", "method", "gains", "estimator")
 PRESET_NAMES = ("catch", "swingup")
+# What else a run may set (the limit-cycle study's factors, cartpole.studies.limit_cycle), each
+# absent from the rig study's runs and then at this default: the encoders' resolution over the
+# calibrated one's, finer by this factor (the master knows it too); the cart's Coulomb friction
+# over the calibrated one (the physics alone); the sim rig's actuator delay beyond the DAQ's
+# one sample; the encoder noise the Kalman filter is designed for [counts]; the FMU's
+# discretization code (2: ASTDTSMC's implicit super-twisting).
+RUN_OPTIONS = {"encoder_scale": 1, "coulomb_scale": 1.0, "extra_delay_samples": 0,
+               "kalman_noise_counts": NOISE_COUNTS, "discretization": 1}
 
 
 @dataclass
@@ -194,17 +204,31 @@ def _check_swingup_candidate(swing, presets) -> None:
         raise InvalidValueError(f"candidate {{'swingup': {swing!r}}}: {exc}") from None
 
 
-def rig_variant(run: dict):
-    """The rig as it really is in ``run`` (:data:`VARIANT_AXES`), from the calibrated one."""
+def calibrated_rig(run: dict):
+    """The rig as the master knows it in ``run``: the calibrated IP02, its encoders finer by
+    the run's ``encoder_scale`` (:data:`RUN_OPTIONS`; 1: as they are)."""
     from plant.rig import RigParams
 
     base = RigParams()
+    scale = run.get("encoder_scale", RUN_OPTIONS["encoder_scale"])
+    if scale == 1:
+        return base
+    return dataclasses.replace(base, pole_counts_per_rev=int(base.pole_counts_per_rev * scale),
+                               cart_m_per_count=base.cart_m_per_count / scale)
+
+
+def rig_variant(run: dict):
+    """The rig as it really is in ``run`` (:data:`VARIANT_AXES`, and the Coulomb friction's
+    ``coulomb_scale`` of :data:`RUN_OPTIONS`), from the calibrated one
+    (:func:`calibrated_rig`)."""
+    base = calibrated_rig(run)
     cp, f = base.cart_pole, run["friction_scale"]
+    coulomb = f * run.get("coulomb_scale", RUN_OPTIONS["coulomb_scale"])
     return dataclasses.replace(
         base, cart_pole=dataclasses.replace(cp, m_p=cp.m_p * run["m_p_scale"],
                                             m_c=cp.m_c * run["m_c_scale"],
                                             L=cp.L * run["L_scale"]),
-        B_eq=base.B_eq * f, F_coulomb=base.F_coulomb * f, B_p=base.B_p * f)
+        B_eq=base.B_eq * f, F_coulomb=base.F_coulomb * coulomb, B_p=base.B_p * f)
 
 
 def meets_targets(row: dict) -> bool:
@@ -220,16 +244,21 @@ def _failed(run: dict, reason: str) -> dict:
     return row
 
 
-def run_case(run: dict, study_dict: dict, fmus) -> dict:
+def run_case(run: dict, study_dict: dict, fmus, on_log=None) -> dict:
     """One run on a worker (with its :class:`cartpole.studies.sweep.WorkerFMUs`): the
-    scored row; never raises."""
+    scored row; never raises.
+
+    ``run`` holds the keys of :meth:`RigStudy.runs` and may hold those of
+    :data:`RUN_OPTIONS`. ``on_log(cols)``, if given, gets the log's columns
+    (:func:`cartpole.hil.master.read_log`) before the log is deleted; what it raises fails
+    the run as any error does."""
     from cartpole.hil.master import HilConfig, read_log, run_hil
     from cartpole.hil.presets import PRESETS, RIG_MODEL, gains_for
     from cartpole.hil.rig import VirtualClock
     from cartpole.hil.rigs.sim import SimRig
-    from plant.rig import RigParams
 
     study = RigStudy(**study_dict)
+    option = {k: run.get(k, v) for k, v in RUN_OPTIONS.items()}
     try:
         code = controller.METHODS.index(run["method"]) + 1
         preset = PRESETS[run["preset"]]
@@ -246,12 +275,18 @@ def run_case(run: dict, study_dict: dict, fmus) -> dict:
                             method=code, rate=run["rate_hz"],
                             duration=study.duration(run["preset"]), log=str(log),
                             clock="virtual", plots=False, seed=run["variant"],
-                            estimator=run["estimator"])
-            params = RigParams()
+                            estimator=run["estimator"],
+                            kalman_noise_counts=int(option["kalman_noise_counts"]),
+                            discretization=int(option["discretization"]))
+            params = calibrated_rig(run)
             rig = SimRig(VirtualClock(), params, placed=preset.placed, seed=run["variant"],
-                         physics_params=rig_variant(run), noise_counts=int(run["noise_counts"]))
+                         physics_params=rig_variant(run), noise_counts=int(run["noise_counts"]),
+                         extra_delay_samples=int(option["extra_delay_samples"]))
             summary = run_hil(cfg, rig=rig)
-            quality = balance_quality(read_log(log), params.max_force)
+            cols = read_log(log)
+            quality = balance_quality(cols, params.max_force)
+            if on_log is not None:
+                on_log(cols)
     except Exception as exc:             # recorded, never raised: the study goes on
         return _failed(run, f"{type(exc).__name__}: {exc}")
     row = {k: run[k] for k in ("run", *IDENTITY, "variant", *VARIANT_AXES)}
