@@ -16,8 +16,8 @@ from __future__ import annotations
 
 import sys
 
-from cartpole.cli import (bench, describe, estimation, hil, hil_bench, reproduce, rig_check,
-                          rig_emulator, rig_study, rig_tune, simulate, sweep)
+from cartpole.cli import (bench, describe, estimation, hil, hil_bench, limit_cycle, reproduce,
+                          rig_check, rig_emulator, rig_study, rig_tune, simulate, sweep)
 from cartpole.cli.common import (USAGE_STATUS, HelpFormatter, Parser, UsageError, check_fmu,
                                  check_output_file, check_output_folder,
                                  discretization_argument, make_parents, method_argument,
@@ -34,8 +34,8 @@ __all__ = ["main", "build_parser", "UsageError", "method_argument", "scenario_ar
 SUBCOMMANDS = (simulate.add_parser, reproduce.add_parser, hil.add_parser,
                rig_emulator.add_parser, sweep.add_parser, describe.add_parser,
                bench.add_parser, sweep.add_bench_parser, hil_bench.add_parser,
-               rig_tune.add_parser, rig_study.add_parser, rig_check.add_parser,
-               estimation.add_parser)
+               rig_tune.add_parser, rig_study.add_parser, limit_cycle.add_parser,
+               rig_check.add_parser, estimation.add_parser)
 
 
 def build_parser() -> Parser:

@@ -187,6 +187,43 @@ _RIG_STUDY = {
 }
 
 
+def _limit_cycle_columns() -> dict:
+    """The limit-cycle study's columns: the rig study's where they mean the same."""
+    from cartpole.studies import limit_cycle as lc
+
+    own = {
+        "factor": ("", "the factor switched from the baseline (baseline: none; "
+                       "cartpole.studies.limit_cycle.FACTORS)"),
+        "level": ("", "its level (preset on the baseline row)"),
+        "encoder_scale": ("1", "the encoders' resolution over the calibrated one's: 10 is 10x "
+                               "finer (the sim rig and the master both)"),
+        "estimator": ("", "where the laws' velocities came from: kalman or difference "
+                          "(40 Hz) (controller.estimators)"),
+        "kalman_noise_counts": ("1", "the encoder noise the Kalman filter was designed for "
+                                     "(the rig's own noise is 0)"),
+        "rate_hz": ("Hz", "loop rate"),
+        "extra_delay_samples": ("1", "actuator delay beyond the DAQ's one sample, in samples"),
+        "coulomb_scale": ("1", "the cart's Coulomb friction over the calibrated 0.4 N (the "
+                               "physics only; the master knows the calibrated rig)"),
+        "discretization": ("1", "the FMU's discretization code: 1 explicit, 2 implicit "
+                                "super-twisting (ASTDTSMC)"),
+        "design": ("", "preset: the catch preset's gains as they are; paper: the same with "
+                       "zdot_cutoff = 0 and phi_st = 0, the paper's law"),
+        "predicted_hz": ("Hz", "the linearized loop's force PSD peak above "
+                               f"{FORCE_CUTOFF_HZ:g} Hz, the quantizers as white noise "
+                               "(empty when unstable or not predicted)"),
+        "predicted_rms_n": ("N", f"the linearized loop's force RMS above {FORCE_CUTOFF_HZ:g} "
+                                 "Hz, the quantizers as white noise (empty when unstable or "
+                                 "not predicted)"),
+        "mode_hz": ("Hz", "frequency of the linearized closed loop's least damped oscillatory "
+                          f"pole above {FORCE_CUTOFF_HZ:g} Hz"),
+        "mode_abs_z": ("1", "its abs(z): above 1 the linear loop oscillates by itself"),
+        "prediction": ("", "why the prediction does not apply, or what it leaves out (empty: "
+                           "it applies as it stands)"),
+    }
+    return {n: own.get(n) or _RIG_STUDY[n] for n in lc.RESULT_FIELDS}
+
+
 def tables() -> dict:
     """Every CSV the project writes, ``{key: Table}``, built from the writers' column lists."""
     from cartpole.hil.master import LOG_FIELDS
@@ -194,8 +231,10 @@ def tables() -> dict:
     from cartpole.results.records import (CHATTERING_COLUMNS, CHATTERING_UNITS, FIELDS, INDEX_COLUMNS,
                           INDEX_UNITS, UNITS)
     from cartpole.studies.sweep import AXIS_UNITS, RESULT_FIELDS
-    from cartpole.studies import rig_study
+    from cartpole.studies import limit_cycle as lc, rig_study
+    import controller
 
+    cols = _limit_cycle_columns()
     index_units = {"scenario": "", "method": "", "Ts": "s",
                    **dict(zip(INDEX_COLUMNS + CHATTERING_COLUMNS, INDEX_UNITS + CHATTERING_UNITS))}
     return {
@@ -233,6 +272,24 @@ def tables() -> dict:
             f"(NaN) when it is shorter than {MIN_STRETCH_S:g} s. Balancing figures are empty "
             "for a run that never balanced; a run that failed has every figure empty and its "
             "reason in `stop_reason`."),
+        "limit_cycle": Table(
+            "limit_cycle", "Limit-cycle study, one row per run",
+            "`cartpole limit-cycle --out DIR`: `DIR/results.csv`, in the order the runs finish",
+            tuple(Column(n, *cols[n]) for n in cols),
+            f"Each method's catch preset on the calibrated sim rig, one factor switched at a "
+            f"time from the baseline. The balanced stretch starts {SETTLE_S:g} s after the "
+            "catch, as in the rig study. The predicted columns are the linearized sampled "
+            "loop's (cartpole.studies.limit_cycle.predict), not the run's."),
+        "force_psd": Table(
+            "force_psd", "Force PSD of each method's baseline (the limit-cycle study's figure)",
+            "`cartpole limit-cycle --out DIR`: `DIR/force_psd.csv`, the data "
+            "`DIR/force_psd.png` draws",
+            (Column("freq_hz", "Hz", "frequency of the bin"),
+             *(Column(f"psd_{m}", "N^2/Hz", f"one-sided Welch PSD ({PSD_SEGMENT_S:g} s Hann "
+                      f"segments) of {m}'s applied force over its balanced stretch; nan when "
+                      "the study did not run it or it never balanced")
+               for m in controller.METHODS)),
+            f"Bins from 0 to {lc.PSD_MAX_HZ:g} Hz."),
     }
 
 

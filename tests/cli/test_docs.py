@@ -57,6 +57,11 @@ def test_data_document_is_the_code_column_lists():
     assert [c.name for c in t["sweep"].columns] == list(sweep.RESULT_FIELDS)
     from cartpole.studies import rig_study
     assert [c.name for c in t["rig_study"].columns] == list(rig_study.RESULT_FIELDS)
+    from cartpole.studies import limit_cycle
+    assert [c.name for c in t["limit_cycle"].columns] == list(limit_cycle.RESULT_FIELDS)
+    import controller
+    assert [c.name for c in t["force_psd"].columns] == ["freq_hz", *(
+        f"psd_{m}" for m in controller.METHODS)]
     doc = (ROOT / "docs" / "data.md").read_text()
     assert columns.document() in doc, "docs/data.md is stale: python -m cartpole.results.columns"
 

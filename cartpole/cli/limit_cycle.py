@@ -1,0 +1,62 @@
+"""``cartpole limit-cycle``: the rig's force cycle, one factor at a time, beside the
+linearized loop's prediction, on Dask."""
+from __future__ import annotations
+
+import sys
+
+from cartpole.cli.common import (INCOMPLETE_STATUS, RESULTS, UsageError, add_fmu_options,
+                                 check_fmu, check_output_folder, count, methods_argument,
+                                 positive)
+
+__all__ = ["add_parser", "run"]
+
+
+def add_parser(sub, **fmt) -> None:
+    """The ``limit-cycle`` subcommand and its options."""
+    from cartpole.studies.limit_cycle import FACTORS, LimitCycleStudy
+
+    d = LimitCycleStudy()
+    p = sub.add_parser(
+        "limit-cycle", help="the sim rig's force cycle per method, one factor switched at a "
+        f"time from the calibrated catch ({', '.join(FACTORS)}), beside the linearized "
+        "loop's prediction, on Dask", **fmt)
+    p.add_argument("--out", default=str(RESULTS / "limit_cycle"), metavar="DIR",
+                   help="output folder: results.csv, limit_cycle.md, force_psd.csv and "
+                   "force_psd.png")
+    p.add_argument("--methods", type=methods_argument, metavar="M1,M2,...",
+                   help=f"control laws, names or codes (default: {','.join(d.methods)})")
+    p.add_argument("--stop-time", type=positive, metavar="S", dest="stop_time",
+                   help=f"length of each run [s] (default: {d.stop_time:g})")
+    p.add_argument("--workers", type=count, metavar="N",
+                   help="LocalCluster workers (default: one per core)")
+    p.add_argument("--resume", action="store_true", help="skip the runs already in results.csv")
+    add_fmu_options(p, plant=False)
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    """Run the limit-cycle study of ``args``; status 3 while runs are left to resume."""
+    from cartpole.studies.limit_cycle import LimitCycleStudy, run_limit_cycle
+
+    fields = {k: getattr(args, k) for k in ("methods", "stop_time")
+              if getattr(args, k) is not None}
+    try:
+        study = LimitCycleStudy(**fields)
+    except ValueError as exc:
+        raise UsageError(f"the limit-cycle study: {exc}") from None
+    from cartpole.studies.sweep import check_workers
+
+    check_workers(args.workers, "--workers")
+    out = check_output_folder(args.out)
+    check_fmu(args.controller_fmu, "controller")
+    try:
+        result = run_limit_cycle(study, out, workers=args.workers, resume=args.resume,
+                                 controller_fmu=args.controller_fmu)
+    except KeyboardInterrupt:
+        print("interrupted: the finished runs are in results.csv; the same command with "
+              "--resume runs the rest", file=sys.stderr)
+        return 130
+    print((out / "limit_cycle.md").read_text())
+    print(f"wrote {out}/results.csv, csv-metadata.json, limit_cycle.md, force_psd.csv, "
+          "force_psd.png")
+    return INCOMPLETE_STATUS if len(result["rows"]) < len(study.runs()) else 0
