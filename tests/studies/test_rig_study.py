@@ -122,14 +122,48 @@ def test_a_bad_force_limit_or_settling_time_is_refused_by_name(kw, message):
         R.balance_quality(columns(t, u, theta, mode=mode), **kw)
 
 
+# Issue 14's targets, which a limit cycle of the force passes (issue 22's bug).
+CHATTER_TARGETS = ("at_limit_share", "sign_change_share", "u_rms_above_ma_n",
+                   "max_abs_theta_last10_deg", "max_abs_x_m")
+
+
+def test_a_9hz_limit_cycle_passes_the_moving_average_and_fails_the_spectrum():
+    """A 2 N force at 9 Hz changes sign 18 times a second (1.8 % of samples) and a 20 ms
+    moving average follows 95 % of it: the old targets pass it, the RMS above 2 Hz (1.41 N)
+    and the peak-to-peak (over 4 N) do not."""
+    t, u, theta, mode = limit_cycle(amplitude=2.0, freq_hz=9.0)
+    row = {**R.balance_quality(columns(t, u, theta, mode=mode), u_max=10.0), "balanced": True}
+    assert all(row[k] <= R.TARGETS[k] for k in CHATTER_TARGETS), row
+    assert row["u_rms_above_ma_n"] < 0.1 and row["sign_change_share"] < 0.02
+    missed = {k for k, bound in R.TARGETS.items() if not row[k] <= bound}
+    assert missed == {"u_rms_above_2hz_n", "u_peak_to_peak_n"}
+    assert not R.meets_targets(row)
+    assert row["u_rms_above_2hz_n"] == pytest.approx(math.sqrt(2), rel=0.02)
+    assert row["u_dominant_hz"] == pytest.approx(9.0, abs=1 / PSD_SEGMENT_S)
+
+
 def test_targets_need_balance_and_every_bound():
-    good = {"balanced": True, "at_limit_share": 0.0, "sign_change_share": 0.01,
+    good = {"balanced": True, "u_rms_above_2hz_n": 0.3, "u_peak_to_peak_n": 2.0,
+            "at_limit_share": 0.0, "sign_change_share": 0.01,
             "u_rms_above_ma_n": 0.1, "max_abs_theta_last10_deg": 0.5, "max_abs_x_m": 0.1}
     assert R.meets_targets(good)
     assert not R.meets_targets({**good, "balanced": False})
     for key, bound in R.TARGETS.items():
         assert not R.meets_targets({**good, key: bound + 1e-6})
         assert not R.meets_targets({**good, key: math.nan})
+
+
+def test_the_verdict_names_the_force_bounds_and_each_methods_force():
+    entry = {"preset": "catch", "balanced_share": 1.0, "targets_share": 0.0,
+             "u_rms_above_2hz_n": 4.1, "u_dominant_hz": 8.5, "u_tv_per_s": 900.0}
+    lines = R.verdict([{**entry, "method": "astdtsmc"},
+                       {**entry, "method": "lqr", "u_rms_above_2hz_n": 0.2,
+                        "u_dominant_hz": 3.25}])
+    assert "RMS above 2 Hz <= 0.6 N, its peak-to-peak <= 4.0 N" in lines[0]
+    assert "does not hold" in lines[0] and "median force above 2 Hz 4.1 N RMS at 8.5 Hz" in lines[0]
+    assert lines[1].startswith("  - lqr:")
+    assert "median force above 2 Hz 0.2 N RMS at 3.25 Hz against ASTDTSMC's 4.1 N RMS at 8.5 Hz" \
+        in lines[1]
 
 
 def test_variants_are_shared_seeded_and_inside_the_ranges():
@@ -265,6 +299,29 @@ def test_a_tuning_study_runs_each_candidate_on_every_variant_and_picks_the_best(
     assert [e["gains"] for e in best["dsmc"]] == [smooth_gains]
     assert R.markdown(best["dsmc"]) in (out / "tuning.md").read_text()
     assert all(r["estimator"] == "kalman" for r in rows)      # the study's
+
+
+def candidate(gains, preset="catch", **kw):
+    return {"method": "astdtsmc", "gains": gains, "preset": preset, "runs": 5,
+            "nominal_meets": True, "balanced_share": 1.0, "targets_share": 0.8,
+            "iae_theta_deg_s": 3.0, "u_rms_above_ma_n": 0.2, **kw}
+
+
+def test_best_candidates_picks_the_smallest_iae_of_theta_among_equals():
+    """Not the least chatter above the moving average: the force's bounds are targets now."""
+    tight = [candidate("A", iae_theta_deg_s=2.0, u_rms_above_ma_n=0.4),
+             candidate("A", "swingup", iae_theta_deg_s=4.0, u_rms_above_ma_n=0.4)]
+    smooth = [candidate("B", iae_theta_deg_s=2.5, u_rms_above_ma_n=0.01),
+              candidate("B", "swingup", iae_theta_deg_s=4.0, u_rms_above_ma_n=0.01)]
+    assert R.best_candidates(smooth + tight)["astdtsmc"] == tight        # mean 3.0 < 3.25
+    # the order before the IAE: every target on the calibrated rig, balanced, targets met
+    missing = [candidate("C", iae_theta_deg_s=0.1, nominal_meets=False)]
+    fragile = [candidate("D", iae_theta_deg_s=0.1, balanced_share=0.8, targets_share=1.0)]
+    loose = [candidate("E", iae_theta_deg_s=0.1, targets_share=0.6)]
+    unknown = [candidate("F", iae_theta_deg_s=math.nan)]
+    for worse in (missing, fragile, loose, unknown):
+        assert R.best_candidates(worse + tight)["astdtsmc"] == tight
+        assert R.best_candidates(tight + worse)["astdtsmc"] == tight
 
 
 def test_candidates_are_checked_by_the_law_that_takes_them():
