@@ -19,7 +19,12 @@ def add_parser(sub, **fmt) -> None:
     p = sub.add_parser(
         "limit-cycle", help="the sim rig's force cycle per method, one factor switched at a "
         f"time from the calibrated catch ({', '.join(FACTORS)}), beside the linearized "
-        "loop's prediction, on Dask", **fmt)
+        "loop's prediction, on Dask",
+        description="Each method's catch preset on the calibrated sim rig (1 kHz, virtual "
+        "clock), one factor switched at a time from that baseline; per method and level the "
+        "force cycle's frequency, RMS above 2 Hz, peak-to-peak and theta's std, beside the "
+        "linearized sampled loop's prediction with the encoders' quantization as white "
+        "noise (cartpole.studies.limit_cycle).", **fmt)
     p.add_argument("--out", default=str(RESULTS / "limit_cycle"), metavar="DIR",
                    help="output folder: results.csv, limit_cycle.md, force_psd.csv and "
                    "force_psd.png")

@@ -83,8 +83,8 @@ def _run(fmus, method, stop_time, **over):
 
 def test_finer_encoders_take_most_of_the_paper_laws_cycle_away(fmus):
     """Quantization drives it: ASTDTSMC's paper law (phi_st = 0) on the rig gains, measured
-    ~3.9 N above 2 Hz at 8.5 Hz on the calibrated rig, 0.5 N with 100x finer encoders (6 s
-    runs, 4 s judged)."""
+    3.95 N above 2 Hz at 8.5 Hz on the calibrated rig, 0.47 N with 100x finer encoders (the
+    default study's 30 s runs; here 6 s runs, 4 s judged)."""
     base = _run(fmus, "astdtsmc", 6.0, design="paper")
     fine = _run(fmus, "astdtsmc", 6.0, design="paper", encoder_scale=100)
     assert base["balanced"] and fine["balanced"], (base["stop_reason"], fine["stop_reason"])
