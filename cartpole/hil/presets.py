@@ -113,16 +113,16 @@ CURE = {"zdot_cutoff": 1.0}
 # integral gain L2 = 20 takes up the friction the master does not compensate (with the
 # paper's L2 = 1 the cart ran into its soft limit on the rig variants with friction x1.5 to
 # x1.8). With the cure, a gentler cart surface (lambda2 = 0.3) damps the slow cycle the cart's
-# Coulomb friction drives, and L1 = 6 (L1/phi_st^(1/2) = 13 in the layer) holds the pole
-# within 0.4 deg (a grid over lambda2, phi_z, phi_st and L1 on the calibrated catch; README,
-# "Rig gains"). The swing-up runs the same gains.
-RIG_GAINS = {**RIG_MODEL, "lambda1": 4.0, "lambda2": 0.3, "z_U": 0.15, "phi_z": 1.0, "L1": 6.0,
-             "L2": 20.0, "phi_st": 0.2, **CURE}
+# Coulomb friction drives; L1 = 8 and phi_st = 0.15 rad/s (L1/phi_st^(1/2) = 21 in the layer)
+# hold the pole closest within the force's bounds (cartpole rig-tune --stage gains; README,
+# "Rig gains").
+RIG_GAINS = {**RIG_MODEL, "lambda1": 4.0, "lambda2": 0.3, "z_U": 0.15, "phi_z": 1.0, "L1": 8.0,
+             "L2": 20.0, "phi_st": 0.15, **CURE}
 # Every method's rig gains over its paper preset (cartpole rig-tune --stage gains picks
 # them; the README quotes the study). A preset runs its own method with its own gains; asked
 # for another method (cartpole hil --method), it runs that method with these.
 RIG_METHOD_GAINS = {
-    "dsmc": {**RIG_MODEL, "lambda1": 6.0, "lambda2": 1.0, "z_U": 0.15, "phi_z": 1.0,
+    "dsmc": {**RIG_MODEL, "lambda1": 6.0, "lambda2": 0.5, "z_U": 0.15, "phi_z": 1.0,
              "K": 150.0, "phi1": 10.0, **CURE},
     # A softer cart surface (lambda2 = 0.5) damps the slow cycle the cart's Coulomb friction
     # drives (with 1, DTSMC's pole swung +-1 deg); ADTSMC's fixed gain K/phi2 = 10, not 20,
@@ -171,11 +171,11 @@ SWINGUP = {"v_pump": 0.45, "q_band": 0.1, "k_vel": 30.0, "a_max": 5.0, "k_x": 8.
 SWINGUP_METHOD_GAINS = {
     "dsmc": {**RIG_MODEL, "lambda1": 6.0, "lambda2": 1.0, "z_U": 0.15, "phi_z": 1.0,
              "K": 150.0, "phi1": 10.0, **CURE},
-    "dtsmc": {**RIG_MODEL, "lambda1": 5.0, "lambda2": 1.0, "z_U": 0.15, "phi_z": 1.5,
+    "dtsmc": {**RIG_MODEL, "lambda1": 5.5, "lambda2": 1.0, "z_U": 0.15, "phi_z": 1.5,
               "K": 150.0, "phi1": 10.0, **CURE},
-    "adtsmc": {**RIG_MODEL, "lambda1": 5.0, "lambda2": 1.0, "z_U": 0.15, "phi_z": 2.0,
+    "adtsmc": {**RIG_MODEL, "lambda1": 5.0, "lambda2": 1.0, "z_U": 0.15, "phi_z": 1.5,
                "K": 100.0, "phi1": 10.0, "kappa1": 0.05, **CURE},
-    "astdtsmc": RIG_GAINS,
+    "astdtsmc": {**RIG_GAINS, "phi_z": 1.5},
     "lqr": {**RIG_MODEL, "q_theta": 0.2, "q_x": 0.25, "r_u": 3.0},
 }
 

@@ -46,7 +46,7 @@ from cartpole.results.balance import (FORCE_CUTOFF_HZ, MA_WINDOW_S, METRICS, MIN
 
 __all__ = ["VARIANT_AXES", "RANGES", "RATES_HZ", "SETTLE_S", "MA_WINDOW_S", "TARGETS",
            "RESULT_FIELDS", "METRICS", "RUN_OPTIONS", "RigStudy", "calibrated_rig",
-           "rig_variant", "balance_quality", "meets_targets", "run_case", "run_rig_study",
+           "rig_variant", "balance_quality", "meets_targets", "targets_met", "run_case", "run_rig_study",
            "summarize", "verdict"]
 
 # A run's rig: scales of the calibrated rig's figures, its encoder noise and the loop rate.
@@ -234,10 +234,15 @@ def rig_variant(run: dict):
         B_eq=base.B_eq * f, F_coulomb=base.F_coulomb * coulomb, B_p=base.B_p * f)
 
 
+def targets_met(row: dict) -> int:
+    """How many of :data:`TARGETS` a run meets (0 if it did not balance)."""
+    return sum(math.isfinite(row[k]) and row[k] <= bound
+               for k, bound in TARGETS.items()) if row["balanced"] else 0
+
+
 def meets_targets(row: dict) -> bool:
     """A balanced run whose force and excursions meet every one of :data:`TARGETS`."""
-    return bool(row["balanced"]) and all(
-        math.isfinite(row[k]) and row[k] <= bound for k, bound in TARGETS.items())
+    return targets_met(row) == len(TARGETS)
 
 
 def _failed(run: dict, reason: str) -> dict:
@@ -350,6 +355,7 @@ def table(rows: list[dict], study: RigStudy) -> list[dict]:
                 out.append({"preset": preset, "method": method, "gains": text,
                             "runs": len(mine),
                             "nominal_meets": bool(nominal) and all(map(meets_targets, nominal)),
+                            "nominal_targets_met": min(map(targets_met, nominal), default=0),
                             "balanced_share": len(ok) / len(mine) if mine else math.nan,
                             "targets_share": (sum(map(meets_targets, mine)) / len(mine)
                                               if mine else math.nan),
@@ -361,8 +367,9 @@ def best_candidates(entries: list[dict]) -> dict:
     """Per method, a tuning study's best gains, over every preset it ran (the ``rig-tune``
     objective).
 
-    In order: meeting every one of :data:`TARGETS` on the calibrated rig (variant 0) in each
-    preset; then the most runs balanced (the robustness target); then the most meeting every
+    In order: the most of :data:`TARGETS` met on the calibrated rig (variant 0), summed over
+    the presets (every one, where a candidate can; otherwise the force bound a candidate
+    misses counts against it, not only whether it misses one); then the most runs balanced (the robustness target); then the most meeting every
     target; then the smallest mean over the presets of the median IAE of theta
     (``iae_theta_deg_s``): how close the pole is held, subject to the force's bounds, which
     are targets (its RMS above :data:`FORCE_CUTOFF_HZ`, its peak-to-peak). A candidate with
@@ -381,7 +388,7 @@ def best_candidates(entries: list[dict]) -> dict:
         iae = [e["iae_theta_deg_s"] for e in group]
         iae = float(np.mean(iae)) if all(map(math.isfinite, iae)) else math.inf
         runs = sum(e["runs"] for e in group) or 1
-        key = (all(e["nominal_meets"] for e in group),
+        key = (sum(e["nominal_targets_met"] for e in group),
                sum(e["balanced_share"] * e["runs"] for e in group) / runs,
                sum(e["targets_share"] * e["runs"] for e in group) / runs, -iae)
         if method not in best or key > best[method][0]:
@@ -441,7 +448,8 @@ def _fmt(v) -> str:
 def markdown(entries: list[dict]) -> str:
     """:func:`table`'s entries as a Markdown table (with their gains when any are given)."""
     cols = ("preset", "method", *(("gains",) if any(e["gains"] != "{}" for e in entries)
-                                  else ()), "runs", "nominal_meets", "balanced_share",
+                                  else ()), "runs", "nominal_meets", "nominal_targets_met",
+            "balanced_share",
             "targets_share",
             *METRICS)
     lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]

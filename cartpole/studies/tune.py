@@ -58,15 +58,16 @@ RATES = (200.0, 250.0, 300.0, 400.0, 500.0, 600.0, 800.0, 1000.0, 1250.0)
 # softer cart surface (lambda2 0.5) damps: this grid is around those measurements. ASTDTSMC's
 # integral gain L2 (1 before) takes up the uncompensated friction: with L2 = 1 the cart ran
 # into its soft limit on the variants with friction x1.5 to x1.8.
+_CURE = {"zdot_cutoff": [1.0]}     # every sliding-mode candidate: zdot through a 1 Hz low pass
 GAIN_GRIDS = {
     "dsmc": {"lambda1": [6.0], "lambda2": [0.5, 1.0], "z_U": [0.15], "phi_z": [1.0],
-             "K": [150.0], "phi1": [10.0]},
+             "K": [150.0], "phi1": [10.0], **_CURE},
     "dtsmc": {"lambda1": [4.0], "lambda2": [0.5, 1.0], "z_U": [0.15], "phi_z": [1.0],
-              "K": [150.0], "phi1": [10.0]},
-    "adtsmc": {"lambda1": [4.0, 5.0], "lambda2": [0.5, 1.0], "z_U": [0.15], "phi_z": [1.0],
-               "K": [50.0], "phi1": [10.0], "kappa1": [0.05]},
-    "astdtsmc": {"lambda1": [4.0], "lambda2": [1.0], "z_U": [0.15], "phi_z": [1.0],
-                 "L1": [5.0, 8.0], "L2": [10.0, 20.0, 40.0]},
+              "K": [150.0], "phi1": [10.0], **_CURE},
+    "adtsmc": {"lambda1": [5.0], "lambda2": [0.3, 0.5], "z_U": [0.15], "phi_z": [1.0],
+               "K": [50.0], "phi1": [10.0], "kappa1": [0.05], **_CURE},
+    "astdtsmc": {"lambda1": [4.0], "lambda2": [0.3, 0.5], "z_U": [0.15], "phi_z": [1.0],
+                 "L1": [6.0, 8.0], "L2": [20.0], "phi_st": [0.15, 0.2], **_CURE},
     "lqr": {"q_x": [0.25], "q_theta": [0.1, 0.2], "r_u": [3.0]},
 }
 # The catch as long as the targets' (their |theta| bound is over the last 10 s of 30 s). The
@@ -107,14 +108,14 @@ def tune_gains(out, workers=None, controller_fmu=paths.CONTROLLER_FMU, methods=N
 # (seed GAIN_SEED). The grids are around the catch's rig gains: after the handover the law
 # holds the pole while the cart swings slowly against its Coulomb friction, where a softer
 # cart loop (phi_z) chatters less and a stiffer pole surface (lambda1) holds the angle closer.
-_SWING_SMC = {"lambda2": [1.0], "z_U": [0.15], "K": [150.0], "phi1": [10.0]}
+_SWING_SMC = {"lambda2": [1.0], "z_U": [0.15], "K": [150.0], "phi1": [10.0], **_CURE}
 SWINGUP_GAIN_GRIDS = {
     "dsmc": {**_SWING_SMC, "lambda1": [6.0], "phi_z": [1.0, 1.5]},
     "dtsmc": {**_SWING_SMC, "lambda1": [5.0, 5.5], "phi_z": [1.5, 1.75]},
     "adtsmc": {**_SWING_SMC, "K": [100.0], "kappa1": [0.05], "lambda1": [5.0],
                "phi_z": [1.5, 2.0]},
-    "astdtsmc": {"lambda1": [4.0], "lambda2": [1.0], "z_U": [0.15], "phi_z": [1.5, 2.0],
-                 "L1": [6.5, 8.0], "L2": [20.0]},
+    "astdtsmc": {"lambda1": [4.0], "lambda2": [0.3], "z_U": [0.15], "phi_z": [1.0, 1.5],
+                 "L1": [8.0], "L2": [20.0], "phi_st": [0.15], **_CURE},
     "lqr": {"q_x": [0.25], "q_theta": [0.2], "r_u": [3.0, 5.0]},
 }
 SWINGUP_VARIANTS, SWINGUP_DURATION = 2, 60.0
