@@ -302,6 +302,8 @@ def test_a_tuning_study_runs_each_candidate_on_every_variant_and_picks_the_best(
 
 
 def candidate(gains, preset="catch", **kw):
+    met = len(R.TARGETS) if kw.get("nominal_meets", True) else len(R.TARGETS) - 1
+    kw.setdefault("nominal_targets_met", met)
     return {"method": "astdtsmc", "gains": gains, "preset": preset, "runs": 5,
             "nominal_meets": True, "balanced_share": 1.0, "targets_share": 0.8,
             "iae_theta_deg_s": 3.0, "u_rms_above_ma_n": 0.2, **kw}
@@ -322,6 +324,25 @@ def test_best_candidates_picks_the_smallest_iae_of_theta_among_equals():
     for worse in (missing, fragile, loose, unknown):
         assert R.best_candidates(worse + tight)["astdtsmc"] == tight
         assert R.best_candidates(tight + worse)["astdtsmc"] == tight
+
+
+def test_best_candidates_counts_the_targets_met_where_none_meets_every_one():
+    """Where no candidate meets every target on the calibrated rig (LQR's peak-to-peak), the
+    one that misses fewer wins, not the one with the smaller IAE: rig-tune's LQR round had
+    q_theta 0.1 at 0.63 N RMS above 2 Hz and 0.2 at 0.58 N, both 5.3 N peak-to-peak."""
+    close = [candidate("A", iae_theta_deg_s=1.0, nominal_meets=False,
+                       nominal_targets_met=len(R.TARGETS) - 2)]
+    bounded = [candidate("B", iae_theta_deg_s=2.0, nominal_meets=False)]
+    assert R.best_candidates(close + bounded)["astdtsmc"] == bounded
+
+
+def test_targets_met_counts_each_bound_and_nothing_for_a_run_that_fell():
+    row = {k: bound for k, bound in R.TARGETS.items()}
+    assert R.targets_met({**row, "balanced": True}) == len(R.TARGETS)
+    assert R.meets_targets({**row, "balanced": True})
+    worse = {**row, "balanced": True, "u_rms_above_2hz_n": 0.61, "u_peak_to_peak_n": math.nan}
+    assert R.targets_met(worse) == len(R.TARGETS) - 2 and not R.meets_targets(worse)
+    assert R.targets_met({**row, "balanced": False}) == 0
 
 
 def test_candidates_are_checked_by_the_law_that_takes_them():
