@@ -3,74 +3,44 @@
 
     cartpole limit-cycle --out DIR [--methods ...] [--workers N] [--stop-time S] [--resume]
 
-On the calibrated sim rig (1 kHz, virtual clock, the ``catch`` preset) every law holds the
-pole with a force that oscillates at 8-9 Hz. This study switches one factor at a time from
-that baseline (:data:`FACTORS`: the encoders 10x and 100x finer, the filtered difference
-instead of the Kalman filter or the filter designed for 0 or 5 counts of noise instead of
-2, a 500 or 250 Hz loop, one or two samples of extra actuator delay, the cart's Coulomb
-friction off or doubled, ASTDTSMC's implicit super-twisting, the paper's law on the rig
-gains) and tabulates per method and level the cycle's frequency (``u_dominant_hz``) and
-amplitude (``u_rms_above_2hz_n``, ``u_peak_to_peak_n``) and ``theta_std_deg``
-(:func:`cartpole.results.balance.balance_quality`), beside what the linearized sampled loop
-predicts (:func:`predict`). Each run is the rig study's
+On the calibrated sim rig (1 kHz, virtual clock, the ``catch`` preset) the paper's equivalent
+control held the pole with a force oscillating at 8-10 Hz (docs/chattering.md). This study
+switches one factor at a time from the baseline, each method's catch preset as it is
+(:data:`FACTORS`: the encoders 10x and 100x finer, the filtered difference instead of the
+Kalman filter or the filter designed for 0 or 5 counts of noise instead of 2, a 500 or
+250 Hz loop, one or two samples of extra actuator delay, the cart's Coulomb friction off or
+doubled, ASTDTSMC's implicit super-twisting, and the paper's law on the rig gains,
+``zdot_cutoff = phi_st = 0``), and tabulates per method and level the cycle's frequency
+(``u_dominant_hz``) and amplitude (``u_rms_above_2hz_n``, ``u_peak_to_peak_n``) and
+``theta_std_deg`` (:func:`cartpole.results.balance.balance_quality`), beside what the
+linearized sampled loop predicts (:func:`predict`). Each run is the rig study's
 (:func:`cartpole.studies.rig_study.run_case`) on Dask. Outputs: ``DIR/results.csv`` (a row
 per run; ``docs/data.md``), ``DIR/limit_cycle.md`` (the table per method),
-``DIR/force_psd.png`` and its data ``DIR/force_psd.csv`` (each baseline's force PSD).
-
-What the default study showed (30 s runs, the presets as they were: the paper's law,
-``zdot_cutoff = phi_st = 0``):
-
-- **Quantization drives it.** With the encoders 100x finer the force's RMS above 2 Hz falls
-  from 3.9 to 0.47 N (ASTDTSMC), 2.1 to 0.22 N (DSMC), 0.58 to 0.018 N (LQR), and the
-  8-9 Hz peak is gone; 10x finer already takes 58-95 % of it away. No other factor removes
-  the cycle.
-- **The Kalman filter's lag sets the frequency.** Designed for 5 counts of noise (more lag)
-  the cycle slows to 6.5-7 Hz and grows (DSMC 2.1 to 7.5 N); for 0 counts (less lag, more
-  noise) it speeds up to 13.7-16.5 Hz. The filtered difference trades the cycle for broadband
-  noise (1.2-1.6 N, its peak at 40-58 Hz). A 500 or 250 Hz loop or one or two samples more
-  delay move it by 1 Hz at most, and shrink it for the sliding-mode laws (DSMC 2.1 N to 0.6-1.3
-  N).
-- **Coulomb friction does not cause it**: without it the cycle stays, 2-3x larger for DSMC,
-  DTSMC and ADTSMC (DSMC 2.1 to 4.1 N), as large for ASTDTSMC, smaller for LQR (0.58 to 0.40
-  N), while the pole's std halves; doubled, the force's cycle shrinks and the pole wanders
-  twice as far.
-- **ASTDTSMC's cycle is a relay's**: its PSD has the harmonics of 8.5 Hz (17, 25.5, 34,
-  42.5 Hz), which noise through a linear loop does not make; LQR's is a single broad
-  resonance.
+``DIR/force_psd.png`` and its data ``DIR/force_psd.csv`` (each baseline's force PSD). The
+default run's page is docs/results/limit_cycle.md.
 
 The prediction: the discrete controller (the master's :class:`cartpole.hil.loop.Estimator`,
 the law of :func:`controller.make_controller`, the compensation ``u + kb v``) linearized
 numerically through ``get_state``/``set_state`` (:func:`controller_model`), the rig from
 :class:`plant.rig.RigPhysics` with the one-sample delay and a zero-order hold
 (:func:`plant_model`), the loop closed with python-control, each encoder's quantization as
-white noise of variance ``q^2/12``. Where it applies and how far it is off:
+white noise of variance ``q^2/12``. Where it cannot apply, the table says so:
 
-- LQR, linear: the closed loop has a pole pair at 8.7 Hz with ``abs(z) = 0.995`` (damping
-  ratio ~0.1), and the predicted PSD peaks at 8.76 Hz against 9.0 Hz simulated (0.25 Hz
-  bins, 3 %); at 500 and 250 Hz, with more delay and with the filter for 5 counts it is within
-  0.55 Hz, for 0 counts 15.1 against 16.5 Hz, with 10x finer encoders 19.3 against 24.2 Hz.
-  The amplitude is 1.3-3x low (0.19 against 0.58 N on the baseline; 0.40 N without Coulomb
-  friction). A check by hand, not part of the study: the same linearized loop fed the real
-  quantizer instead of white noise gave ~0.8 N, so what misses is the white-noise model of a
-  pole that moves only a count or two, not the linearization. With the filtered difference
-  the noise is broadband and the RMS fits (1.53 against 1.37 N) but the predicted peak sits at
-  the Nyquist frequency, the simulated one at 58 Hz. Where there is no cycle (100x finer
-  encoders) the simulated "peak" is noise.
-- DSMC (linear inside its boundary layers): the linearized loop is unstable by a hair at
-  8.23 Hz (``abs(z) = 1.00009``), simulated 8.5 Hz: a self-sustained oscillation whose
-  amplitude the boundary layers and the force limit set, not the noise, so no RMS is
-  predicted; with 10x finer encoders (a faster Kalman filter), a slower loop, more delay or
-  the filter for 0 counts it is stable, its frequency within 0.4 Hz of the run's (1.1 Hz
-  for the encoders: 17.3 against 16.2 Hz) and its RMS 1.7-2.8x low.
-- DTSMC, ADTSMC (terminal surfaces, fractional powers with no finite slope at 0): linearized
-  as secants over one encoder count, the loop comes out unstable at 6.5-7.2 Hz (simulated 8-8.5
-  Hz) at every level: this linearization does not predict them.
-- ASTDTSMC with the paper's ``phi_st = 0``: not predicted, the super-twisting term
-  ``|S1|^(1/2) sign(S1)`` has infinite gain at ``S1 = 0``; its cycle is a describing-function
-  limit cycle, not noise through a linear loop. With a rig preset's ``phi_st > 0`` the term is
-  linear within the layer and :func:`predict` linearizes it like the others.
+- a linearized loop with a pole outside the unit circle is a self-sustained oscillation
+  whose amplitude the nonlinearities set (boundary layers, the force limit), not the
+  noise: its frequency is given, no RMS;
+- DTSMC and ADTSMC's terminal surfaces (fractional powers with no finite slope at 0) are
+  linearized as secants over one encoder count, which does not predict them;
+- ASTDTSMC with the paper's ``phi_st = 0``: the super-twisting term ``|S1|^(1/2) sign(S1)``
+  has infinite gain at ``S1 = 0``, a describing-function limit cycle rather than noise
+  through a linear loop, and is not predicted; with a rig preset's ``phi_st > 0`` the term is
+  linear within the layer and is linearized like the others;
 - Coulomb friction is left out of the linear model (its ``tanh`` at 1 mm/s would linearize to
-  a 400 N s/m damper): those rows carry the baseline's prediction.
+  a 400 N s/m damper): those rows carry the baseline's prediction;
+- the white-noise model of the quantizer underestimates the amplitude where the pole moves
+  only a count or two (for LQR on the old rig gains 0.19 N predicted against 0.58 N
+  simulated; the same linearized loop fed the real quantizer gave about 0.8 N), while the
+  frequency of a lightly damped mode is predicted within a few percent.
 """
 from __future__ import annotations
 
