@@ -307,9 +307,9 @@ def test_every_fmu_default_is_the_one_resolver_and_says_where_it_is():
                 seen += 1
                 assert action.default == str(paths.default(kind)), (name, action.dest)
                 assert "in the working directory" in sub._get_formatter()._expand_help(action)
-    # five subcommands take both; hil, hil-bench, rig-tune, rig-study and estimation the
-    # controller
-    assert seen == 2 * 5 + 5
+    # five subcommands take both; hil, hil-bench, rig-tune, rig-study, limit-cycle and
+    # estimation the controller
+    assert seen == 2 * 5 + 6
 
 
 @pytest.mark.parametrize("finished", [False, True])
