@@ -24,7 +24,7 @@ from cartpole.signals import deferred_signals
 __all__ = ["RESULTS", "USAGE_STATUS", "INCOMPLETE_STATUS",
            "UsageError", "Parser", "HelpFormatter", "one_line", "positive", "non_negative",
            "count", "non_negative_count", "method_argument", "scenario_argument",
-           "discretization_argument", "methods_argument", "check_output_file",
+           "discretization_argument", "methods_argument", "check_output_file", "run_rig_runs",
            "check_output_folder", "check_fmu", "check_fmus", "make_parents",
            "deferred_signals", "published", "add_method_option",
            "add_super_twisting_options", "add_fmu_options"]
@@ -176,6 +176,34 @@ def check_fmu(path, label: str) -> None:
         paths.check_fmu(_given_path(path, f"--{label}-fmu", "an .fmu file"), label)
     except FmuFileError as exc:
         raise UsageError(f"--{label}-fmu: {exc}") from None
+
+
+def run_rig_runs(args, name: str, make_study, run, page: str, files: str) -> int:
+    """A study of HIL runs on the sim rig through the controller FMU, on Dask (``rig-study``,
+    ``limit-cycle``): ``make_study()`` checked (its ValueError a usage error naming
+    ``name``), the workers, ``--out`` and the FMU checked, ``run(study, out)`` run (it
+    returns the rows' count), ``DIR/page`` printed, then ``files`` written. Status 3 while
+    runs are left to resume, 130 on Ctrl-C."""
+    import sys
+
+    from cartpole.studies.sweep import check_workers
+
+    try:
+        study = make_study()
+    except ValueError as exc:
+        raise UsageError(f"the {name}: {exc}") from None
+    check_workers(args.workers, "--workers")
+    out = check_output_folder(args.out)
+    check_fmu(args.controller_fmu, "controller")
+    try:
+        done = run(study, out)
+    except KeyboardInterrupt:
+        print("interrupted: the finished runs are in results.csv; the same command with "
+              "--resume runs the rest", file=sys.stderr)
+        return 130
+    print((out / page).read_text())
+    print(f"wrote {out}/{files}")
+    return INCOMPLETE_STATUS if done < len(study.runs()) else 0
 
 
 def check_fmus(args) -> None:

@@ -2,11 +2,8 @@
 linearized loop's prediction, on Dask."""
 from __future__ import annotations
 
-import sys
-
-from cartpole.cli.common import (INCOMPLETE_STATUS, RESULTS, UsageError, add_fmu_options,
-                                 check_fmu, check_output_folder, count, methods_argument,
-                                 positive)
+from cartpole.cli.common import (RESULTS, add_fmu_options, count, methods_argument, positive,
+                                 run_rig_runs)
 
 __all__ = ["add_parser", "run"]
 
@@ -45,23 +42,11 @@ def run(args) -> int:
 
     fields = {k: getattr(args, k) for k in ("methods", "stop_time")
               if getattr(args, k) is not None}
-    try:
-        study = LimitCycleStudy(**fields)
-    except ValueError as exc:
-        raise UsageError(f"the limit-cycle study: {exc}") from None
-    from cartpole.studies.sweep import check_workers
 
-    check_workers(args.workers, "--workers")
-    out = check_output_folder(args.out)
-    check_fmu(args.controller_fmu, "controller")
-    try:
-        result = run_limit_cycle(study, out, workers=args.workers, resume=args.resume,
-                                 controller_fmu=args.controller_fmu)
-    except KeyboardInterrupt:
-        print("interrupted: the finished runs are in results.csv; the same command with "
-              "--resume runs the rest", file=sys.stderr)
-        return 130
-    print((out / "limit_cycle.md").read_text())
-    print(f"wrote {out}/results.csv, csv-metadata.json, limit_cycle.md, force_psd.csv, "
-          "force_psd.png")
-    return INCOMPLETE_STATUS if len(result["rows"]) < len(study.runs()) else 0
+    def run_it(study, out):
+        return len(run_limit_cycle(study, out, workers=args.workers, resume=args.resume,
+                                   controller_fmu=args.controller_fmu)["rows"])
+
+    return run_rig_runs(args, "limit-cycle study", lambda: LimitCycleStudy(**fields), run_it,
+                        "limit_cycle.md", "results.csv, csv-metadata.json, limit_cycle.md, "
+                        "force_psd.csv, force_psd.png")

@@ -1,11 +1,8 @@
 """``cartpole rig-study``: every method on the sim rig over rig variants, on Dask."""
 from __future__ import annotations
 
-import sys
-
-from cartpole.cli.common import (add_fmu_options, INCOMPLETE_STATUS, RESULTS, UsageError, check_fmu,
-                                 check_output_folder, count, methods_argument,
-                                 non_negative_count, positive)
+from cartpole.cli.common import (add_fmu_options, RESULTS, count, methods_argument,
+                                 non_negative_count, positive, run_rig_runs)
 
 __all__ = ["add_parser", "run"]
 
@@ -60,23 +57,11 @@ def run(args) -> int:
     fields = {k: getattr(args, k) for k in ("methods", "presets", "variants", "seed",
                                             "duration_catch", "duration_swingup")
               if getattr(args, k) is not None}
-    try:
-        study = RigStudy(**fields)
-    except ValueError as exc:
-        raise UsageError(f"the rig study: {exc}") from None
-    from cartpole.studies.sweep import check_workers
 
-    check_workers(args.workers, "--workers")
-    out = check_output_folder(args.out)
-    check_fmu(args.controller_fmu, "controller")
-    try:
+    def run_it(study, out):
         result = run_rig_study(study, out, workers=args.workers, scheduler=args.scheduler,
                                resume=args.resume, controller_fmu=args.controller_fmu)
-    except KeyboardInterrupt:
-        print("interrupted: the finished runs are in results.csv; the same command with "
-              "--resume runs the rest", file=sys.stderr)
-        return 130
-    print((out / "rig_study.md").read_text())
-    print(f"wrote {out}/results.csv, csv-metadata.json, table.md, rig_study.md, rig_study.png")
-    done = sum(e["runs"] for e in result["table"])
-    return INCOMPLETE_STATUS if done < len(study.runs()) else 0
+        return sum(e["runs"] for e in result["table"])
+
+    return run_rig_runs(args, "rig study", lambda: RigStudy(**fields), run_it, "rig_study.md",
+                        "results.csv, csv-metadata.json, table.md, rig_study.md, rig_study.png")
