@@ -5,8 +5,10 @@ Each keeps the built-in base its callers catch (``ValueError`` for a refused val
 """
 from __future__ import annotations
 
+import enum
+
 __all__ = ["CartpoleError", "InvalidValueError", "RunError", "UsageError", "FmuFileError",
-           "FmuNotFoundError"]
+           "FmuNotFoundError", "StartupError", "ExitStatus", "exit_status_table"]
 
 
 class CartpoleError(Exception):
@@ -32,3 +34,42 @@ class FmuFileError(CartpoleError, ValueError):
 
 class FmuNotFoundError(FmuFileError, FileNotFoundError):
     """An FMU path where there is no file (``python build.py`` makes the default ones)."""
+
+
+class StartupError(RunError):
+    """A run that never started: its rig did not answer or could not be opened. Nothing was
+    written; the message names the rig and what to check."""
+
+
+class ExitStatus(enum.IntEnum):
+    """The exit statuses of the ``cartpole`` command: the one table of them.
+
+    Each member is its status and its :attr:`meaning`; :func:`exit_status_table` renders
+    them for ``docs/reference/exit-status.md``, and a test holds every status the command
+    returns to this table.
+    """
+
+    OK = 0, "the command did what it was asked"
+    USAGE = 2, ("a refused argument or input file, an FMU's refusal of a parameter, or a run "
+                "that failed (one line on stderr names the bad value; argparse's status)")
+    INCOMPLETE = 3, ("the run or study stopped early: a HIL run's safety stop (e-stop, a "
+                     "limit, sensor silence, lateness), a rig-check step that saw something "
+                     "unexpected, a study with runs left to `--resume`")
+    STARTUP = 4, ("a HIL run or rig check that never started: its rig did not answer or "
+                  "could not be opened (no node at `udp://HOST:PORT`, no card); nothing was "
+                  "written")
+    INTERRUPTED = 130, "interrupted by Ctrl-C or SIGTERM (128 + SIGINT, the shells' rule)"
+
+    def __new__(cls, value: int, meaning: str):
+        member = int.__new__(cls, value)
+        member._value_ = value
+        member.meaning = meaning
+        return member
+
+
+def exit_status_table() -> str:
+    """The Markdown table of :class:`ExitStatus`: status, name, meaning."""
+    lines = ["| status | name | meaning |", "|---|---|---|"]
+    lines += [f"| {s.value} | `{s.name}` | {s.meaning} |" for s in ExitStatus]
+    return "\n".join(lines) + "\n"
+

@@ -1,7 +1,8 @@
 """State estimators of the sampled loop: velocities from quantized encoder positions.
 
-Two, selectable by name (:data:`ESTIMATORS`; ``cartpole hil --estimator NAME``,
-the controller FMU's ``estimator`` parameter):
+Two per axis, selectable by name (:data:`ESTIMATORS`; ``cartpole hil --estimator NAME``,
+the controller FMU's ``estimator`` parameter), and one of the whole cart pole that the
+HIL master adds (:data:`MASTER_ESTIMATORS`):
 
 - ``difference``: :class:`FilteredDifference`, a first-order low pass of the
   difference (the HIL master's default, as before). At 1 kHz one pole count
@@ -16,8 +17,17 @@ the controller FMU's ``estimator`` parameter):
   every law, and its gain follows the sample period (the same design at 200 Hz
   and 1 kHz). Why this one and its jerk
   levels: ``python -m cartpole.studies.estimation`` measures the noise on ``S1``
-  and the lag of each on the sim rig; the README's "LQR baseline and
-  estimation" quotes it.
+  and the lag of each on the sim rig; docs/explanation/
+  lqr-estimation.md quotes it.
+
+- ``model``: :class:`ForceModelKalman`, a steady-state Kalman filter of eq. (29)
+  linearized at upright with the force the master applied as its input and a force
+  bias as a fifth state (what friction and the model's errors add). It predicts the
+  motion from the force, so it can trust the encoders far less than the kinematic
+  filter without lagging: on the sim rig with 2 counts of encoder noise it cuts the
+  force's RMS above 2 Hz from 0.8 N to under 0.2 N (docs/chattering.md). Only the
+  master knows the force applied, so the FMU does not offer it; it serves near
+  upright (:data:`MODEL_WINDOW_DEG`), the kinematic filter elsewhere.
 
 Why no robust exact differentiator: it is exact on smooth signals and passes the
 quantization steps on almost unfiltered, straight into the switching term.
@@ -26,11 +36,12 @@ from __future__ import annotations
 
 import math
 
-from .lqr import dare, transpose
+from .lqr import dare, linearize, matmul, solve, transpose, zoh
 
 __all__ = ["FilteredDifference", "KinematicKalman", "Estimated", "ESTIMATORS", "estimator_pair",
            "kalman_gain", "POLE_RAD_PER_COUNT", "CART_M_PER_COUNT", "JERK_POLE", "JERK_CART",
-           "CUTOFF_HZ"]
+           "CUTOFF_HZ", "MASTER_ESTIMATORS", "ForceModelKalman", "model_kalman_gain", "MODEL_NOISE",
+           "MODEL_WINDOW_DEG"]
 
 # The rig's encoders (plant.rig.RigParams: Quanser IP02), the quanta the Kalman filter
 # is designed for where no rig says otherwise (inside the controller FMU).
@@ -42,9 +53,19 @@ JERK_POLE = 500.0
 JERK_CART = 50.0
 # The encoder noise the filter is designed for [counts]: issue 14's bound for a rig of this
 # kind (the master cannot know a rig's own). Designed for quantization alone (0), the filter
-# follows every count and the force chatters: README, "LQR baseline and estimation".
+# follows every count and the force chatters: docs/explanation/lqr-estimation.md.
 NOISE_COUNTS = 2
 CUTOFF_HZ = 40.0                 # the filtered difference's default cut-off
+# The model filter's process noise, white in continuous time [unit/s/sqrt(s)]: what moves the
+# pole's rate and the cart's speed besides the model (the variants' +-20 % masses), and the
+# force bias's random walk (friction). One sample's standard deviation is this * sqrt(Ts),
+# so the design is the same at 200 Hz and 1 kHz. From the chattering study's sweep
+# (docs/chattering.md): ten times more follows the noise, ten times less lags a
+# Coulomb-friction reversal.
+MODEL_NOISE = {"omega": 0.063, "v": 0.0063, "force": 0.16}
+# Within this angle of upright the model filter serves (its model is eq. (29) linearized
+# there: at 30 deg sin differs from its argument by 4.5 %); beyond, the kinematic filter.
+MODEL_WINDOW_DEG = 30.0
 
 
 class FilteredDifference:
@@ -213,6 +234,103 @@ class KinematicKalman:
 
 
 ESTIMATORS = ("difference", "kalman")
+# What the HIL master offers: those, and the model filter, which needs the force applied.
+MASTER_ESTIMATORS = (*ESTIMATORS, "model")
+
+
+def model_kalman_gain(Ts: float, m_p: float, m_c: float, L: float, g: float,
+                      res_pole: float, res_cart: float, noise_counts: int = NOISE_COUNTS,
+                      noise: dict = MODEL_NOISE):
+    """The design of :class:`ForceModelKalman`: ``(Ad, Bd, M)``.
+
+    The state is ``(theta, omega, x, v, d)``, ``d`` a force on the cart besides the one
+    applied; ``Ad``, ``Bd`` eq. (29) linearized at upright
+    (:func:`controller.lqr.linearize`), ``d`` entering as the force does, held over
+    ``Ts`` (zero-order hold); ``M`` (5x2) the steady-state gain on ``(theta, x)``, from the
+    DARE with the measurement noise of :func:`measurement_variance` on each encoder and
+    ``noise`` (:data:`MODEL_NOISE`) on ``omega``, ``v`` and ``d``.
+    """
+    A, B = linearize(m_p, m_c, L, g)
+    Aa = [row + [B[i][0]] for i, row in enumerate(A)] + [[0.0] * 5]
+    Ad, Bd = zoh(Aa, [[b[0]] for b in B] + [[0.0]], Ts)
+    C = [[1.0, 0.0, 0.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0, 0.0]]
+    q = [0.0, noise["omega"], 0.0, noise["v"], noise["force"]]
+    Q = [[(q[i] * q[i] * Ts if i == j else 0.0) for j in range(5)] for i in range(5)]
+    R = [[measurement_variance(res_pole, noise_counts), 0.0],
+         [0.0, measurement_variance(res_cart, noise_counts)]]
+    P = dare(transpose(Ad), transpose(C), Q, R)
+    PCt = matmul(P, transpose(C))
+    S = [[a + b for a, b in zip(ra, rb)] for ra, rb in zip(matmul(C, PCt), R)]
+    M = transpose(solve(S, transpose(PCt)))         # P C' S^-1 (S symmetric)
+    return Ad, [b[0] for b in Bd], M
+
+
+class ForceModelKalman:
+    """The cart pole's state from its encoders and the force applied: eq. (29) near upright.
+
+    Each sample: the force that acted over the last period (:meth:`applied` fed it,
+    ``delay_samples`` periods late, as the rig's DAC takes it) drives the prediction,
+    then ``(theta, x)`` correct it with the gain of :func:`model_kalman_gain`. A sample
+    more than :data:`MODEL_WINDOW_DEG` from upright, or the first, restarts it from the
+    caller's estimate (the kinematic filter's): it returns None then.
+
+    Parameters
+    ----------
+    Ts : float
+        The sample period [s].
+    cart_pole : plant.model.CartPoleParams-like
+        ``m_p``, ``m_c``, ``L``, ``g`` of the rig as calibrated.
+    res_pole, res_cart : float
+        The encoders' quanta [rad, m].
+    noise_counts : int
+        The encoder noise designed for [counts].
+    delay_samples : int
+        Periods between writing a force and its reaching the cart (the rig's; 0: at once).
+    """
+
+    def __init__(self, Ts: float, cart_pole, res_pole: float, res_cart: float,
+                 noise_counts: int = NOISE_COUNTS, delay_samples: int = 1):
+        self.Ad, self.Bd, self.M = model_kalman_gain(
+            Ts, cart_pole.m_p, cart_pole.m_c, cart_pole.L, cart_pole.g, res_pole, res_cart,
+            noise_counts)
+        self.delay = int(delay_samples)
+        self.window = math.radians(MODEL_WINDOW_DEG)
+        self.z = None
+        self.forces = []
+
+    def applied(self, force: float) -> None:
+        """The force [N] on the cart written this period (the master's, back-EMF removed)."""
+        self.forces.append(force)
+        del self.forces[:-(self.delay + 1)]
+
+    def update(self, theta: float, x: float, start) -> tuple | None:
+        """Take the sampled ``theta`` [rad, 0 upright] and ``x`` [m]; return ``(theta,
+        omega, x, v)``, or None (outside the window, or restarted from ``start``, the
+        caller's ``(theta, omega, x, v)``)."""
+        if abs(theta) > self.window:
+            self.z = None
+            return None
+        if self.z is None:
+            self.z = [*start, 0.0]
+            return None
+        f = self.forces[0] if len(self.forces) > self.delay else 0.0
+        z, Ad, Bd = self.z, self.Ad, self.Bd
+        zp = [sum(a * b for a, b in zip(row, z)) + bd * f for row, bd in zip(Ad, Bd)]
+        e0, e1 = theta - zp[0], x - zp[2]
+        self.z = [p + m0 * e0 + m1 * e1 for p, (m0, m1) in zip(zp, self.M)]
+        return tuple(self.z[:4])
+
+    def get_state(self) -> tuple:
+        has = self.z is not None
+        forces = [0.0] * (self.delay + 1 - len(self.forces)) + list(self.forces)
+        return (*(self.z if has else [0.0] * 5), 1.0 if has else 0.0, *forces,
+                float(len(self.forces)))
+
+    def set_state(self, state) -> None:
+        state = [float(v) for v in state]
+        self.z = state[:5] if state[5] else None
+        n = int(state[-1])
+        self.forces = state[6:-1][len(state) - 7 - n:] if n else []
 
 
 def estimator_pair(name: str, Ts: float, res_pole: float = POLE_RAD_PER_COUNT,

@@ -11,35 +11,18 @@ integrators from before that sample's forward-Euler update.
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 from .estimators import Estimated
 from .lqr import LQR
-from .params import ControllerParams, law_params, preset
+from .measurement import ControllerFault, measurement_fault
+from .params import TUNABLE_GAINS, ControllerParams, law_params, preset
 from .surfaces import sat, sign, sliding_surfaces
 
 try:
-    from ..plant import interface          # bundled: <lib>.controller beside <lib>.plant
-    from ..plant.model import drift_and_gain
+    from ..plant.model import drift_and_gain   # bundled: <lib>.controller beside <lib>.plant
 except ImportError:
-    from plant import interface            # the repo: top-level packages
-    from plant.model import drift_and_gain
-
-# The measurements, in the order step() takes them.
-_STATE = interface.names(interface.CONTROLLER, "input")
-
-
-class ControllerFault(ValueError):
-    """The law cannot produce a finite force from the given measurement."""
-
-
-def measurement_fault(x, horizontal: str):
-    """Raise the :class:`ControllerFault` of a refused sample ``x`` (theta, omega, x, v): the
-    non-finite measurements by name, else the pole near horizontal, ``horizontal`` saying why."""
-    bad = [f"{n}={val!r}" for n, val in zip(_STATE, x) if not math.isfinite(val)]
-    if bad:
-        raise ControllerFault(f"measurement {', '.join(bad)} is not allowed: "
-                              "every measurement must be a finite number")
-    raise ControllerFault(f"theta={x[0]!r} rad is not allowed: {horizontal}")
+    from plant.model import drift_and_gain     # the repo: top-level packages
 
 
 class SlidingModeController:
@@ -340,3 +323,31 @@ def make_controller(params: ControllerParams | str, model=None, **overrides):
     if params.estimator == "inputs":
         return law
     return Estimated(law, params.estimator)
+
+
+def retune(law, **gains) -> None:
+    """Change tunable gains of a running law between two samples, as a bench's external
+    mode does: its state (integrators, memory) stays; the next sample uses them.
+
+    Parameters
+    ----------
+    law : SlidingModeController or Estimated
+        From :func:`make_controller`.
+    **gains
+        Names of ``plant.interface.TUNABLE_GAINS`` and their new values.
+
+    Raises
+    ------
+    ValueError
+        Naming a gain that is not tunable, a value out of its declared range, or a law
+        that takes no gain mid-run (LQR designs its gain once); the law is then unchanged.
+    """
+    inner = law.law if isinstance(law, Estimated) else law
+    for name in gains:
+        if name not in TUNABLE_GAINS:
+            raise ValueError(f"{name} is not allowed mid-run: only the tunable gains "
+                             f"{', '.join(TUNABLE_GAINS)} are")
+    if isinstance(inner, LQR):
+        raise ValueError(f"{', '.join(gains)} is not allowed mid-run with LQR: its gain "
+                         "matrix is designed at initialization")
+    inner.p = replace(inner.p, **gains)      # ControllerParams validates every value

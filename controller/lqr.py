@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import math
 
+from .measurement import measurement_fault
 from .params import ControllerParams, law_params
 
 __all__ = ["LQR", "linearize", "zoh", "dare", "dlqr", "lqr_gain", "weights", "solve",
@@ -239,7 +240,5 @@ class LQR:
         return u
 
     def _fault(self, x):
-        from .laws import measurement_fault        # laws imports this module
-
         measurement_fault(x, f"LQR balances near upright, |cos(theta)| must be >= "
                              f"{self.COS_MIN}")

@@ -22,6 +22,7 @@ ESTIMATORS = tuple(ESTIMATOR_CODES.values())
 # The gains that differ by method (Table 1): what the controller FMU's `gains`
 # parameter chooses between the paper's preset and the host's own values.
 PRESET_GAINS = interface.PRESET_GAINS
+TUNABLE_GAINS = interface.TUNABLE_GAINS
 # The defaults are the controller FMU's start values.
 _START = interface.starts(interface.CONTROLLER)
 
@@ -148,6 +149,35 @@ def bounds(name: str) -> tuple:
     return var.min, var.max
 
 
+def methods_using(name: str) -> tuple:
+    """The methods whose law reads the parameter ``name`` (most: every method)."""
+    return interface.USED_BY.get(name, METHODS)
+
+
+def check_used(method: str, values: dict, strict: bool = False) -> None:
+    """Refuse a parameter of ``values`` (``{name: value}``, names and codes decoded) that
+    the law of ``method`` does not read: it would run as if unset.
+
+    With ``strict=False`` (an FMU host, which may set every start value) only one set to
+    other than its start value is refused; with ``strict=True`` (a name a user gave, e.g.
+    ``--set``) every one.
+
+    Raises
+    ------
+    ValueError
+        Naming the parameter, its value, the method and the methods that use it.
+    """
+    method = _method_name(method)
+    default = ControllerParams()
+    for name, value in values.items():
+        users = methods_using(name)
+        if method in users or (not strict and value == getattr(default, name, value)):
+            continue
+        raise ValueError(f"{name}={value!r} is not used by {method.upper()}: it is a "
+                         f"parameter of {', '.join(m.upper() for m in users)} only; leave it "
+                         "unset, or choose one of those methods")
+
+
 def _fail(name, value, allowed):
     raise ValueError(f"{name}={value!r} is not allowed: {allowed}")
 
@@ -227,7 +257,9 @@ def params_from_parameters(method, gains=1, set_by_host=(), **values) -> Control
         FMU's start values).
     set_by_host : collection of str
         Names the host set explicitly. With ``gains = 1`` a gain set to a value
-        other than the preset's is refused, never silently replaced.
+        other than the preset's is refused, never silently replaced; so is one the
+        law of ``method`` does not read, set to other than its start value
+        (:func:`check_used`).
     **values
         Fields of :class:`ControllerParams`, each used as given (0 included);
         ``discretization`` may be its FMU code (1 explicit, 2 implicit).
@@ -240,6 +272,10 @@ def params_from_parameters(method, gains=1, set_by_host=(), **values) -> Control
     method = _method_name(method)
     gain_set = interface.decode(interface.CONTROLLER, "gains", gains)
     values = _decoded(values)
+    host = {k: v for k, v in values.items() if k in set_by_host}
+    for name, value in host.items():     # out of its range: that first, as for every value
+        replace(ControllerParams(), **{name: value})
+    check_used(method, host)             # then one the law of `method` does not read
     if gain_set == "custom":
         return replace(ControllerParams(), method=method, **values)
     paper = PRESETS[method]

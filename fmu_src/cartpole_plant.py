@@ -77,8 +77,23 @@ class CartPolePlant(support.Slave):
         if not -_INF < u < _INF:
             self.log(f"t={current_time:.9g} s: input u={u!r} is not allowed: the force "
                      "must be a finite number; the state is left as it was",
-                     support.Fmi2Status.discard)
+                     support.Status.discard)
             return False
-        self._sim.advance(u, step_size, current_time)
+        sim = self._sim
+        before = sim.get_state()
+        try:
+            x = sim.advance(u, step_size, current_time)
+            ok = all(-_INF < v < _INF for v in x) and -_INF < sim.t < _INF
+        except (ArithmeticError, ValueError):    # a sine of an overflowed argument, ...
+            ok = False
+        if not ok:
+            sim.set_state(before)
+            self.log(f"fmi2DoStep(t={current_time!r}, h={step_size!r}) with u={u!r}: the "
+                     f"state would leave the finite numbers (from theta, omega, x, v = "
+                     f"{', '.join(repr(v) for v in before[1:])}, {sim.substeps} RK4 substeps "
+                     f"of {step_size / sim.substeps!r} s); allowed: a step and a force whose "
+                     "integration stays finite; the state is left as it was",
+                     support.Status.discard)
+            return False
         self._publish()
         return True

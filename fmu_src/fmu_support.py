@@ -1,5 +1,6 @@
-"""What both slaves share: typed variables with units and limits, a complete
-modelDescription, and FMI error reporting.
+"""The FMI 2.0 adapter of both slaves (pythonfmu 0.7.0): typed variables with units and
+limits, a complete modelDescription, FMI error reporting, and pythonfmu's workarounds.
+The exporter-neutral half (the guard, parameters, the FMU state) is ``fmu_core``.
 
 Bundled into each FMU under that FMU's own package name, so it must import
 nothing from the project: the slaves hand it their variables
@@ -8,26 +9,41 @@ nothing from the project: the slaves hand it their variables
 from __future__ import annotations
 
 import ctypes
-import json
-import math
 import os
 import sys
 
 from pythonfmu import Boolean, Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real
+from pythonfmu.default_experiment import DefaultExperiment
 from pythonfmu.enums import Fmi2Status
 
+from . import fmu_core as core
 from . import fmu_metadata
+from .fmi_states import FMI2_COSIMULATION, TIME_TOLERANCE, communication_point_tolerance
+from .fmu_core import finite, finite_numbers
 from .fmu_metadata import shared_layout
 
 __all__ = ["Slave", "RealVar", "IntegerVar", "shared_layout", "settle_instantiation", "finite",
-           "finite_numbers", "CALLBACKS"]
+           "finite_numbers", "CALLBACKS", "Status", "Fmi2Status", "DefaultExperiment",
+           "MACHINE", "FMI_CALLS", "TIME_TOLERANCE", "communication_point_tolerance"]
+
+Status = Fmi2Status
+
+# The state machine every slave follows (fmu_src/fmi_states.py); the shim checks the same
+# table, compiled in, and reads the state the slave keeps in the memory they share.
+MACHINE = FMI2_COSIMULATION
+_STATE = {name: i for i, name in enumerate(MACHINE.states)}
+INSTANTIATED, INITIALIZATION_MODE = _STATE["instantiated"], _STATE["initializationMode"]
+STEP_COMPLETE, STEP_FAILED = _STATE["stepComplete"], _STATE["stepFailed"]
+TERMINATED, ERROR = _STATE["terminated"], _STATE["error"]
+
 
 
 def _shared_memory(slave, resources, model_identifier: str, n_real: int, n_boolean: int):
-    """The arrays of the inputs and outputs: the shim's memory when this FMU runs under
-    its shim (``cartpole_shim_attach``, which also takes the slave, whose ``do_step`` the
-    shim then calls itself), else private ones (pythonfmu's own binary, e.g.
-    win64, serves them through the slave's getters and setters)."""
+    """The arrays of the inputs and outputs and the int of the instance's FMI state: the
+    shim's memory when this FMU runs under its shim (``cartpole_shim_attach``, which also
+    takes the slave, whose ``do_step`` the shim then calls itself), else private ones
+    (pythonfmu's own binary, e.g. win64, serves them through the slave's getters and
+    setters)."""
     reals_type, booleans_type = ctypes.c_double * n_real, ctypes.c_int * n_boolean
     binary = None if not resources else os.path.join(
         os.path.dirname(os.path.abspath(resources)), "binaries", "linux64",
@@ -44,37 +60,22 @@ def _shared_memory(slave, resources, model_identifier: str, n_real: int, n_boole
                 attach = getattr(lib, "cartpole_shim_attach", None)
                 if attach is not None:
                     reals, booleans = ctypes.c_void_p(), ctypes.c_void_p()
+                    state = ctypes.c_void_p()
                     attach.restype = ctypes.c_int
                     attach.argtypes = (ctypes.c_size_t, ctypes.c_size_t,
+                                       ctypes.POINTER(ctypes.c_void_p),
                                        ctypes.POINTER(ctypes.c_void_p),
                                        ctypes.POINTER(ctypes.c_void_p), ctypes.py_object,
                                        ctypes.py_object)
                     # the slave and its log queue, borrowed: pythonfmu holds both
                     if attach(n_real, n_boolean, ctypes.byref(reals), ctypes.byref(booleans),
-                              slave, slave.log_queue):
+                              ctypes.byref(state), slave, slave.log_queue):
                         return (reals_type.from_address(reals.value),
-                                booleans_type.from_address(booleans.value))
+                                booleans_type.from_address(booleans.value),
+                                ctypes.c_int.from_address(state.value))
             finally:
                 _ctypes.dlclose(lib._handle)     # the host's own handle keeps it loaded
-    return reals_type(), booleans_type()
-
-
-def _real_slot(slot: int) -> property:
-    def get(self):
-        return self._reals[slot]
-
-    def put(self, value):
-        self._reals[slot] = value
-    return property(get, put)
-
-
-def _boolean_slot(slot: int) -> property:
-    def get(self):
-        return self._booleans[slot] != 0
-
-    def put(self, value):
-        self._booleans[slot] = 1 if value else 0
-    return property(get, put)
+    return reals_type(), booleans_type(), ctypes.c_int()
 
 
 class _Named:
@@ -173,52 +174,75 @@ class IntegerVar(Integer):
 
 # Every method pythonfmu calls on a slave. An exception in any of them becomes fmi2Fatal
 # and leaves pythonfmu's GIL state broken (the host segfaults a call or two later), so
-# each is wrapped by `_guarded`: an exception is logged as an error (the shim turns it
-# into fmi2Error) and a neutral value returned.
+# each is wrapped by `fmu_core.guarded`: an exception is logged as an error (the shim turns
+# it into fmi2Error) and a neutral value returned.
 CALLBACKS = ("setup_experiment", "enter_initialization_mode", "exit_initialization_mode",
              "do_step", "terminate", "get_integer", "get_real", "get_boolean", "get_string",
              "set_integer", "set_real", "set_boolean", "set_string", "_get_fmu_state",
              "_set_fmu_state")
 
+# The FMI call each callback serves: `_guarded` checks it against MACHINE before it runs.
+FMI_CALLS = {
+    "setup_experiment": "fmi2SetupExperiment",
+    "enter_initialization_mode": "fmi2EnterInitializationMode",
+    "exit_initialization_mode": "fmi2ExitInitializationMode", "do_step": "fmi2DoStep",
+    "terminate": "fmi2Terminate", "get_integer": "fmi2GetInteger", "get_real": "fmi2GetReal",
+    "get_boolean": "fmi2GetBoolean", "get_string": "fmi2GetString",
+    "set_integer": "fmi2SetInteger", "set_real": "fmi2SetReal",
+    "set_boolean": "fmi2SetBoolean", "set_string": "fmi2SetString",
+    "_get_fmu_state": "fmi2GetFMUstate", "_set_fmu_state": "fmi2SetFMUstate"}
 
 NEUTRAL = {"get_integer": 0, "get_real": 0.0, "get_boolean": False, "get_string": ""}
 
 
-def _guarded(name, method):
-    def failed(self, exc, args):
-        try:
-            self.log(f"{name}: {type(exc).__name__}: {exc}"[:2000], Fmi2Status.error)
-        except BaseException:
-            pass
-        if name == "do_step":
-            return False
-        if name in NEUTRAL:              # of the type the getter's caller converts
-            return [NEUTRAL[name]] * len(args[0]) if args else []
-        if name == "_get_fmu_state":
-            return {"invalid": True}
-        return None
+def _checked(name, method):
+    """``method`` behind :data:`MACHINE` (inside the guard of ``fmu_core``, which catches
+    what it raises): refused (an error logged, the neutral value returned) in a state the
+    table does not allow; after a call that succeeded, the table's next state (error after
+    an initialization that failed). ``do_step`` also refuses a step that does not begin
+    where the last one ended, and a discarded step leaves the slave in stepFailed."""
+    call_name = FMI_CALLS[name]
+    mask = MACHINE.mask(call_name)
+    after = MACHINE.after.get(call_name)
+    after = None if after is None else _STATE[after]
 
-    if name == "do_step":     # every step: its own signature, no *args tuple (~0.2 us a call)
+    if name == "do_step":     # every step: its own signature, no *args tuple
         def call(self, current_time, step_size):
-            try:
-                if self._logged:
-                    self._release_read_messages()
-                return method(self, current_time, step_size)
-            except BaseException as exc:     # KeyboardInterrupt too: never into pythonfmu
-                return failed(self, exc, ())
+            state = self._fmi_state
+            if state.value != STEP_COMPLETE:
+                self.refuse_call(call_name)
+                return False
+            if current_time != self._next_time and not self.on_time(current_time,
+                                                                     step_size):
+                return False
+            self._discarded = False
+            if method(self, current_time, step_size):
+                self._next_time = current_time + step_size
+                return True
+            if self._discarded:          # FMI 2.0: a discarded step fails the slave
+                state.value = STEP_FAILED
+            return False
     else:
         def call(self, *args):
-            try:
-                if self._logged:
-                    self._release_read_messages()
-                return method(self, *args)
-            except BaseException as exc:
-                return failed(self, exc, args)
-    call.__name__, call.__doc__, call.__wrapped__ = method.__name__, method.__doc__, method
+            # a get of nothing is pythonfmu's own way to hand over the messages
+            if not (mask >> self._fmi_state.value) & 1 and not (
+                    name in NEUTRAL and args and not args[0]):
+                self.refuse_call(call_name)
+                return core.neutral_result(self, name, args, NEUTRAL)
+            result = method(self, *args)
+            if after is not None:
+                self._fmi_state.value = ERROR if (
+                    after == STEP_COMPLETE and self.error is not None) else after
+            return result
+    call.__name__, call.__doc__, call.checked = method.__name__, method.__doc__, True
     return call
 
 
-class Slave(Fmi2Slave):
+def _check_class(cls, names) -> None:
+    core.check_class(cls, names, _checked)
+
+
+class Slave(core.Core, Fmi2Slave):
     """Base of the project's slaves.
 
     Subclasses call :meth:`declare` with their variables of ``plant.interface``;
@@ -227,46 +251,61 @@ class Slave(Fmi2Slave):
     have no direct feedthrough (they change only in ``doStep``).
     """
 
+    Status = Fmi2Status
+    error_status = Fmi2Status.error
+    FMI = "fmi2"
+    INITIALIZE = "fmi2SetupExperiment, fmi2EnterInitializationMode and fmi2ExitInitializationMode"
+    FMI_CALLS = FMI_CALLS
+    FAILED = ("the instance is now in state error: call fmi2Reset, or fmi2SetFMUstate with a "
+              "state taken before")
+    SET_STATE_CALL = "SetFMUstate"
+    SETUP_CALL = "fmi2SetupExperiment"
+    RESTORABLE = MACHINE.allowed_states("fmi2GetFMUstate")
+
     def __init_subclass__(cls, **kwargs):
         super().__init_subclass__(**kwargs)
-        for name in CALLBACKS:           # what a subclass defines is guarded too
-            method = cls.__dict__.get(name)
-            if method is not None and not hasattr(method, "__wrapped__"):
-                setattr(cls, name, _guarded(name, method))
+        # what a subclass defines is checked and guarded too (the guard outside)
+        _check_class(cls, [n for n in CALLBACKS if n in cls.__dict__])
+        core.guard_class(cls, [n for n in CALLBACKS if n in cls.__dict__], NEUTRAL)
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
         self._names_cache = {}
-        # Parameters the host set (fmi2SetReal/Integer): a preset choice refuses
-        # those that disagree with it instead of silently replacing them.
-        self.set_by_host = set()
+        self.set_by_host = set()         # the parameters the host set (fmi2SetReal/Integer)
         self._logged = []                # messages queued for pythonfmu, not yet released
+        # The instance's state in MACHINE (declare moves it into the shim's memory), the
+        # experiment's start and where the next doStep must begin.
+        self._fmi_state = ctypes.c_int(INSTANTIATED)
+        self.start_time = self._next_time = 0.0
+        self._discarded = False          # the running doStep logged a discard
+
+    def before_call(self):
+        if self._logged:
+            self._release_read_messages()
+
+    # pythonfmu 0.7.0's clearLogBuffer keeps a reference to each of these of every message
+    LEAKED_FIELDS = ("status", "category", "msg")
 
     def log(self, msg, status=Fmi2Status.ok, category=None, debug=None):
         super().log(msg, status, category, debug)
         self._logged.append(self.log_queue[-1])
+        if status == Fmi2Status.discard:
+            self._discarded = True
 
-    def _release_read_messages(self):
-        """Give back the references pythonfmu 0.7.0 keeps of each message it read.
+    @property
+    def fmi_state(self) -> str:
+        """The instance's state in :data:`MACHINE`, by name."""
+        return MACHINE.states[self._fmi_state.value]
 
-        Its clearLogBuffer takes a new reference to each queued message's
-        ``msg``, ``category`` and ``status`` and never releases them, so every
-        message text would stay in memory for good (an error per doStep: without
-        bound). It empties the queue of what it read, at the end of every call,
-        so at the start of the next one the messages no longer queued are read:
-        drop the reference it kept of each field. A field held by nothing but
-        the message, this list and that reference is the sign of the leak; one
-        held less (a pythonfmu that releases them) is left alone.
-        """
-        read = len(self._logged) - len(self.log_queue)
-        if read <= 0:
-            return
-        for message in self._logged[:read]:
-            for field in (message.status, message.category, message.msg):
-                # the message's, the loop's, getrefcount's argument, pythonfmu's
-                if sys.getrefcount(field) >= 4:
-                    ctypes.pythonapi.Py_DecRef(ctypes.py_object(field))
-        del self._logged[:read]
+    def refuse_call(self, call: str) -> None:
+        """Log ``call`` refused in the current state (:meth:`StateMachine.refusal`)."""
+        self.log(MACHINE.refusal(call, self.fmi_state), Fmi2Status.error)
+
+    def enter_error_state(self) -> None:
+        self._fmi_state.value = ERROR
+
+    def restore_fmi_state(self, state: str) -> None:
+        self._fmi_state.value = _STATE[state]
 
     def _add(self, var, value):
         setattr(self, var.local_name, value)
@@ -278,18 +317,12 @@ class Slave(Fmi2Slave):
         ``units``: the SI exponents of each unit name, for the UnitDefinitions. Each
         variable starts at its start value (an output at 0 or false).
         """
-        self._units = units
-        self._declared = tuple(variables)        # for the modelDescription (fmu_metadata)
-        layout = shared_layout(variables)
+        layout = self.declare_core(variables, units)
         cls = type(self)
-        if cls.__dict__.get("_layout") != layout:    # once per class: the inputs and outputs
-            for name, slot in layout["slots"].items():
-                setattr(cls, name, (_real_slot if layout["types"][name] == "Real"
-                                    else _boolean_slot)(slot))
-            cls._layout = layout
-        self._reals, self._booleans = _shared_memory(
+        self._reals, self._booleans, self._fmi_state = _shared_memory(
             self, getattr(self, "resources", None), cls.__name__, layout["n_real"],
             layout["n_boolean"])
+        self._fmi_state.value = INSTANTIATED
         for var in variables:
             kwargs = dict(causality=getattr(Fmi2Causality, var.causality),
                           variability=getattr(Fmi2Variability, var.variability),
@@ -330,6 +363,8 @@ class Slave(Fmi2Slave):
         names = self._real_names(vrs)
         if names is None:
             return super().set_real(vrs, values)
+        if not self.accept_reals("fmi2SetReal", vrs, values):
+            return None
         names, params = names
         for name, value in zip(names, values):
             setattr(self, name, value)
@@ -341,152 +376,24 @@ class Slave(Fmi2Slave):
         self.set_by_host.update(self.vars[vr].local_name for vr in vrs
                                 if self.vars[vr].causality == Fmi2Causality.parameter)
 
-    def shared_slice(self, names) -> slice:
-        """The slots of these Real inputs or outputs in ``self._reals``, which must follow
-        one another in this order: a step reads or writes them with one slice."""
-        slots = [self._layout["slots"][n] for n in names]
-        if slots != list(range(slots[0], slots[0] + len(slots))) or any(
-                self._layout["types"][n] != "Real" for n in names):
-            raise ValueError(f"{names} are not consecutive Real slots of the shared memory")
-        return slice(slots[0], slots[-1] + 1)
-
-    def parameter_values(self, names) -> dict:
-        """``{name: value}`` of these parameters as they stand."""
-        return {name: getattr(self, name) for name in names}
-
-    def publish(self, values: dict) -> None:
-        """Write the values that really run into their parameters, so a host reads them back."""
-        for name, value in values.items():
-            setattr(self, name, value)
-
-    # pythonfmu 0.7.0 turns a Python exception into fmi2Fatal and leaves the
-    # GIL state it took unreleased, which later crashes the host process. So
-    # the slaves never raise: they log the error and refuse to step.
-    error = None
-
-    # What stops an instance: an invalid parameter (fmi2Error, category
-    # logStatusError) or a latched fault in the data (fmi2Discard, category
-    # logStatusDiscard). The shim turns a logged error into the call's status.
-    error_status = Fmi2Status.error
-
-    def fail(self, message: str, status: Fmi2Status = Fmi2Status.error) -> None:
-        """Log ``message`` through the FMI logger; every later step is refused with ``status``."""
-        self.error = message
-        self.error_status = status
-        self.log(message, status)
-
-    def step_allowed(self, current_time: float, step_size: float, zero_ok: bool) -> bool:
-        """Log and refuse (False) a doStep whose t or h is not finite, or h < 0 (h <= 0 unless
-        ``zero_ok``)."""
-        if math.isfinite(current_time) and math.isfinite(step_size) and (
-                step_size > 0 or (zero_ok and step_size == 0)):
-            return True
-        self.log(f"doStep(t={current_time!r}, h={step_size!r}) is not allowed: t and h must "
-                 f"be finite, h {'>=' if zero_ok else '>'} 0", Fmi2Status.error)
-        return False
-
-    def refuse_step(self, current_time: float) -> bool:
-        """Log why this instance cannot step; ``do_step`` returns it (False: fmi2Discard)."""
-        if self.error is None:       # never initialized (under the shim, it refuses first)
-            self.log(f"doStep(t={current_time!r}): this instance is not initialized: call "
-                     "fmi2SetupExperiment, fmi2EnterInitializationMode and "
-                     "fmi2ExitInitializationMode first", Fmi2Status.error)
-            return False
-        self.log(f"t={current_time:.9g} s: cannot step: {self.error}", self.error_status)
-        return False
-
-    # FMU state: every registered variable plus what the subclass keeps inside.
-
-    def internal_state(self):
-        """JSON-able internal state beyond the registered variables (override)."""
-        return None
-
-    def restore_internal_state(self, state) -> None:
-        """Rebuild the internal state from :meth:`internal_state`'s value (override)."""
-
-    def _get_fmu_state(self):
-        return {"fmu": type(self).__name__,
-                "vars": {v.local_name: getattr(self, v.local_name) for v in self.vars.values()},
-                "error": self.error, "error_status": int(self.error_status),
-                "internal": self.internal_state()}
-
-    def _check_state(self, state) -> None:
-        """Refuse a state that is not this FMU's: field by field, before anything changes."""
-        if not isinstance(state, dict) or set(state) != {"fmu", "vars", "error",
-                                                          "error_status", "internal"}:
-            raise ValueError("the state is not a state of this FMU (wrong fields)")
-        if state["fmu"] != type(self).__name__:
-            raise ValueError(f"the state is one of {state['fmu']!r}, not of "
-                             f"{type(self).__name__!r}")
-        values = state["vars"]
-        kinds = {v.local_name: v for v in self.vars.values()}
-        if not isinstance(values, dict) or set(values) != set(kinds):
-            raise ValueError("the state's variables are not this FMU's")
-        for name, value in values.items():
-            var = kinds[name]
-            ok = (isinstance(value, bool) if isinstance(var, Boolean) else
-                  isinstance(value, int) and not isinstance(value, bool)
-                  if isinstance(var, Integer) else
-                  isinstance(value, (int, float)) and not isinstance(value, bool))
-            if not ok:
-                raise ValueError(f"the state's {name}={value!r} is not a {type(var).__name__}")
-        if not (state["error"] is None or isinstance(state["error"], str)):
-            raise ValueError("the state's error is not a message")
-        if state["error_status"] not in {int(s) for s in Fmi2Status}:
-            raise ValueError(f"the state's error_status={state['error_status']!r} is not an "
-                             "FMI status")
-        self.check_internal_state(state["internal"])
-
-    def check_internal_state(self, internal) -> None:
-        """Raise ValueError unless ``internal`` is what :meth:`internal_state` could have
-        returned (override with :meth:`internal_state`)."""
-        if internal is not None:
-            raise ValueError("the state's internal part is not this FMU's")
-
-    def _set_fmu_state(self, state):
-        self._check_state(state)
-        before = self._get_fmu_state()
-        try:
-            self._apply_state(state)
-        except BaseException:
-            self._apply_state(before)        # all or nothing
-            raise
-
-    def _apply_state(self, state):
-        for name, value in state["vars"].items():
-            setattr(self, name, value)
-        self.error = state["error"]
-        self.error_status = Fmi2Status(state["error_status"])
-        self.restore_internal_state(state["internal"])
-
-    @staticmethod
-    def _fmu_state_from_bytes(state: bytes):
-        # Garbage bytes: a value _set_fmu_state refuses (and logs), never an exception here,
-        # where no instance could log it.
-        try:
-            return json.loads(bytes(state).decode("utf-8"))
-        except BaseException:
-            return None
-
     def to_xml(self, model_options=dict()):
-        root = super().to_xml(model_options)
-        # build.py writes a GUID hashed from everything bundled, and the project's version.
+        # pythonfmu reads each start value through the getters, which MACHINE allows from
+        # initializationMode on: read them as a host there would (nothing else runs).
+        state = self._fmi_state.value
+        self._fmi_state.value = INITIALIZATION_MODE
+        try:
+            root = super().to_xml(model_options)
+        finally:
+            self._fmi_state.value = state
+        # build.py writes a GUID hashed from everything bundled, the project's version and
+        # what the modelDescription says about the FMU (ABOUT: copyright, licence, tool, time).
         package = sys.modules.get(__package__ or "")
         fmu_metadata.complete(root, self._declared, self._units,
                               guid=getattr(package, "GUID", None),
-                              version=getattr(package, "VERSION", None))
+                              version=getattr(package, "VERSION", None),
+                              about=getattr(package, "ABOUT", None))
         return root
 
 
-for _name in CALLBACKS:                  # Slave's own and those it inherits from pythonfmu
-    setattr(Slave, _name, _guarded(_name, getattr(Slave, _name)))
-
-
-def finite(value) -> bool:
-    return isinstance(value, (int, float)) and math.isfinite(value)
-
-
-def finite_numbers(values) -> bool:
-    """True when ``values`` is a list of finite numbers (no bool): a restored state's."""
-    return isinstance(values, list) and all(
-        finite(v) and not isinstance(v, bool) for v in values)
+_check_class(Slave, CALLBACKS)                 # Slave's own and those of pythonfmu
+core.guard_class(Slave, CALLBACKS, NEUTRAL)

@@ -5,7 +5,7 @@ integer codes of each variable of the controller FMU (:data:`CONTROLLER`) and
 the plant FMU (:data:`PLANT`), in value-reference order, and the SI exponents
 of their units (:data:`UNITS`). The slaves declare exactly these variables; the
 masters, the SSP builder, the result records, the parameter checks of
-``controller.params`` and ``plant`` and the README's variable tables derive
+``controller.params`` and ``plant`` and the docs' variable tables derive
 from them.
 
 It imports nothing (not even the standard library): it is bundled into both
@@ -18,13 +18,15 @@ that every value in the declared range is accepted and every other refused.
 """
 
 __all__ = ["Variable", "UNITS", "SMALLEST_POSITIVE", "BELOW_ONE", "STATE", "PHYSICAL",
-           "PRESET_GAINS", "LQR_SCALES", "INITIAL_STATE", "PERTURBATIONS", "CONTROLLER", "PLANT", "FMUS",
+           "PRESET_GAINS", "TUNABLE_GAINS", "LQR_SCALES", "INITIAL_STATE", "PERTURBATIONS",
+           "SCENARIO_BOUNDS", "USED_BY", "CONTROLLER", "PLANT", "FMUS",
            "variable", "names", "starts", "codes", "decode", "code", "allowed", "connections"]
 
 # FMI's bounds are inclusive: "> 0" is the smallest normal double, "< 1" the largest below 1.
 SMALLEST_POSITIVE = float.fromhex("0x1p-1022")
 BELOW_ONE = 1.0 - 2.0 ** -53
-_DEG = 3.141592653589793 / 180.0
+_PI = 3.141592653589793
+_DEG = _PI / 180.0
 
 # Display names of the units used by the FMUs (FMI 2 UnitDefinitions with SI exponents).
 # Each follows from the equation the variable appears in (tests/fmus/test_units.py runs the
@@ -48,7 +50,8 @@ class Variable:
     ----------
     name : str
     causality : {'input', 'output', 'parameter'}
-    variability : {'continuous', 'discrete', 'fixed'}
+    variability : {'continuous', 'discrete', 'fixed', 'tunable'}
+        ``'tunable'``: a parameter a host may set between two ``doStep`` calls (FMI 2.0).
     type : {'Real', 'Integer', 'Boolean'}
     unit : str or None
         A key of :data:`UNITS` (Real only).
@@ -87,8 +90,8 @@ def _signal(name, causality, variability, unit, description, start=None, depends
                     start=start, depends=depends)
 
 
-def _param(name, unit, description, start, lo=None, hi=None, zero=None):
-    return Variable(name, "parameter", "fixed", "Real", unit, lo, hi, description, start,
+def _param(name, unit, description, start, lo=None, hi=None, zero=None, variability="fixed"):
+    return Variable(name, "parameter", variability, "Real", unit, lo, hi, description, start,
                     zero=zero)
 
 
@@ -121,6 +124,7 @@ LQR_SCALES = (("q_theta", "rad", 0.1, "pole angle"),
               ("q_v", "m/s", 0.5, "cart velocity"),
               ("r_u", "N", 5.0, "force"))
 _EXPONENT = (SMALLEST_POSITIVE, 1.0)
+_LQR_RANGE = (1e-6, 1e6)
 # The gains that differ by method (Table 1): what the controller's `gains` chooses between
 # the paper's preset of `method` and the host's own values. Name, unit, start, range, meaning.
 _GAINS = (
@@ -140,11 +144,30 @@ _GAINS = (
     ("Gamma", "s3/rad", 10.0, _POSITIVE,
      "adaptation constant of ASTDTSMC, betadot = sign(S1)/Gamma"),
     # LQR (method 5), Bryson's rule: each weight is 1/(largest acceptable value)^2
-    # (controller.lqr). Appended last: every earlier value reference stays as it was.
-    *((name, unit, start, _POSITIVE, f"LQR: largest acceptable {what}, weight 1/{name}^2")
+    # (controller.lqr). Appended last: every earlier value reference stays as it was. Six
+    # decades either way: the Riccati solver converges over all of it (at the smallest
+    # double the weight overflowed, at 1e50 N the doubling did not converge).
+    *((name, unit, start, _LQR_RANGE, f"LQR: largest acceptable {what}, weight 1/{name}^2")
       for name, unit, start, what in LQR_SCALES),
 )
 PRESET_GAINS = tuple(g[0] for g in _GAINS)
+# The gains a sliding-mode law takes mid-run (tunable: set between two steps, as a bench's
+# external mode does): each scales a term of the force, none changes the law's state or its
+# model. The exponents reshape the surfaces and LQR's scales are designed once: fixed.
+TUNABLE_GAINS = ("lambda1", "lambda2", "K", "phi1", "phi2", "kappa1", "L1", "L2", "Gamma")
+
+# The laws that read each controller parameter; every law reads the others (Ts, u_max, the
+# nominal model, the estimator). A host that sets one of these to other than its start value
+# for a law that ignores it is refused: it would run as if unset.
+_SLIDING = ("dsmc", "dtsmc", "adtsmc", "astdtsmc")
+USED_BY = {
+    **dict.fromkeys(("lambda1", "lambda2", "gamma1", "gamma2", "phi_z", "z_U", "eps",
+                     "zdot_cutoff"), _SLIDING),
+    **dict.fromkeys(("K", "phi1"), ("dsmc", "dtsmc", "adtsmc")),
+    **dict.fromkeys(("phi2", "kappa1"), ("adtsmc",)),
+    **dict.fromkeys(("L1", "L2", "Gamma", "discretization", "phi_st"), ("astdtsmc",)),
+    **dict.fromkeys(tuple(s[0] for s in LQR_SCALES), ("lqr",)),
+}
 
 # The initial state and the perturbations of the plant; their start values are the nominal
 # scenario (Table 2, Figs 2-5), which a named `scenario` replaces by its own.
@@ -160,6 +183,13 @@ PERTURBATIONS = (
     ("df1_amp", "rad/s2", 0.5, "amplitude of df1 = df1_amp sin(theta)"),
     ("df2_amp", "m/s2", 0.5, "amplitude of df2 = df2_amp sin(x)"),
 )
+
+# The largest magnitude of each scenario parameter, both signs: an angle within one turn of
+# upright, the rest far beyond any cart pole's and small enough that the plant's RK4 stays
+# finite over a run (a pole started at 1e308 rad overflowed sin() on the first step).
+SCENARIO_BOUNDS = {"theta0": _PI, "omega0": 1e3, "x0": 1e3, "v0": 1e2,
+                   "d1_amp": 1e3, "d2_amp": 1e3, "d_freq": 1e4, "d_phase": 2 * _PI,
+                   "df1_amp": 1e3, "df2_amp": 1e3}
 
 # The initial states the named scenarios (plant/scenarios.py) set apart: -60 or -40 deg; each
 # starts the others at rest at the origin.
@@ -200,15 +230,15 @@ CONTROLLER = (
           SMALLEST_POSITIVE),
     *(_param(n, unit, what, start, SMALLEST_POSITIVE, hi)    # the law runs the same model
       for n, unit, start, hi, _, what in PHYSICAL),
-    *(_param(n, unit, what + "; with gains = 1, the preset of `method`", start, lo, hi)
+    *(_param(n, unit, what + "; with gains = 1, the preset of `method`", start, lo, hi,
+             variability="tunable" if n in TUNABLE_GAINS else "fixed")
       for n, unit, start, (lo, hi), what in _GAINS),
     # Last, so that every earlier value reference stays as it was.
     _coded("estimator", 0, {0: "inputs", 1: "difference", 2: "kalman"},
            "velocities the law uses: 0 inputs (omega and v as given); 1 difference (filtered "
            "differences of theta and x), 2 kalman (a steady-state kinematic Kalman filter of "
            "theta and x); with 1 and 2 the inputs omega and v are ignored"),
-    # The rig designs' two cures of the quantized rig's limit cycle (README, "Chattering on
-    # the rig"); 0 runs the paper's law. Appended last: earlier value references stay.
+    # The rig designs' two cures of the quantized rig's limit cycle (docs/chattering.md); 0 runs the paper's law. Appended last: earlier value references stay.
     _param("zdot_cutoff", "Hz", "cut-off of a first-order low pass on zdot, the finite "
           "difference of z in the equivalent control (DSMC, DTSMC, ADTSMC, ASTDTSMC); "
           "0: unfiltered, the paper's law", 0.0, 0.0, zero="unfiltered"),
@@ -234,7 +264,8 @@ PLANT = (
            "(the initial state and perturbations as given); a named scenario refuses a "
            "parameter set to another value"),
     *(_param(n, unit, what + "; fixed by a named scenario, as given with scenario = 3",
-            start) for n, unit, start, what in INITIAL_STATE + PERTURBATIONS),
+            start, -SCENARIO_BOUNDS[n], SCENARIO_BOUNDS[n])
+      for n, unit, start, what in INITIAL_STATE + PERTURBATIONS),
     # At most 10 000 RK4 steps per doStep: a bound on the work of one call.
     Variable("substeps", "parameter", "fixed", "Integer", None, 1, 10_000,
              "RK4 steps per communication step", 4),

@@ -125,6 +125,9 @@ def scenario_from_parameters(name, set_by_host=(), **values) -> Scenario:
         if isinstance(value, bool) or not (isinstance(value, (int, float))
                                            and math.isfinite(value)):
             raise ValueError(f"{key}={value!r} is not allowed: it must be a finite number")
+        var = interface.variable(interface.PLANT, key)     # the range the FMU declares
+        if not var.min <= value <= var.max:
+            raise ValueError(f"{key}={value!r} is not allowed: {interface.allowed(var)}")
     if name == CUSTOM:
         given = {**scenario_parameters(SCENARIOS["nominal"]), **values}
         return Scenario(CUSTOM, tuple(float(given[k]) for k in INITIAL_STATE_PARAMETERS),

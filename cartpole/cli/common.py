@@ -7,31 +7,36 @@ Each argument type refuses a bad value with a message naming it; each check rais
 from __future__ import annotations
 
 import argparse
-import contextlib
 import math
 import os
+import sys
 from pathlib import Path
 
 import controller
 import plant.scenarios as plant_scenarios
 from plant import interface
 
-from cartpole.cosim import paths
-from cartpole.errors import FmuFileError, InvalidValueError, UsageError
+from cartpole.cosim import describe, paths
+from cartpole.errors import ExitStatus, FmuFileError, InvalidValueError, UsageError
+from cartpole.results import outputs
 from cartpole.results.outputs import check_writable
 from cartpole.signals import deferred_signals
 
-__all__ = ["RESULTS", "USAGE_STATUS", "INCOMPLETE_STATUS",
+__all__ = ["RESULTS", "ExitStatus", "USAGE_STATUS", "INCOMPLETE_STATUS", "STARTUP_STATUS",
+           "INTERRUPTED_STATUS",
            "UsageError", "Parser", "HelpFormatter", "one_line", "positive", "non_negative",
            "count", "non_negative_count", "method_argument", "scenario_argument",
            "discretization_argument", "methods_argument", "check_output_file", "run_rig_runs",
            "check_output_folder", "check_fmu", "check_fmus", "make_parents",
            "deferred_signals", "published", "add_method_option",
-           "add_super_twisting_options", "add_fmu_options"]
+           "add_super_twisting_options", "add_fmu_options", "add_key_file_option"]
 
 RESULTS = Path("results")                 # every default output lies under it (git-ignored)
-USAGE_STATUS = 2                          # argparse's status for a usage error; ours too
-INCOMPLETE_STATUS = 3                     # a HIL run stopped early; a study left runs to do
+# The exit statuses, from their one table (cartpole.errors.ExitStatus).
+USAGE_STATUS = ExitStatus.USAGE           # argparse's status for a usage error; ours too
+INCOMPLETE_STATUS = ExitStatus.INCOMPLETE  # a HIL run stopped early; a study left runs to do
+STARTUP_STATUS = ExitStatus.STARTUP       # a HIL run whose rig never answered
+INTERRUPTED_STATUS = ExitStatus.INTERRUPTED
 
 
 def one_line(text) -> str:
@@ -40,11 +45,47 @@ def one_line(text) -> str:
 
 
 class Parser(argparse.ArgumentParser):
-    """An argument parser whose usage errors are one line on stderr (no usage dump)."""
+    """An argument parser whose usage errors are one line on stderr (no usage dump).
+
+    A subcommand's parser (``strict``, set by :func:`cartpole.cli.build_parser`) refuses
+    an argument it does not know itself, naming the subcommand, with its usage line and the
+    closest of its flags; argparse would leave it to the top-level parser, which names
+    only ``cartpole``.
+    """
+
+    strict = False
+
+    def __init__(self, *args, **kwargs):
+        # A shortened flag (--stop-tim) is a typo to name, not a flag to guess.
+        kwargs.setdefault("allow_abbrev", False)
+        super().__init__(*args, **kwargs)
 
     def error(self, message):
         self.exit(USAGE_STATUS, f"{self.prog}: error: {one_line(message)} "
                                 f"(see {self.prog} --help)\n")
+
+    def parse_known_args(self, args=None, namespace=None):
+        namespace, extras = super().parse_known_args(args, namespace)
+        if extras and self.strict:
+            self.unrecognized(extras)
+        return namespace, extras
+
+    def flags(self) -> list:
+        """The option strings this parser offers (not the hidden, renamed ones)."""
+        return [o for a in self._actions if a.help != argparse.SUPPRESS
+                for o in a.option_strings]
+
+    def unrecognized(self, extras) -> None:
+        """Exit with status 2: ``extras[0]`` is not an argument of this parser."""
+        import difflib
+
+        given = extras[0]
+        flag = given.split("=", 1)[0]
+        close = (difflib.get_close_matches(flag, self.flags(), n=1, cutoff=0.6)
+                 if flag.startswith("-") else [])
+        hint = f": did you mean {close[0]}?" if close else ""
+        self.print_usage(sys.stderr)
+        self.error(f"unrecognized argument {given!r}{hint}")
 
 
 class HelpFormatter(argparse.HelpFormatter):
@@ -120,14 +161,6 @@ def methods_argument(text: str) -> list:
     return names
 
 
-def _writable_ancestor(folder: Path, option: str, path) -> None:
-    """The nearest existing ancestor of ``folder`` must be a folder we can create files in."""
-    try:
-        check_writable(folder, option, path)
-    except InvalidValueError as exc:
-        raise UsageError(str(exc)) from None
-
-
 def _given_path(text, option: str, what: str) -> Path:
     """``text`` as a path; an empty one (Path('') is the current folder) is refused."""
     if not str(text).strip():
@@ -136,33 +169,34 @@ def _given_path(text, option: str, what: str) -> Path:
 
 
 def check_output_file(path, option: str = "--out") -> Path:
-    """Refuse an output file that is a folder or cannot be created; creates nothing.
+    """Refuse an output file that breaks the output policy (:mod:`cartpole.results.outputs`:
+    a new name or a regular file, never a link, folder, device or FIFO) or cannot be
+    created; creates nothing.
 
     Raises
     ------
     UsageError
     """
     path = _given_path(path, option, "a file name")
-    if path.is_dir():
-        raise UsageError(f"{option} {str(path)!r} is a folder: give a file name")
-    if path.exists() and not os.access(path, os.W_OK):
-        raise UsageError(f"{option} {str(path)!r} is not writable")
-    _writable_ancestor(path.parent, option, path)
-    return path
+    try:
+        return outputs.check_file(path, option)
+    except InvalidValueError as exc:
+        raise UsageError(str(exc)) from None
 
 
 def check_output_folder(path, option: str = "--out") -> Path:
-    """Refuse an output folder that is a file or cannot be created; creates nothing.
+    """Refuse an output folder that is a file, cannot be created, or holds a link, a device
+    or a FIFO (:func:`cartpole.results.outputs.check_folder`); creates nothing.
 
     Raises
     ------
     UsageError
     """
     path = _given_path(path, option, "a folder")
-    if path.exists() and not path.is_dir():
-        raise UsageError(f"{option} {str(path)!r} is a file: give a folder")
-    _writable_ancestor(path, option, path)
-    return path
+    try:
+        return outputs.check_folder(path, option)
+    except InvalidValueError as exc:
+        raise UsageError(str(exc)) from None
 
 
 def check_fmu(path, label: str) -> None:
@@ -173,7 +207,7 @@ def check_fmu(path, label: str) -> None:
     UsageError
     """
     try:
-        paths.check_fmu(_given_path(path, f"--{label}-fmu", "an .fmu file"), label)
+        describe.check_fmu(_given_path(path, f"--{label}-fmu", "an .fmu file"), label)
     except FmuFileError as exc:
         raise UsageError(f"--{label}-fmu: {exc}") from None
 
@@ -184,8 +218,6 @@ def run_rig_runs(args, name: str, make_study, run, page: str, files: str) -> int
     ``name``), the workers, ``--out`` and the FMU checked, ``run(study, out)`` run (it
     returns the rows' count), ``DIR/page`` printed, then ``files`` written. Status 3 while
     runs are left to resume, 130 on Ctrl-C."""
-    import sys
-
     from cartpole.studies.sweep import check_workers
 
     try:
@@ -200,10 +232,10 @@ def run_rig_runs(args, name: str, make_study, run, page: str, files: str) -> int
     except KeyboardInterrupt:
         print("interrupted: the finished runs are in results.csv; the same command with "
               "--resume runs the rest", file=sys.stderr)
-        return 130
+        return INTERRUPTED_STATUS
     print((out / page).read_text())
     print(f"wrote {out}/{files}")
-    return INCOMPLETE_STATUS if done < len(study.runs()) else 0
+    return INCOMPLETE_STATUS if done < len(study.runs()) else ExitStatus.OK
 
 
 def check_fmus(args) -> None:
@@ -221,21 +253,8 @@ def make_parents(path) -> Path:
 
 
 
-@contextlib.contextmanager
-def published(path):
-    """Write an output file under a temporary name, renamed to ``path`` only on success.
-
-    Yields the temporary path (``.NAME.part`` beside ``path``); on an exception it is
-    removed, so ``path`` only ever holds a finished output (an earlier one is kept).
-    """
-    path = make_parents(path)
-    part = path.with_name(f".{path.name}.part")
-    try:
-        yield part
-    except BaseException:
-        part.unlink(missing_ok=True)
-        raise
-    os.replace(part, path)
+# Write an output under a temporary name, renamed only on success (the output policy's).
+published = outputs.published
 
 
 # ---- options that several subcommands take, with the same meaning --------------------------
@@ -255,6 +274,15 @@ def add_super_twisting_options(p):
                    "its FMU code 1-2 (default: %(default)s, the paper's forward Euler)")
     p.add_argument("--u-max", type=non_negative, default=0.0, metavar="N", help="force limit of the "
                    "controller [N], conditioned on by the implicit law (default: %(default)s, none)")
+
+
+def add_key_file_option(p):
+    """``--key-file``: the key a ``udp://`` rig shares with its node (``hil``, ``rig-check``)."""
+    from cartpole.hil.protocol import DEFAULT_KEY_FILE
+
+    p.add_argument("--key-file", default=str(DEFAULT_KEY_FILE), metavar="PATH",
+                   help="udp rigs: the key shared with the node, hex digits, mode 0600 "
+                   "(cartpole rig-emulator creates it on loopback) (default %(default)s)")
 
 
 def add_fmu_options(p, plant: bool = True):

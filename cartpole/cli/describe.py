@@ -1,7 +1,7 @@
 """``cartpole describe``: an FMU's variables as a Markdown table."""
 from __future__ import annotations
 
-from cartpole.cli.common import UsageError
+from cartpole.cli.common import ExitStatus, UsageError
 
 __all__ = ["add_parser", "run"]
 
@@ -26,6 +26,6 @@ def run(args) -> int:
         except ValueError as exc:        # str.index: no such heading
             raise UsageError(f"--update-readme {args.update_readme!r} has no heading for one "
                              f"of the FMUs ({exc})") from None
-        return 0
+        return ExitStatus.OK
     print("\n\n".join(variable_table(f) for f in args.fmu))
-    return 0
+    return ExitStatus.OK

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 
-from cartpole.cli.common import UsageError, add_fmu_options, check_fmu, positive
+from cartpole.cli.common import ExitStatus, UsageError, add_fmu_options, check_fmu, positive
 
 __all__ = ["add_parser", "run"]
 
@@ -32,11 +32,11 @@ def run(args) -> int:
     if args.hil:
         check_fmu(args.controller_fmu, "controller")
         print(estimation.hil_table(estimation.hil_rows(args.controller_fmu)))
-        return 0
+        return ExitStatus.OK
     shortest = estimation.SKIP_S + estimation.MAX_LAG_S
     if not (math.isfinite(args.stop_time) and args.stop_time > shortest):
         raise UsageError(f"--stop-time {args.stop_time!r} is not allowed: it must be > "
                          f"{shortest:g} s (the first {estimation.SKIP_S:g} s is skipped, lags "
                          f"up to {estimation.MAX_LAG_S * 1e3:g} ms are fitted)")
     print(estimation.table(estimation.study(stop_time=args.stop_time, seed=args.seed)))
-    return 0
+    return ExitStatus.OK

@@ -6,9 +6,10 @@ import sys
 
 from plant import interface
 
+from cartpole.cli.view import add_live_options, start_live
 from cartpole.cli.common import (INCOMPLETE_STATUS, UsageError,
-                                 add_method_option, add_super_twisting_options, check_fmu,
-                                 check_output_file)
+                                 add_key_file_option, add_method_option, add_super_twisting_options, check_fmu,
+                                 check_output_file, ExitStatus)
 from cartpole.cosim import paths
 
 __all__ = ["add_parser", "run"]
@@ -33,13 +34,13 @@ def add_parser(sub, **fmt) -> None:
     from cartpole.hil.loop import LATE_RUN_SHARE, LATENESS_SHARE, SILENCE_SHARE
     from cartpole.hil.master import HilConfig
     from cartpole.hil.presets import PRESETS
-    from cartpole.hil.protocol import DEFAULT_KEY_FILE
     from cartpole.hil.rig import PRIORITIES
     from cartpole.hil.rigs.sim import FAULTS
-    from controller.estimators import ESTIMATORS
+    from controller.estimators import MASTER_ESTIMATORS
 
     p = sub.add_parser("hil", help="the controller FMU against a rig (sim, a UDP DAQ node or "
                        "a DAQ card)", **fmt)
+    add_live_options(p)
     p.add_argument("--rig", default="sim", help="sim (the rig physics in-process, the "
                    "calibrated IP02), sim:RIGFILE (calibrated from a rig file), "
                    "udp://HOST:PORT (a DAQ node, e.g. cartpole rig-emulator), "
@@ -86,7 +87,7 @@ def add_parser(sub, **fmt) -> None:
     p.add_argument("--seed", type=int, default=0,
                    help="seed of the sim rig's jitter (default %(default)s)")
     add_super_twisting_options(p)
-    p.add_argument("--estimator", choices=ESTIMATORS, default=None,
+    p.add_argument("--estimator", choices=MASTER_ESTIMATORS, default=None,
                    help="the pole rate and cart speed from the encoder counts: difference "
                    "(filtered differences, 40 Hz), kalman (steady-state kinematic Kalman "
                    "filters); README 'LQR baseline and estimation' (default: the preset's, "
@@ -99,9 +100,7 @@ def add_parser(sub, **fmt) -> None:
     p.add_argument("--priority", choices=PRIORITIES, default="realtime",
                    help="realtime: the loop under SCHED_FIFO when the system permits it, "
                    "else as normal (the summary says which) (default %(default)s)")
-    p.add_argument("--key-file", default=str(DEFAULT_KEY_FILE), metavar="PATH",
-                   help="udp rigs: the key shared with the node, hex digits, mode 0600 "
-                   "(cartpole rig-emulator creates it on loopback) (default %(default)s)")
+    add_key_file_option(p)
     p.set_defaults(func=run)
 
 
@@ -147,12 +146,17 @@ def run(args) -> int:
     def progress(p):
         print(progress_line(p), file=sys.stderr, flush=True)
 
-    summary = run_hil(cfg, progress=progress)
+    live = start_live(args, cfg)
+    try:
+        summary = run_hil(cfg, progress=progress, live=live)
+    finally:
+        if live is not None:
+            live.close()
     print(json.dumps(summary, indent=2))
     files = summary["files"]
     print(f"hil: stop: {summary['stop_reason']}; {force_line(summary['force'])}; "
           f"wrote {files['log']}, {files['metadata']}, "
           f"{files['summary']}"
           + "".join(f", {png}" for png in files.get("plots", [])), file=sys.stderr)
-    return 0 if summary["duration_reached"] else INCOMPLETE_STATUS
+    return ExitStatus.OK if summary["duration_reached"] else INCOMPLETE_STATUS
 

@@ -20,6 +20,11 @@ def add_parser(sub, **fmt) -> None:
                    help="of both loops and the emulator")
     p.add_argument("--plots", action="store_true",
                    help="time the figures of a --stop-time swing-up log instead")
+    p.add_argument("--live", action="store_true",
+                   help="measure the live view's cost instead: a --stop-time sim-rig catch "
+                   "with its page closed, then open in headless Chromium")
+    p.add_argument("--tabs", type=int, default=1, metavar="N",
+                   help="with --live: the page open in N tabs (default %(default)s)")
     add_fmu_options(p, plant=False)
     p.add_argument("--json", metavar="FILE", help="also write the figures to this JSON file "
                    "(default: none)")
@@ -33,5 +38,8 @@ def run(args) -> int:
     check_fmu(args.controller_fmu, "controller")
     if args.json:
         make_parents(check_output_file(args.json, "--json"))
+    if not 1 <= args.tabs <= 10:
+        from cartpole.cli.common import UsageError
+        raise UsageError(f"--tabs {args.tabs} is not allowed: 1 to 10")
     return report(args.stop_time, args.rate, args.priority, args.plots, args.controller_fmu,
-                  args.json)
+                  args.json, live=args.live, tabs=args.tabs)

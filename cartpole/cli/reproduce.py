@@ -2,7 +2,7 @@
 from __future__ import annotations
 
 from cartpole.cli.common import (RESULTS, UsageError, add_fmu_options, check_fmus,
-                                 check_output_folder, positive)
+                                 check_output_folder, positive, ExitStatus)
 
 __all__ = ["add_parser", "run"]
 
@@ -22,7 +22,7 @@ def run(args) -> int:
     """Run the study into ``--out``; every argument is checked before the first run."""
     from cartpole.cosim.case import Case
     from cartpole.studies.chattering import SAMPLE_PERIODS
-    from cartpole.studies.reproduce import reproduce
+    from cartpole.studies.reproduce import PAGE, reproduce
 
     out = check_output_folder(args.out)
     check_fmus(args)
@@ -34,5 +34,6 @@ def run(args) -> int:
     for Ts in SAMPLE_PERIODS:            # refused now, not after the first runs are written
         Case(stop_time=args.stop_time, step=Ts)
     report = reproduce(out, args.stop_time, args.controller_fmu, args.plant_fmu)
-    print(f"wrote {report.parent}/indices.csv, figures and {report}")
-    return 0
+    print(f"wrote {report.parent}/indices.csv, figures, {report} and its summary page "
+          f"{report.parent / PAGE} (docs/results/{PAGE} is the default run's)")
+    return ExitStatus.OK

@@ -4,7 +4,8 @@ from __future__ import annotations
 import argparse
 import sys
 
-from cartpole.cli.common import INCOMPLETE_STATUS, one_line
+from cartpole.cli.common import INCOMPLETE_STATUS, ExitStatus, add_key_file_option, one_line
+from cartpole.cli.view import add_live_options, start_live
 
 __all__ = ["add_parser", "run"]
 
@@ -17,8 +18,8 @@ def add_parser(sub, **fmt) -> None:
     p = sub.add_parser("rig-check", help="guided bring-up before the first HIL run: encoders, "
                        "switches, e-stop, a low-voltage pulse; writes the calibration back",
                        **fmt)
-    p.add_argument("--rig", default=d.rig, help="sim, sim:RIGFILE, nidaqmx:RIGFILE or "
-                   "comedi:RIGFILE (default %(default)s)")
+    p.add_argument("--rig", default=d.rig, help="sim, sim:RIGFILE, nidaqmx:RIGFILE, "
+                   "comedi:RIGFILE or udp://HOST:PORT (a DAQ node) (default %(default)s)")
     p.add_argument("--distance", type=float, default=d.distance, metavar="M",
                    help="how far you move the cart by hand, measured [m] (default %(default)s)")
     p.add_argument("--volts", type=float, default=d.volts, metavar="V",
@@ -32,6 +33,8 @@ def add_parser(sub, **fmt) -> None:
                        "(default: ask)")
     write.add_argument("--no-write", dest="write", action="store_false", default=None,
                        help="never write the rig file (default: ask)")
+    add_key_file_option(p)
+    add_live_options(p)
     p.set_defaults(func=run)
 
 
@@ -41,14 +44,30 @@ def run(args: argparse.Namespace) -> int:
     from cartpole.hil.rigcheck import CheckConfig, CheckFailed, StdinOperator, rig_check
 
     cfg = CheckConfig(rig=args.rig, distance=args.distance, volts=args.volts,
-                      pulse_s=args.pulse, write=args.write)
+                      pulse_s=args.pulse, write=args.write, key_file=args.key_file)
     check_rig(cfg.rig)
+    live = start_live(args, None, _bringup_info(cfg)) if args.live else start_live(args, None)
+    end = "the check did not finish"
     try:
-        report = rig_check(cfg, StdinOperator())
+        report = rig_check(cfg, StdinOperator(), live=live)
+        end = "passed"
     except CheckFailed as exc:
-        print(f"cartpole rig-check: stopped: {one_line(exc)} (output zero, amplifier off)",
-              file=sys.stderr)
+        end = f"stopped: {one_line(exc)} (output zero, amplifier off)"
+        print(f"cartpole rig-check: {end}", file=sys.stderr)
         return INCOMPLETE_STATUS
+    finally:
+        if live is not None:
+            live.finish({"stop_reason": end})
+            live.close()
     print(f"cartpole rig-check: passed; {'written' if report['written'] else 'not written'}",
           file=sys.stderr)
-    return 0
+    return ExitStatus.OK
+
+
+def _bringup_info(cfg) -> dict:
+    from cartpole.hil.live.bringup import bringup_info
+    from cartpole.hil.rigfile import load_rig_file
+    from plant.rig import RigParams
+
+    return bringup_info(cfg.rig, load_rig_file(cfg.rig_file).params if cfg.rig_file
+                        else RigParams())

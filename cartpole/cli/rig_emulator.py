@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import sys
 
-from cartpole.cli.common import UsageError
+from cartpole.cli.common import ExitStatus, UsageError
 
 __all__ = ["add_parser", "run"]
 
@@ -95,5 +95,5 @@ def run(args) -> int:
               "lab-only interface behind a firewall", file=sys.stderr, flush=True)
     print(f"rig-emulator listening on udp://{args.host}:{node.port}", flush=True)
     node.serve(args.duration)
-    return 0
+    return ExitStatus.OK
 

@@ -21,7 +21,7 @@ def _presets(text: str) -> list:
 
 def add_parser(sub, **fmt) -> None:
     """The ``rig-study`` subcommand and its options."""
-    from cartpole.studies.rig_study import RigStudy
+    from cartpole.studies.rig_study import RATES_HZ, RigStudy
 
     d = RigStudy()
     p = sub.add_parser("rig-study", help="every method on the sim rig over rig variants "
@@ -35,12 +35,21 @@ def add_parser(sub, **fmt) -> None:
                    help=f"rig experiments (default: {','.join(d.presets)})")
     p.add_argument("--variants", type=non_negative_count, metavar="N",
                    help=f"rig variants besides the calibrated one (default: {d.variants})")
+    p.add_argument("--edge-rigs", action="store_true", default=None,
+                   help="also the calibrated rig with twice and with half the friction, "
+                        "and at 500 Hz")
+    p.add_argument("--rate", type=positive, metavar="HZ",
+                   help="every drawn variant's loop rate [Hz] (default: drawn from "
+                        f"{', '.join(f'{r:g}' for r in RATES_HZ)})")
     p.add_argument("--seed", type=non_negative_count, metavar="N",
                    help=f"seed of the variants' draw (default: {d.seed})")
     p.add_argument("--stop-time-catch", type=positive, metavar="S", dest="duration_catch",
                    help=f"length of each catch [s] (default: {d.duration_catch:g})")
     p.add_argument("--stop-time-swingup", type=positive, metavar="S", dest="duration_swingup",
                    help=f"length of each swing-up [s] (default: {d.duration_swingup:g})")
+    p.add_argument("--clock", choices=("virtual", "real"), help="virtual: as fast as it "
+                   "computes; real: the wall clock, as on a bench (use --workers 1 on a quiet "
+                   f"machine) (default: {d.clock})")
     p.add_argument("--workers", type=count, metavar="N",
                    help="LocalCluster workers (default: one per core)")
     p.add_argument("--scheduler", metavar="ADDRESS", help="address of a running dask "
@@ -54,8 +63,9 @@ def run(args) -> int:
     """Run the rig study of ``args``; status 3 while runs are left to resume."""
     from cartpole.studies.rig_study import RigStudy, run_rig_study
 
-    fields = {k: getattr(args, k) for k in ("methods", "presets", "variants", "seed",
-                                            "duration_catch", "duration_swingup")
+    fields = {k: getattr(args, k) for k in ("methods", "presets", "variants", "edge_rigs", "rate",
+                                            "seed", "duration_catch", "duration_swingup",
+                                            "clock")
               if getattr(args, k) is not None}
 
     def run_it(study, out):

@@ -1,7 +1,7 @@
 """``cartpole rig-tune``: how the rig presets' gains were found (grids of sim-rig HIL runs)."""
 from __future__ import annotations
 
-from cartpole.cli.common import RESULTS, add_fmu_options, check_fmu, check_output_folder, count
+from cartpole.cli.common import ExitStatus, RESULTS, add_fmu_options, check_fmu, check_output_folder, count
 
 __all__ = ["add_parser", "run"]
 
@@ -35,5 +35,5 @@ def run(args) -> int:
                "pump": tune.tune_pump}
     if args.stage in studies:
         studies[args.stage](check_output_folder(args.out), args.workers, args.controller_fmu)
-        return 0
+        return ExitStatus.OK
     return tune.tune(args.workers, args.controller_fmu, 3 if args.stage == "3" else None)

@@ -10,7 +10,7 @@ from cartpole.cli.common import (RESULTS, UsageError,
                                  add_fmu_options, add_method_option,
                                  add_super_twisting_options, check_fmus, check_output_file,
                                  count, deferred_signals, positive, published,
-                                 scenario_argument)
+                                 scenario_argument, ExitStatus)
 
 __all__ = ["OWN_FLAG", "settable_parameters", "check_set_names", "add_parser", "run"]
 
@@ -57,12 +57,14 @@ OWN_FLAG = {"method": "--method", "Ts": "--step", "discretization": "--discretiz
             "u_max": "--u-max", "scenario": "--scenario", "substeps": "--substeps"}
 
 
-def check_set_names(assignments) -> None:
-    """Refuse a ``--set`` name that no FMU takes (listing those they take), or given twice.
+def check_set_names(assignments, method: str | None = None) -> None:
+    """Refuse a ``--set`` name that no FMU takes (listing those they take), given twice, or
+    (with ``method``) a gain that method's law does not read, naming the methods that do.
 
     Parameters
     ----------
     assignments : list of (str, float)
+    method : str, optional
 
     Raises
     ------
@@ -81,6 +83,14 @@ def check_set_names(assignments) -> None:
         if name in seen:
             raise UsageError(f"--set {name}=... is given twice: give each parameter once")
         seen.add(name)
+    if method is not None:
+        import controller
+
+        try:
+            controller.check_used(method, {n: v for n, v in assignments
+                                           if n in allowed["controller"]}, strict=True)
+        except ValueError as exc:
+            raise UsageError(f"--set {exc} (--method {method})") from None
 
 
 def add_parser(sub, **fmt) -> None:
@@ -112,15 +122,16 @@ def run(args) -> int:
     from cartpole.cosim.case import Case, PHYSICAL_PARAMETERS
     from cartpole.cosim.inprocess import simulate_inprocess
     from cartpole.cosim.master import STREAM_BUFFER_STEPS, CoSimulation, CoSimulationError
-    from cartpole.results.records import indices, write_csv
+    from cartpole.results.records import INDEX_COLUMNS, INDEX_UNITS, indices, write_csv
     import controller
     import plant
     from controller import ControllerFault
 
-    from cartpole.results.columns import write_file_metadata
+    from cartpole.results.columns import RUN, metadata_path, write_file_metadata
 
-    check_set_names(args.set)
+    check_set_names(args.set, args.method)
     out = check_output_file(args.out)
+    check_output_file(metadata_path(out), "--out")      # written beside it
     if not args.inprocess:
         check_fmus(args)
     gains, plant_values = {}, {}
@@ -130,6 +141,7 @@ def run(args) -> int:
         (plant_values if name in plant_names else gains)[name] = value
     case = Case(args.method, args.scenario, stop_time=args.stop_time, step=args.step,
                 substeps=args.substeps, gains=gains, plant=plant_values)
+    case.check_room(out, args.inprocess)
     # A run that faults writes no file: --out only ever holds a finished run.
     if args.inprocess:
         try:
@@ -156,9 +168,10 @@ def run(args) -> int:
                 rerun = (f"; the same command with --stop-time {sim.time:.10g} writes the rows "
                          "before it") if sim.time > 0 else ""
                 raise CoSimulationError(f"{exc}; {out} was not written{rerun}") from None
-    meta = write_file_metadata(out, "run", {"parameters that ran": ran})
+    meta = write_file_metadata(out, RUN, {"parameters that ran": ran})
+    units = dict(zip(INDEX_COLUMNS, INDEX_UNITS))     # the indices' units, defined once
     for key, value in values.items():
-        print(f"{key:18s} {value:.6g}")
+        print(f"{key:18s} {value:.6g} {units[key]}".rstrip())
     print(f"wrote {out} ({case.n_steps + 1} rows) and {meta} (units, parameters that ran)")
-    return 0
+    return ExitStatus.OK
 

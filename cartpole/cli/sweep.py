@@ -10,7 +10,7 @@ import controller
 
 from cartpole.cli.common import (INCOMPLETE_STATUS, RESULTS, UsageError, add_fmu_options,
                                  check_fmus, check_output_folder, count, methods_argument,
-                                 non_negative_count, positive)
+                                 non_negative_count, positive, ExitStatus, INTERRUPTED_STATUS)
 
 __all__ = ["STUDY_OPTIONS", "add_parser", "add_bench_parser", "run", "run_bench"]
 
@@ -165,12 +165,12 @@ def run(args) -> int:
         else:
             print("interrupted before any run finished: no results were written; the same "
                   "command runs the study", file=sys.stderr)
-        return 130
+        return INTERRUPTED_STATUS
     print((out / "table.md").read_text())
     print(f"wrote {out}/results.csv, csv-metadata.json, table.md, success_map.png, "
           "iae_distribution.png")
     # Runs whose results were lost (run_study said so on stderr): the study is not complete.
-    return INCOMPLETE_STATUS if sum(t["runs"] for t in table.values()) < len(study.runs()) else 0
+    return INCOMPLETE_STATUS if sum(t["runs"] for t in table.values()) < len(study.runs()) else ExitStatus.OK
 
 
 
@@ -198,4 +198,4 @@ def run_bench(args) -> int:
     Case(stop_time=args.stop_time)
     bench(args.runs, args.stop_time, args.workers, args.repeats, args.controller_fmu,
           args.plant_fmu)
-    return 0
+    return ExitStatus.OK

@@ -11,6 +11,7 @@ from cartpole.errors import InvalidValueError
 PHYSICAL_PARAMETERS = plant.PHYSICAL_PARAMETERS     # the plant FMU's physical constants
 # A billion steps: 11 hours through the FMUs here, about 200 GB of CSV.
 MAX_STEPS = 1e9
+INDICES_COLUMNS = 6           # whole-run columns the indices hold at once, in-process
 
 
 @dataclass
@@ -28,8 +29,8 @@ class Case:
 
     Parameters
     ----------
-    method : {'dsmc', 'dtsmc', 'adtsmc', 'astdtsmc'}
-    scenario : {'nominal', 'robust', 'none'}
+    method : %(methods)s
+    scenario : %(scenarios)s
     stop_time : float
         Horizon [s].
     step : float
@@ -39,7 +40,8 @@ class Case:
     gains : dict
         Controller FMU parameters over the paper preset of ``method`` (fields of
         ``controller.ControllerParams`` except ``method`` and ``Ts``;
-        ``discretization`` by name or FMU code).
+        ``discretization`` by name or FMU code). One the law of ``method`` does not
+        read (``controller.methods_using``) must keep its start value.
     plant : dict
         Plant FMU parameters: ``m_p``, ``m_c``, ``L``, ``g`` and the scenario
         parameters of ``plant.INITIAL_STATE_PARAMETERS`` and
@@ -86,12 +88,35 @@ class Case:
                 raise InvalidValueError(f"plant parameter {key!r} is not allowed: choose from "
                                  f"{', '.join(sorted(allowed_plant))}")
         # Validate everything now rather than at the first step.
-        self.controller_params()
+        params = self.controller_params()
+        try:                             # a gain the law ignores would run as if unset
+            controller.check_used(self.method, {k: getattr(params, k) for k in self.gains})
+        except ValueError as exc:
+            raise InvalidValueError(str(exc)) from None
         self.plant_model()
 
     @property
     def n_steps(self) -> int:
         return int(round(self.stop_time / self.step))
+
+    def check_room(self, path, inprocess: bool = False, name: str = "--out") -> None:
+        """Refuse a run whose CSV at ``path`` cannot fit on its disk (``n_steps + 1``
+        rows of at most :data:`~cartpole.results.records.CSV_ROW_BYTES`), or, run
+        ``inprocess`` (every row held), whose rows cannot fit in the memory available:
+        before it starts, in one line naming the numbers and the limit.
+
+        Raises
+        ------
+        InvalidValueError
+        """
+        from cartpole.results.outputs import check_room
+        from cartpole.results.records import CSV_ROW_BYTES, FIELDS
+
+        rows = self.n_steps + 1
+        what = (f"the run of {self.stop_time:g} s at step {self.step:g} s")
+        # In-process: the rows' array and the indices' temporaries over whole columns.
+        memory = rows * 8 * (len(FIELDS) + INDICES_COLUMNS) if inprocess else None
+        check_room(path, rows, CSV_ROW_BYTES, memory, name, what)
 
     def controller_values(self) -> dict:
         """Start values of the controller FMU."""
@@ -133,3 +158,11 @@ class Case:
         """The plant; ``cart_driven=False`` is docs/reading.md's unphysical diagnostic."""
         params, sc = self.plant_model()
         return plant.CartPole(params, sc, substeps=self.substeps, cart_driven=cart_driven)
+
+
+def _choices(names) -> str:
+    return "{" + ", ".join(repr(n) for n in names) + "}"
+
+
+# The choices as the controller and the plant define them: help(Case) lists every method.
+Case.__doc__ %= {"methods": _choices(controller.METHODS), "scenarios": _choices(plant.SCENARIOS)}

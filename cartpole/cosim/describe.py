@@ -5,8 +5,18 @@ import zipfile
 from pathlib import Path
 
 from cartpole.errors import FmuFileError, FmuNotFoundError
+from plant import interface
 
-__all__ = ["FmuFileError", "model_description", "variable_table", "update_readme"]
+__all__ = ["FmuFileError", "CONTROLLER_INPUTS", "CONTROLLER_OUTPUTS", "PLANT_INPUTS",
+           "PLANT_OUTPUTS", "model_description", "check_fmu", "variable_table",
+           "update_readme"]
+
+# The Real variables a master exchanges every step (the controller's `fault` flag is read
+# apart): what an FMU given as the controller or the plant must have.
+CONTROLLER_INPUTS = interface.names(interface.CONTROLLER, "input")
+CONTROLLER_OUTPUTS = interface.names(interface.CONTROLLER, "output", "Real")
+PLANT_INPUTS = interface.names(interface.PLANT, "input")
+PLANT_OUTPUTS = interface.names(interface.PLANT, "output")
 
 
 def model_description(fmu_path, label: str = "", inputs=(), outputs=(),
@@ -21,7 +31,7 @@ def model_description(fmu_path, label: str = "", inputs=(), outputs=(),
     inputs, outputs : sequence of str
         Variables the FMU must have with that causality (the ones a master exchanges).
     co_simulation : bool
-        Require an FMI 2.0 co-simulation FMU (what our masters load).
+        Require an FMI 2.0 or 3.0 co-simulation FMU (what our masters load).
 
     Returns
     -------
@@ -49,8 +59,8 @@ def model_description(fmu_path, label: str = "", inputs=(), outputs=(),
         md = read_model_description(str(path))
     except Exception as exc:      # fmpy raises KeyError, lxml or its own errors: all mean "not an FMU"
         raise FmuFileError(f"{what} is not an FMU: {' '.join(str(exc).split())}") from None
-    if co_simulation and (md.fmiVersion != "2.0" or md.coSimulation is None):
-        raise FmuFileError(f"{what} is not an FMI 2.0 co-simulation FMU (FMI {md.fmiVersion}"
+    if co_simulation and (md.fmiVersion not in ("2.0", "3.0") or md.coSimulation is None):
+        raise FmuFileError(f"{what} is not an FMI 2.0 or 3.0 co-simulation FMU (FMI {md.fmiVersion}"
                            f"{'' if md.coSimulation else ', no co-simulation'})")
     causality = {v.name: v.causality for v in md.modelVariables}
     for names, kind in ((inputs, "input"), (outputs, "output")):
@@ -59,6 +69,26 @@ def model_description(fmu_path, label: str = "", inputs=(), outputs=(),
                 raise FmuFileError(f"{what} is not a {label or 'suitable'} FMU: it has no "
                                    f"{kind} {name!r}")
     return md
+
+
+def check_fmu(path, kind: str) -> Path:
+    """Refuse a controller or plant FMU that is missing, not an FMU, or the other one.
+
+    Returns
+    -------
+    Path
+
+    Raises
+    ------
+    cartpole.errors.FmuFileError
+        (:class:`~cartpole.errors.FmuNotFoundError`, also a ``FileNotFoundError``, when
+        there is no file); the message names the path and what is wrong.
+    """
+    inputs, outputs = {"controller": (CONTROLLER_INPUTS, CONTROLLER_OUTPUTS),
+                       "plant": (PLANT_INPUTS, PLANT_OUTPUTS),
+                       "native_plant": (PLANT_INPUTS, PLANT_OUTPUTS)}[kind]
+    model_description(path, kind, inputs, outputs, co_simulation=True)
+    return Path(path)
 
 
 def variable_table(fmu_path) -> str:
@@ -80,7 +110,7 @@ def variable_table(fmu_path) -> str:
 
 
 def update_readme(readme, fmu_paths) -> None:
-    """Replace the table under each README heading "### `NAME.fmu`" by the FMU's own."""
+    """Replace the table under each Markdown heading "### `NAME.fmu`" by the FMU's own."""
     import re
 
     text = Path(readme).read_text()
@@ -89,4 +119,6 @@ def update_readme(readme, fmu_paths) -> None:
         start = text.index(heading) + len(heading)
         end = re.compile(r"\n\n").search(text, start).start()
         text = text[:start] + variable_table(path) + text[end:]
-    Path(readme).write_text(text)
+    from cartpole.results.outputs import write_text
+
+    write_text(readme, text, "readme")

@@ -25,6 +25,23 @@ from cartpole.errors import InvalidValueError, RunError
 NS_PER_S = 1_000_000_000
 
 
+def _fmi_versions(controller_fmu, plant_fmu, ssp) -> dict:
+    """``{what: fmiVersion}`` of the FMUs a run would load (those inside ``ssp`` with it)."""
+    import io
+    import xml.etree.ElementTree as ET
+    import zipfile
+
+    def version(data) -> str:
+        with zipfile.ZipFile(data) as z:
+            return ET.fromstring(z.read("modelDescription.xml")).get("fmiVersion")
+
+    if ssp is None:
+        return {str(controller_fmu): version(controller_fmu), str(plant_fmu): version(plant_fmu)}
+    with zipfile.ZipFile(ssp) as z:
+        return {f"{ssp}:{n}": version(io.BytesIO(z.read(n))) for n in z.namelist()
+                if n.endswith(".fmu")}
+
+
 def _rows(case: Case, times, x, u) -> np.ndarray:
     """Our layout from per-step plant outputs ``x`` (rows k: x_k) and controller
     outputs ``u`` (row k: the sample taken at t_k)."""
@@ -49,6 +66,11 @@ def run_libcosim(case: Case, controller_fmu=paths.CONTROLLER_FMU,
     from libcosimpy.CosimObserver import CosimObserver
     from libcosimpy.CosimSlave import CosimLocalSlave
 
+    # libcosimpy 0.0.6 loads FMI 1.0 and 2.0 FMUs only; an FMI 3.0 one crashes the process
+    for what, version in _fmi_versions(controller_fmu, plant_fmu, ssp).items():
+        if version != "2.0":
+            raise InvalidValueError(f"libcosim runs FMI 2.0 FMUs only: {what} is FMI "
+                                    f"{version}; give the FMI 2.0 FMU (dist/)")
     log_output_level(CosimLogLevel.WARNING)
     step_ns = int(round(case.step * NS_PER_S))
     n = case.n_steps

@@ -33,14 +33,15 @@ from pathlib import Path
 
 import numpy as np
 from ctypes import c_double, c_void_p
-from fmpy import extract, platform as fmpy_platform
+from fmpy import extract, platform as fmpy_platform, platform_tuple as fmpy_platform_tuple
 from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import (FMU2Slave, defaultCallbacks, fmi2CallbackFunctions,
                        fmi2CallbackLoggerTYPE, fmi2Integer, fmi2Real, fmi2ValueReference)
 
 from cartpole.cosim import paths
 from cartpole.cosim.case import Case
-from cartpole.cosim.describe import model_description
+from cartpole.cosim.describe import (CONTROLLER_INPUTS, CONTROLLER_OUTPUTS, PLANT_INPUTS,
+                                      PLANT_OUTPUTS, model_description)
 from cartpole.cosim.scratch import private_folder
 from cartpole.errors import CartpoleError, FmuFileError, InvalidValueError, RunError
 from cartpole.results.records import FIELDS, as_result
@@ -51,11 +52,6 @@ __all__ = ["CONTROLLER_INPUTS", "CONTROLLER_OUTPUTS", "PLANT_INPUTS", "PLANT_OUT
            "STREAM_BUFFER_STEPS", "CoSimulationError", "FmuInstance", "CoSimulation",
            "cosimulate", "loaded_fmu", "extracted_folders"]
 
-# The Real variables exchanged every step (the controller's `fault` flag is read apart).
-CONTROLLER_INPUTS = interface.names(interface.CONTROLLER, "input")
-CONTROLLER_OUTPUTS = interface.names(interface.CONTROLLER, "output", "Real")
-PLANT_INPUTS = interface.names(interface.PLANT, "input")
-PLANT_OUTPUTS = interface.names(interface.PLANT, "output")
 STATUS = ("ok", "warning", "discard", "error", "fatal", "pending")
 # The shim's private batched step (fmu_src/shim/fmi2_shim.c): these three calls in one; a
 # failure returns the failed call's status plus STEP_IO_CALL (its CARTPOLE_IO_CALL) times
@@ -80,7 +76,8 @@ _ROOT_PID = 0                     # the process that made it (a forked child doe
 _FOLDERS: dict = {}               # digest -> (folder, manifest {relative path: (size, mtime)})
 _DESCRIPTIONS: dict = {}          # (digest, label, inputs, outputs) -> checked model description
 _SKIPPED = ("documentation/", "sources/", "binaries/")   # a run reads none of these,
-_KEPT = f"binaries/{fmpy_platform}/"                       # except this platform's binary
+# except this platform's binary (FMI 2's folder name, FMI 3's)
+_KEPT = (f"binaries/{fmpy_platform}/", f"binaries/{fmpy_platform_tuple}/")
 
 
 def _needed(name: str) -> bool:
@@ -210,6 +207,9 @@ class CoSimulationError(CartpoleError, RuntimeError):
 class FmuInstance:
     """One instantiated FMU with prebuilt value-reference and value arrays.
 
+    An FMI 3.0 co-simulation FMU gives a :class:`cartpole.cosim.fmi3.FmuInstance3`,
+    with the same interface: every master takes either by its path.
+
     Parameters
     ----------
     path : str or Path
@@ -226,6 +226,18 @@ class FmuInstance:
         the three standard calls. :attr:`batched` says which one this instance uses.
     """
 
+    calls = STEP_IO_CALLS          # the FMI calls of a step, for the messages
+    # {FMI major version: the subclass that runs it}, filled by the modules of other
+    # versions as they load (cartpole.cosim imports them), so imports flow one way.
+    by_version: dict = {}
+
+    def __new__(cls, path, label: str, inputs, outputs, *args, **kwargs):
+        if cls is FmuInstance:
+            with _LOCK:
+                md, _ = loaded_fmu(path, label, inputs, outputs)
+            cls = FmuInstance.by_version.get(md.fmiVersion.split(".")[0], cls)
+        return super().__new__(cls)
+
     def __init__(self, path, label: str, inputs, outputs, logging_on: bool = True,
                  batched: bool = True):
         if not isinstance(batched, bool):
@@ -234,6 +246,9 @@ class FmuInstance:
         self.path = Path(path)
         self.label = label
         self.closed = False
+        # Initialized without an error: FMI 2.0 allows fmi2Terminate only then (in
+        # stepComplete or stepFailed), not after a failed initialization (state error).
+        self.initialized = False
         self.log = collections.deque(maxlen=20)
         self.errors_logged = 0
         self._callbacks = fmi2CallbackFunctions()
@@ -293,11 +308,11 @@ class FmuInstance:
                 raise self.step_io_error(t, status)
             return self.out_values
         if (status := self._set_in(c, self.in_vr, n_in, inputs)) > 1:
-            raise self.error("fmi2SetReal", t, status)
+            raise self.error(self.calls[0], t, status)
         if (status := self._do_step(c, c_double(t), c_double(h), 1)) > 1:
-            raise self.error("fmi2DoStep", t, status)
+            raise self.error(self.calls[1], t, status)
         if (status := self._get_out(c, self.out_vr, n_out, self.out_values)) > 1:
-            raise self.error("fmi2GetReal", t, status)
+            raise self.error(self.calls[2], t, status)
         return self.out_values
 
     def step_io_error(self, t: float, code: int) -> CoSimulationError:
@@ -330,65 +345,104 @@ class FmuInstance:
         return CoSimulationError(f"{self.label} FMU ({self.path.name}): {call} failed with "
                                  f"{what} at t={t:.6g} s; FMU log: {log}")
 
+    # What differs between FMI 2 and FMI 3 (FmuInstance3 overrides these): the type name of
+    # integer parameters, the calls of initialization (for the messages), fmpy's names of
+    # the state calls (get, serialize, free, deserialize, set).
+    INTEGER, REAL = "Integer", "Real"
+    INIT_CALLS = ("fmi2SetupExperiment", "fmi2EnterInitializationMode",
+                  "fmi2SetInteger/fmi2SetReal (parameters)", "fmi2ExitInitializationMode",
+                  "fmi2GetReal")
+    STATE_CALLS = ("getFMUstate", "serializeFMUstate", "freeFMUstate", "deSerializeFMUstate",
+                   "setFMUstate")
+
+    def _set_parameter(self, var, value) -> None:
+        vr = (fmi2ValueReference * 1)(var.valueReference)
+        if var.type == self.INTEGER:
+            self.fmu.fmi2SetInteger(self.component, vr, 1, (fmi2Integer * 1)(value))
+        else:
+            self.fmu.fmi2SetReal(self.component, vr, 1, (fmi2Real * 1)(value))
+
+    def _get_parameter(self, var):
+        get = self.fmu.getInteger if var.type == self.INTEGER else self.fmu.getReal
+        return get([var.valueReference])[0]
+
+    def _enter_initialization(self, start: float, stop: float):
+        """Each initialization call before the parameters are set, one at a time."""
+        self.fmu.setupExperiment(startTime=start, stopTime=stop)
+        yield
+        self.fmu.enterInitializationMode()
+        yield
+
     def set_start_values(self, values: dict) -> None:
         for name, value in values.items():
             var = self.vars.get(name)
             if var is None or var.causality != "parameter":
                 raise InvalidValueError(f"{self.label} FMU has no parameter {name!r}")
-            vr = (fmi2ValueReference * 1)(var.valueReference)
-            if var.type == "Integer":
+            if var.type == self.INTEGER:
                 if isinstance(value, bool) or int(value) != value:
                     raise InvalidValueError(f"{self.label} parameter {name}={value!r} is not allowed: "
                                      "it must be an integer")
-                self.fmu.fmi2SetInteger(self.component, vr, 1, (fmi2Integer * 1)(int(value)))
+                self._set_parameter(var, int(value))
             else:
-                self.fmu.fmi2SetReal(self.component, vr, 1, (fmi2Real * 1)(float(value)))
+                self._set_parameter(var, float(value))
 
     def initialize(self, values: dict, start: float, stop: float) -> None:
-        call = "fmi2SetupExperiment"
+        self.initialized = False
+        calls = iter(self.INIT_CALLS)
+        call = next(calls)
         try:
-            self.fmu.setupExperiment(startTime=start, stopTime=stop)
-            call = "fmi2EnterInitializationMode"
-            self.fmu.enterInitializationMode()
-            call = "fmi2SetInteger/fmi2SetReal (parameters)"
+            for _ in self._enter_initialization(start, stop):
+                call = next(calls)
             self.set_start_values(values)
-            call = "fmi2ExitInitializationMode"
+            call = next(calls)
             self.fmu.exitInitializationMode()
             # Our slaves report a bad parameter by logging an error here (they
-            # cannot return fmi2Error through pythonfmu) and refuse every step.
+            # cannot return an error status through pythonfmu) and refuse every step.
             if self.errors_logged:
                 raise self.error(call, start)
-            call = "fmi2GetReal"
+            self.initialized = True
+            call = next(calls)
             self.get_outputs()
         except FMICallException as exc:
             raise self.error(call, start, exc) from None
 
     def parameters(self) -> dict:
         """Every parameter's value as the FMU reports it (after initialization: what runs)."""
-        out = {}
-        for var in self.md.modelVariables:
-            if var.causality != "parameter":
-                continue
-            vr = [var.valueReference]
-            if var.type == "Integer":
-                out[var.name] = self.fmu.getInteger(vr)[0]
-            elif var.type == "Real":
-                out[var.name] = self.fmu.getReal(vr)[0]
-        return out
+        return {var.name: self._get_parameter(var) for var in self.md.modelVariables
+                if var.causality == "parameter" and var.type in (self.INTEGER, self.REAL)}
 
     def get_outputs(self):
         self.fmu.fmi2GetReal(self.component, self.out_vr, len(self.out_vr), self.out_values)
         return self.out_values
+
+    def serialized_state(self) -> bytes:
+        """The instance's FMU state, serialized (the state itself freed)."""
+        get, serialize, free, _, _ = (getattr(self.fmu, n) for n in self.STATE_CALLS)
+        state = get()
+        try:
+            return bytes(serialize(state))
+        finally:
+            free(state)
+
+    def load_state(self, data: bytes) -> None:
+        """Set the instance to the serialized FMU state ``data``."""
+        _, _, free, deserialize, set_state = (getattr(self.fmu, n) for n in self.STATE_CALLS)
+        state = deserialize(data)
+        try:
+            set_state(state)
+        finally:
+            free(state)
 
     def close(self) -> None:
         """Terminate and free the instance (once); its folder stays for later instances."""
         if self.closed:
             return
         self.closed = True
-        try:
-            self.fmu.terminate()
-        except FMICallException:
-            pass
+        if self.initialized:
+            try:
+                self.fmu.terminate()
+            except FMICallException:
+                pass
         self.fmu.freeInstance()
 
 
@@ -559,7 +613,8 @@ class CoSimulation:
             self._reached = k
 
     def _steps_standard(self, first: int, end: int) -> None:
-        """Steps ``first`` to ``end`` through fmi2SetReal, fmi2DoStep, fmi2GetReal per FMU."""
+        """Steps ``first`` to ``end`` through fmi2SetReal, fmi2DoStep, fmi2GetReal per FMU
+        (an FMI 3 FMU: fmi3SetFloat64, fmi3DoStep, fmi3GetFloat64)."""
         h = self.case.step
         ctrl, plnt = self.ctrl, self.plant
         x_now, x_next, u_now, u_held, plant_input, stride = self._pointers(first)
@@ -574,17 +629,17 @@ class CoSimulation:
             for k in range(first, end):
                 t = c_double(k * h)
                 if (status := c_set(c, c_in, c_nin, x_now)) > 1:
-                    raise ctrl.error("fmi2SetReal", k * h, status)
+                    raise ctrl.error(ctrl.calls[0], k * h, status)
                 if (status := c_step(c, t, step, 1)) > 1:
-                    raise ctrl.error("fmi2DoStep", k * h, status)
+                    raise ctrl.error(ctrl.calls[1], k * h, status)
                 if (status := c_get(c, c_out, c_nout, u_now)) > 1:
-                    raise ctrl.error("fmi2GetReal", k * h, status)
+                    raise ctrl.error(ctrl.calls[2], k * h, status)
                 if (status := p_set(p, p_in, p_nin, plant_input)) > 1:
-                    raise plnt.error("fmi2SetReal", k * h, status)
+                    raise plnt.error(plnt.calls[0], k * h, status)
                 if (status := p_step(p, t, step, 1)) > 1:
-                    raise plnt.error("fmi2DoStep", k * h, status)
+                    raise plnt.error(plnt.calls[1], k * h, status)
                 if (status := p_get(p, p_out, p_nout, x_next)) > 1:
-                    raise plnt.error("fmi2GetReal", k * h, status)
+                    raise plnt.error(plnt.calls[2], k * h, status)
                 u_held.value = u_now.value
                 x_now, x_next = x_next, x_now
                 x_next.value = x_now.value + stride
@@ -624,13 +679,14 @@ class CoSimulation:
         true value (the reason) ends the run with ``KeyboardInterrupt(reason)``, between
         FMI calls, never inside one.
         """
+        from cartpole.results.outputs import open_file
         from cartpole.results.records import RunningIndices, append_csv_rows, write_csv_header
 
         if self.k != 0:
             raise RunError(f"stream() starts at step 0, this run is at step {self.k}")
         n = self.case.n_steps
         running = RunningIndices()
-        with open(path, "w", newline="") as f:
+        with open_file(path, "w", newline="") as f:
             write_csv_header(f)
             while True:
                 self._base = self.k
@@ -650,18 +706,14 @@ class CoSimulation:
         saved = {"k": self.k, "x": list(self.plant.out_values), "u": list(self.ctrl.out_values),
                  "u_held": self.u_held[0]}
         for name, inst in (("controller", self.ctrl), ("plant", self.plant)):
-            state = inst.fmu.getFMUstate()
-            saved[name] = bytes(inst.fmu.serializeFMUstate(state))
-            inst.fmu.freeFMUstate(state)
+            saved[name] = inst.serialized_state()
         return saved
 
     def restore(self, saved: dict) -> None:
         if saved["k"] < self._base:
             raise RunError(f"step {saved['k']} was already streamed out of the buffer")
         for name, inst in (("controller", self.ctrl), ("plant", self.plant)):
-            state = inst.fmu.deSerializeFMUstate(saved[name])
-            inst.fmu.setFMUstate(state)
-            inst.fmu.freeFMUstate(state)
+            inst.load_state(saved[name])
         self.k = saved["k"]
         self.plant.out_values[:] = saved["x"]
         self.ctrl.out_values[:] = saved["u"]
@@ -675,10 +727,11 @@ class CoSimulation:
         case = self.case if case is None else case
         for inst, values in ((self.ctrl, case.controller_values()),
                              (self.plant, case.plant_values())):
+            inst.initialized = False
             try:
                 inst.fmu.reset()
             except FMICallException as exc:
-                raise inst.error("fmi2Reset", self.time, exc) from None
+                raise inst.error(inst.calls[0][:4] + "Reset", self.time, exc) from None
             inst.errors_logged = 0
             inst.log.clear()
             inst.initialize(values, 0.0, case.stop_time)

@@ -1,29 +1,45 @@
 """Where the built FMUs are found when none is given: the one place that says so.
 
-``python build.py`` writes them into ``dist/``; a default is that folder relative to the
-working directory (so ``cartpole`` run from the repository's root finds them).
+A wheel (``pip install .``, not editable) ships them, built at wheel build, in
+``cartpole/fmus/`` (:data:`INSTALLED`): where that folder holds them, they are the
+default. Otherwise (a checkout, an editable install) ``python build.py`` writes them
+into ``dist/``, and a default is that folder relative to the working directory (so
+``cartpole`` run from the repository's root finds them).
 """
 from __future__ import annotations
 
 from pathlib import Path
 from cartpole.errors import InvalidValueError
 
-__all__ = ["DIST", "FILES", "default", "resolve", "beside", "CONTROLLER_FMU", "PLANT_FMU",
-           "SSP", "default_help", "check_fmu"]
+__all__ = ["DIST", "INSTALLED", "FILES", "FMI3_DIR", "installed", "default", "resolve",
+           "beside", "CONTROLLER_FMU", "PLANT_FMU", "NATIVE_PLANT_FMU", "SSP", "default_help"]
 
 DIST = Path("dist")             # relative: resolved against the working directory when used
+INSTALLED = Path(__file__).resolve().parents[1] / "fmus"    # filled by build_hooks.py
 FILES = {"controller": "CartPoleController.fmu", "plant": "CartPolePlant.fmu",
-         "ssp": "CartPole.ssp"}
+         "ssp": "CartPole.ssp",
+         # the plant in C (FMI 2.0 CS and ME; CartPolePlantNative3.fmu beside it is FMI 3.0)
+         "native_plant": "CartPolePlantNative.fmu"}
+# The folder under dist/ of the FMI 3.0 builds (build.py's FMI3_DIR; a test holds them equal).
+FMI3_DIR = "fmi3"
+
+
+def installed() -> bool:
+    """True when this cartpole was installed from a wheel that ships the FMUs and the SSP."""
+    return all((INSTALLED / name).is_file() for name in FILES.values())
 
 
 def default(kind: str, root=None) -> Path:
-    """The default path of the ``controller`` or ``plant`` FMU or of the ``ssp``: under
-    ``dist/`` of the working directory, or of ``root`` (a checkout) when given."""
+    """The default path of the ``controller`` or ``plant`` FMU or of the ``ssp``: the
+    installed one (:func:`installed`), else under ``dist/`` of the working directory; under
+    ``dist/`` of ``root`` (a checkout) when given."""
     try:
         name = FILES[kind]
     except KeyError:
         raise InvalidValueError(f"kind {kind!r} is not allowed: choose from {', '.join(FILES)}") from None
-    return DIST / name if root is None else Path(root) / DIST / name
+    if root is not None:
+        return Path(root) / DIST / name
+    return INSTALLED / name if installed() else DIST / name
 
 
 def beside(path, kind: str) -> Path:
@@ -39,32 +55,15 @@ def resolve(path, kind: str) -> Path:
 # The defaults as strings, for signatures and argparse (which prints them as given).
 CONTROLLER_FMU = str(default("controller"))
 PLANT_FMU = str(default("plant"))
+NATIVE_PLANT_FMU = str(default("native_plant"))
 SSP = str(default("ssp"))
 
 
 def default_help(kind: str) -> str:
-    """What a default resolves to, for a help line: ``dist/X.fmu in the working directory``."""
-    return f"{default(kind)} in the working directory"
+    """What a default resolves to, for a help line: ``dist/X.fmu in the working directory``
+    (for the controller, with where its FMI 3.0 build lies), or the installed file."""
+    if installed():
+        return f"{default(kind)}, installed with cartpole"
+    fmi3 = (f"; FMI 3.0: {DIST / FMI3_DIR / FILES[kind]}" if kind == "controller" else "")
+    return f"{default(kind)} in the working directory{fmi3}"
 
-
-def check_fmu(path, kind: str) -> Path:
-    """Refuse a controller or plant FMU that is missing, not an FMU, or the other one.
-
-    Returns
-    -------
-    Path
-
-    Raises
-    ------
-    cartpole.errors.FmuFileError
-        (:class:`~cartpole.errors.FmuNotFoundError`, also a ``FileNotFoundError``, when
-        there is no file); the message names the path and what is wrong.
-    """
-    from cartpole.cosim.describe import model_description
-    from cartpole.cosim.master import (CONTROLLER_INPUTS, CONTROLLER_OUTPUTS, PLANT_INPUTS,
-                                       PLANT_OUTPUTS)
-
-    inputs, outputs = {"controller": (CONTROLLER_INPUTS, CONTROLLER_OUTPUTS),
-                       "plant": (PLANT_INPUTS, PLANT_OUTPUTS)}[kind]
-    model_description(path, kind, inputs, outputs, co_simulation=True)
-    return Path(path)

@@ -27,14 +27,15 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from controller.estimators import estimator_pair
+from controller.estimators import ForceModelKalman, estimator_pair
 from controller.swingup import EnergyTarget, swing_up_force
 from plant import interface
 from plant.model import drift_and_gain
 
 from cartpole.errors import CartpoleError
+from cartpole.results.columns import Column, Table, meaning, unit
 
-__all__ = ["SafeStop", "LOG_FIELDS", "HIST_BINS_US", "LatenessHistogram", "Safety",
+__all__ = ["SafeStop", "LOG_FIELDS", "HIL_LOG", "HIST_BINS_US", "LatenessHistogram", "Safety",
            "Estimator", "Control", "LogWriter", "Progress", "Stats", "Pacer", "run_loop",
            "resident_mb", "pole_time_constant", "TimingBounds", "timing_bounds",
            "SILENCE_SHARE", "LATENESS_SHARE", "LATE_RUN_SHARE", "HAND_OVER_S"]
@@ -43,11 +44,41 @@ __all__ = ["SafeStop", "LOG_FIELDS", "HIST_BINS_US", "LatenessHistogram", "Safet
 LOG_FIELDS = ("k", "t", "t_sample", "lateness_us", "read_us", "compute_us", "write_us", "mode",
               *interface.names("plant", "output"), *interface.names("plant", "input"),
               "u_applied", "pole_counts", "cart_counts", "flags")
+
+_LOG_COLUMNS = {
+    "k": ("1", "period index"),
+    "t": ("s", "the period's deadline on the loop's clock"),
+    "t_sample": ("s", "the rig's sampling instant"),
+    "lateness_us": ("us", "how late the period started after its deadline"),
+    "read_us": ("us", "time to read the rig"),
+    "compute_us": ("us", "time to compute the force (FMU step or swing-up law)"),
+    "write_us": ("us", "time to write the force"),
+    "mode": ("", "swingup or balance (the FMU's law)"),
+    # the state and the force: their units from the interface, what the log adds to them
+    **{name: (unit(name), f"estimated {meaning(name)}{note}") for name, note in (
+        ("theta", ""), ("omega", " (filtered difference)"), ("x", ""),
+        ("v", " (filtered difference)"))},
+    "u": (unit("u"), "force asked by the law"),
+    "u_applied": (unit("u"), "force applied after the DAC's quantization and saturation"),
+    "pole_counts": ("1", "pole encoder counts"),
+    "cart_counts": ("1", "cart encoder counts"),
+    "flags": ("", "bits: 1 left limit, 2 right limit, 4 e-stop, 8 armed"),
+}
+HIL_LOG = Table(
+    "hil_log", "HIL log, one row per control period",
+    "`cartpole hil --log FILE`; `cartpole reproduce`: `results/runs/rig-catch_METHOD_"
+    "TSms.csv`",
+    tuple(Column(n, *_LOG_COLUMNS[n]) for n in LOG_FIELDS),
+    "The last line is `#,stop: REASON`: read with `comment=\"#\"` (pandas) or "
+    "`comments=\"#\"` (numpy, the default); `csv.DictReader` returns it as a row whose "
+    "`k` is `#`. A gain tuned from the live view (`cartpole hil --live`) is a line "
+    "`#,tune,K,T,NAME,OLD,NEW` before the row of period `K` (`T`: its `t`); one the "
+    "controller FMU refused, `#,tune refused,K,T,NAME,OLD,REQUESTED,MESSAGE`.")
 HIST_BINS_US = 20000          # lateness histogram: 1 us bins up to 20 ms, then overflow
 
 
-# The timing bounds as shares of the pole's time constant tau (README, "Safety bounds
-# and timing"): an error left uncorrected for t grows by e^(t/tau).
+# The timing bounds as shares of the pole's time constant tau (docs/explanation/
+# safety.md): an error left uncorrected for t grows by e^(t/tau).
 SILENCE_SHARE = 0.1      # no fresh sample for tau/10: a blind error grows by at most 10.5 %
 LATENESS_SHARE = 0.25    # tau/4 lost beyond the schedule in total over any window of tau
 LATE_RUN_SHARE = 0.1     # overruns in a row for tau/10 of periods
@@ -248,15 +279,26 @@ class Estimator:
     :func:`controller.estimators.estimator_pair` named ``cfg.estimator``
     (``difference``: cut-offs from ``cfg``, the angle and position as sampled; ``kalman``:
     designed for the loop's period, the rig's encoder resolutions and
-    ``cfg.kalman_noise_counts`` of encoder noise, the angle and position filtered too).
-    Safety and the log keep the samples."""
+    ``cfg.kalman_noise_counts`` of encoder noise, the angle and position filtered too);
+    ``model``: :class:`controller.estimators.ForceModelKalman` on the rig's calibrated
+    cart pole, fed the force written (:meth:`applied`) as late as the rig's DAC takes it,
+    and the ``kalman`` pair outside its window. Safety and the log keep the samples."""
 
-    def __init__(self, cfg, params):
+    def __init__(self, cfg, params, delay_samples: int = 0):
         self.res_pole = params.pole_rad_per_count
         self.res_cart = params.cart_m_per_count
+        name = "kalman" if cfg.estimator == "model" else cfg.estimator
         self.pole, self.cart = estimator_pair(
-            cfg.estimator, 1.0 / cfg.rate, self.res_pole, self.res_cart,
+            name, 1.0 / cfg.rate, self.res_pole, self.res_cart,
             cfg.cutoff_pole_hz, cfg.cutoff_cart_hz, cfg.kalman_noise_counts)
+        self.model = None
+        if cfg.estimator == "model":
+            self.model = ForceModelKalman(1.0 / cfg.rate, params.cart_pole, self.res_pole,
+                                          self.res_cart, cfg.kalman_noise_counts,
+                                          delay_samples)
+            # what the master adds to the law's force: back-EMF and viscous compensation
+            self.kb = params.motor.back_emf_damping + params.B_eq
+        self.v = 0.0
 
     def update(self, sample) -> tuple[float, float, float, float]:
         """``(theta, omega, x, v)`` [rad, rad/s, m, m/s] the laws get after this sample."""
@@ -264,8 +306,17 @@ class Estimator:
         q_pole, q_cart = sample.pole_counts * self.res_pole, sample.cart_counts * self.res_cart
         omega, v = pole.update(q_pole, sample.t), cart.update(q_cart, sample.t)
         # The filter's correction of the reading, on the sample's angle (wrapped, 0 upright).
-        return (sample.theta + (pole.position - q_pole), omega,
-                sample.x + (cart.position - q_cart), v)
+        out = (sample.theta + (pole.position - q_pole), omega,
+               sample.x + (cart.position - q_cart), v)
+        if self.model is not None:
+            out = self.model.update(sample.theta, sample.x, out) or out
+        self.v = out[3]
+        return out
+
+    def applied(self, force: float) -> None:
+        """The force written this period [N] (the model filter takes the part on the cart)."""
+        if self.model is not None:
+            self.model.applied(force - self.kb * self.v)
 
 
 class Control:
@@ -418,6 +469,10 @@ class LogWriter:
             f"{(t_written - t_computed) * 1e6:.1f}", mode, f"{sample.theta:.6f}",
             f"{omega:.5f}", f"{sample.x:.6f}", f"{v:.5f}", f"{u:.4f}", f"{applied:.4f}",
             sample.pole_counts, sample.cart_counts, flags))
+
+    def note(self, *fields) -> None:
+        """A comment line ``#,FIELDS...`` among the rows (a live tune); readers skip it."""
+        self.writer.writerow(("#", *fields))
 
     def _hand_over(self) -> None:
         if self._rows:
@@ -707,7 +762,26 @@ class Pacer:
         return following
 
 
-def run_loop(rig, ctrl, clock, cfg, stats: Stats, log: LogWriter, stop, progress=None) -> None:
+def _loop_parts(rig, ctrl, clock, cfg, stats: Stats):
+    """What :func:`run_loop` runs with: ``(kb, u_max, safety, estimator, control, pacer)``,
+    the safety's clock started."""
+    period = stats.period
+    p = rig.params
+    # The FMU's model has no motor and no friction: the master adds the rig's
+    # calibrated back-EMF and viscous friction to the force it asks for.
+    kb = p.motor.back_emf_damping + p.B_eq
+    bounds = stats.bounds = timing_bounds(cfg, p, period)
+    safety = Safety(cfg, p, period, bounds)
+    estimator = Estimator(cfg, p, rig.write_delay_samples)
+    control = Control(ctrl, cfg.preset_spec, p, period)
+    stats.balance_start = control.balance_start
+    pacer = Pacer(clock, period, bounds.max_late_periods, stats, bounds)
+    safety.start(pacer.t0)
+    return kb, p.max_force, safety, estimator, control, pacer
+
+
+def run_loop(rig, ctrl, clock, cfg, stats: Stats, log: LogWriter, stop, progress=None,
+             live=None) -> None:
     """The periods of one run, until ``cfg.duration``; a safety condition raises SafeStop.
 
     Parameters
@@ -725,19 +799,12 @@ def run_loop(rig, ctrl, clock, cfg, stats: Stats, log: LogWriter, stop, progress
         (:func:`cartpole.signals.deferred_signals`).
     progress : callable, optional
         Called once per second of run time with :meth:`Stats.progress`'s dict.
+    live : cartpole.hil.live.feed.LiveFeed, optional
+        The live view's: a command (DISARM, a tune) is obeyed at the start of a period,
+        and every n-th period is copied to it; neither ever waits.
     """
     period = stats.period
-    p = rig.params
-    # The FMU's model has no motor and no friction: the master adds the rig's
-    # calibrated back-EMF and viscous friction to the force it asks for.
-    kb = p.motor.back_emf_damping + p.B_eq
-    u_max = p.max_force
-    bounds = stats.bounds = timing_bounds(cfg, p, period)
-    safety, estimator = Safety(cfg, p, period, bounds), Estimator(cfg, p)
-    control = Control(ctrl, cfg.preset_spec, p, period)
-    stats.balance_start = control.balance_start
-    pacer = Pacer(clock, period, bounds.max_late_periods, stats, bounds)
-    safety.start(pacer.t0)
+    kb, u_max, safety, estimator, control, pacer = _loop_parts(rig, ctrl, clock, cfg, stats)
     k = 0
     n_periods = int(round(cfg.duration / period))
     k_1min = int(round(60.0 / period))
@@ -750,6 +817,8 @@ def run_loop(rig, ctrl, clock, cfg, stats: Stats, log: LogWriter, stop, progress
         stats.lateness(lateness)
         if stop() is not None:
             raise SafeStop(f"signal {stop()}")
+        if live is not None:
+            live.between_steps(k, deadline)
         pacer.read_at(t_read)
         sample = rig.read()
         t_got = clock.now()
@@ -774,9 +843,13 @@ def run_loop(rig, ctrl, clock, cfg, stats: Stats, log: LogWriter, stop, progress
         t_computed = clock.now()
         applied = rig.write(u + kb * v)
         t_written = clock.now()
+        estimator.applied(applied)
         stats.period_done(sample.t, x, theta, control.mode == "balance", applied, u_max)
         log.row(k, deadline, sample, lateness, t_read, t_got, t_computed, t_written,
                 control.mode, omega, v, u, applied)
+        if live is not None:
+            live.period(k, deadline, theta, x, u, applied, control.mode == "balance",
+                        lateness, stats.overruns)
         if log.flush_due(k) and k >= k_1min and stats.rss_1min_mb is None:
             stats.rss_1min_mb = resident_mb()
         if progress is not None and (k + 1) * period >= next_report - 1e-9:

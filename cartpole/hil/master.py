@@ -19,23 +19,24 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import controller
-from controller.estimators import ESTIMATORS, NOISE_COUNTS
+from controller.estimators import MASTER_ESTIMATORS, NOISE_COUNTS
 from plant import interface
 from plant.rig import RigParams
 
 from cartpole.cosim import paths
 from cartpole.hil import RESULTS_DIR
 from cartpole.results.balance import FORCE_CUTOFF_HZ, MIN_STRETCH_S, SETTLE_S, log_force_figures
-from cartpole.results.columns import write_file_metadata
+from cartpole.results.columns import metadata_path, write_file_metadata
+from cartpole.results.outputs import check_file, open_file, write_text
 from cartpole.results.csvio import read_columns
 from cartpole.results.plotting import pyplot, save
 from cartpole.cosim.master import CONTROLLER_INPUTS, CONTROLLER_OUTPUTS, CoSimulationError, FmuInstance
 from cartpole.hil.faults import check_faults
-from cartpole.hil.loop import (HIST_BINS_US, LOG_FIELDS, LatenessHistogram, LogWriter,
+from cartpole.hil.loop import (HIL_LOG, HIST_BINS_US, LOG_FIELDS, LatenessHistogram, LogWriter,
                                Progress, SafeStop, Stats, TimingBounds, run_loop, timing_bounds)
 from cartpole.hil.presets import Preset, gains_for, preset_of
-from cartpole.hil.protocol import DEFAULT_KEY_FILE, load_key
-from cartpole.hil.rig import (PRIORITIES, RealClock, Rig, VirtualClock, check_rig, open_rig,
+from cartpole.hil.protocol import DEFAULT_KEY_FILE, MISSING_KEY, load_key
+from cartpole.hil.rig import (PRIORITIES, RealClock, Rig, VirtualClock, check_rig, started,
                               rig_file_path, scheduling)
 from cartpole.hil.rigfile import load_rig_file
 from cartpole.signals import deferred_signals
@@ -69,7 +70,7 @@ class HilConfig:
     clock: str = "real"
     plots: bool = True
     # The timing stops (cartpole.hil.loop.TimingBounds); None: derived from the pole's
-    # time constant (README, "Safety bounds and timing").
+    # time constant (docs/explanation/safety.md).
     max_silence: float | None = None   # [s] without a fresh sensor sample
     max_lateness: float | None = None  # [s] behind the deadlines over one time constant
     max_late_periods: int | None = None    # overruns in a row
@@ -78,7 +79,7 @@ class HilConfig:
     max_rate: float = 60.0             # [rad/s]: a faster jump of the pole counter is a glitch
     cutoff_pole_hz: float = 40.0
     cutoff_cart_hz: float = 40.0
-    estimator: str | None = None       # controller.estimators.ESTIMATORS; None: the preset's
+    estimator: str | None = None       # controller.estimators.MASTER_ESTIMATORS; None: the preset's
     # The encoder noise the Kalman filter is designed for [counts] (no effect on `difference`).
     kalman_noise_counts: int = NOISE_COUNTS
     seed: int = 0
@@ -146,11 +147,17 @@ class HilConfig:
             if isinstance(v, bool) or not isinstance(v, int):
                 raise InvalidValueError(f"{name}={v!r} is not allowed: give its integer code")
             interface.decode("controller", name, v)     # names the codes allowed
+        try:                             # implicit super-twisting for a law without it
+            controller.check_used(self.method or preset_of(self.preset).method, {
+                "discretization": interface.decode("controller", "discretization",
+                                                   self.discretization)})
+        except ValueError as exc:
+            raise InvalidValueError(str(exc)) from None
         if self.estimator is None:
             self.estimator = preset_of(self.preset).estimator
-        if self.estimator not in ESTIMATORS:
+        if self.estimator not in MASTER_ESTIMATORS:
             raise InvalidValueError(f"estimator={self.estimator!r} is not allowed: choose one of "
-                                    f"{', '.join(ESTIMATORS)}")
+                                    f"{', '.join(MASTER_ESTIMATORS)}")
         if self.priority not in PRIORITIES:
             raise InvalidValueError(f"priority={self.priority!r} is not allowed: choose "
                              f"{' or '.join(PRIORITIES)}")
@@ -163,6 +170,25 @@ class HilConfig:
                                  "(not a folder)")
         if _is_udp(self.rig):
             load_key(self.key_file, missing=MISSING_KEY)
+
+    def check_outputs(self) -> None:
+        """Refuse an output that breaks the output policy (:mod:`cartpole.results.outputs`:
+        a new name or a regular file, never a link, device or FIFO): :func:`run_hil` calls
+        it first, before an FMU is loaded or the rig opened. Creates nothing."""
+        for name, path in self.outputs().items():
+            check_file(path, name)
+
+    def outputs(self) -> dict:
+        """``{what: Path}`` of every file the run writes: the log, its metadata, the
+        summary (when written) and the PNGs (when drawn)."""
+        log = Path(self.log)
+        out = {"log": log, "log metadata": metadata_path(log)}
+        if self.summary is not None:
+            out["summary"] = Path(self.summary)
+        if self.plots:
+            out.update({f"{name} plot": Path(f"{log.with_name(log.stem)}_{name}.png")
+                        for name in PLOTS})
+        return out
 
     @property
     def rig_params(self) -> RigParams:
@@ -179,11 +205,6 @@ class HilConfig:
     def preset_spec(self) -> Preset:
         """The :class:`~cartpole.hil.presets.Preset` that runs."""
         return preset_of(self.preset)
-
-
-MISSING_KEY = ("start cartpole rig-emulator on this machine once (on loopback it creates "
-               "that file), or copy the node's key file here (mode 0600), or give --key-file "
-               "PATH")
 
 
 def _is_udp(rig) -> bool:
@@ -266,7 +287,7 @@ def balanced_force(log_path) -> dict:
     return {k: v if math.isfinite(v) else None for k, v in log_force_figures(log_path).items()}
 
 
-def run_hil(cfg: HilConfig, progress=None, rig: Rig | None = None) -> dict:
+def run_hil(cfg: HilConfig, progress=None, rig: Rig | None = None, live=None) -> dict:
     """Run one HIL experiment; returns the summary (also written to ``cfg.summary``).
 
     The summary's ``force``: the force figures of the run's balanced stretch, from its log
@@ -286,7 +307,11 @@ def run_hil(cfg: HilConfig, progress=None, rig: Rig | None = None) -> dict:
         ``overruns`` (so far), ``samples``; :func:`progress_line` formats it.
     rig : Rig, optional
         An unopened Rig to use instead of opening ``cfg.rig`` (tests).
+    live : cartpole.hil.live.LiveView, optional
+        A started live view: it gets the run's rows, its DISARM and tunes reach the loop,
+        and the summary's ``live`` lists them.
     """
+    cfg.check_outputs()                  # before anything is loaded, opened or armed
     preset = cfg.preset_spec
     period = 1.0 / cfg.rate
     clock = getattr(rig, "clock", None) or (VirtualClock() if cfg.clock == "virtual"
@@ -301,6 +326,8 @@ def run_hil(cfg: HilConfig, progress=None, rig: Rig | None = None) -> dict:
         ctrl = FmuInstance(cfg.controller, "controller", CONTROLLER_INPUTS, CONTROLLER_OUTPUTS,
                            logging_on=False)
         stack.callback(ctrl.close)
+        # The rig first: one that never answers is a start-up failure, and nothing is written.
+        opened = stack.enter_context(started(cfg.rig, rig, **options))
         # The log's writer thread and the progress thread start here, before the loop's
         # real-time scheduling: they run as normal threads.
         log = LogWriter(_open_log(log_path, summary_path), clock.virtual)
@@ -311,19 +338,22 @@ def run_hil(cfg: HilConfig, progress=None, rig: Rig | None = None) -> dict:
         stop = stack.enter_context(deferred_signals(on_signal=guard.zero))
         stack.callback(guard.release, stats)
         try:
-            opened = rig if rig is not None else open_rig(cfg.rig, **options)
             # A card's sample clock (cartpole.hil.rig.SampleClock) paces the loop.
             clock = getattr(opened, "clock", None) or clock
             # The controller's nominal model is the rig's pole and cart, as calibrated.
             ran = _initialize(ctrl, cfg, stats.method, period, opened.params.cart_pole)
-            _drive(guard.hold(opened), ctrl, clock, cfg, stats, log, stop, progress)
+            if live is not None:
+                live.attach(ctrl, log, clock, interface.decode("controller", "method",
+                                                               stats.method))
+            _drive(guard.hold(opened), ctrl, clock, cfg, stats, log, stop, progress,
+                   None if live is None else live.feed)
         except SafeStop as exc:
             stats.stop_reason = str(exc)
         except CoSimulationError as exc:
             stats.stop_reason = f"controller FMU failed: {exc}"
         except Exception as exc:         # the run still ends safely and says why
             stats.stop_reason = f"exception: {type(exc).__name__}: {exc}"
-    return _finish(cfg, stats, guard.rig, ran, log_path, summary_path, clock)
+    return _finish(cfg, stats, guard.rig, ran, log_path, summary_path, clock, live)
 
 
 def _rig_options(cfg: HilConfig, preset: Preset, clock, period: float) -> dict:
@@ -346,7 +376,7 @@ def _open_log(log_path: Path, summary_path: Path | None):
     if summary_path is not None:
         _writable(summary_path, "summary")
     try:
-        return open(log_path, "w", newline="", buffering=1 << 16)
+        return open_file(log_path, "w", "log", newline="", buffering=1 << 16)
     except OSError as exc:
         raise InvalidValueError(f"log={str(log_path)!r} is not allowed: it cannot be written "
                          f"({exc.strerror}); choose a writable path") from None
@@ -374,19 +404,31 @@ def _initialize(ctrl: FmuInstance, cfg: HilConfig, method: int, period: float,
 
 
 class _RigGuard:
-    """The run's rig once opened: zeroed on a signal, at interpreter exit, and at the end."""
+    """The run's rig once opened: zeroed on a signal, at interpreter exit, and at the end.
+
+    A signal latches the output at zero (:meth:`Rig.latch_zero`): after the first zero
+    no other code leaves, even from a write under way when the signal came.
+    """
 
     def __init__(self):
         self.rig = None
+        self.signalled = False
 
     def zero(self) -> None:
-        """Zero the output at once (a signal handler: ignores every error)."""
-        _safe(self.rig)
+        """Latch the output at zero at once (a signal handler: ignores every error)."""
+        self.signalled = True
+        if self.rig is not None:
+            try:
+                self.rig.latch_zero()
+            except Exception:
+                pass
 
     def hold(self, rig: Rig) -> Rig:
-        """Guard ``rig`` from now on; returns it."""
+        """Guard ``rig`` from now on (latched at once if a signal came already); returns it."""
         self.rig = rig
         atexit.register(_safe, rig)
+        if self.signalled:
+            rig.latch_zero()
         return rig
 
     def release(self, stats: Stats) -> None:
@@ -406,33 +448,33 @@ class _RigGuard:
 
 
 def _drive(rig: Rig, ctrl, clock, cfg: HilConfig, stats: Stats, log: LogWriter, stop,
-           progress) -> None:
-    """Open the rig, arm it and run the loop under the run's scheduling, collector off."""
-    with rig:
-        # No collector pauses in the loop: it allocates no reference cycles,
-        # so reference counting frees everything (memory stays flat). Collected
-        # before arming: the placed pole is let go at arming.
-        gc.collect()
-        gc.freeze()
-        gc.disable()
-        # The loop waits for the GIL at most this long when the writer or progress
-        # thread holds it (Python's default: 5 ms).
-        switch = sys.getswitchinterval()
-        sys.setswitchinterval(GIL_SWITCH_S)
-        # The virtual clock needs no priority: its time does not pass while it waits.
-        try:
-            with scheduling("normal" if clock.virtual else cfg.priority) as got:
-                stats.scheduling = got
-                _arm(rig, cfg, stats)
-                run_loop(rig, ctrl, clock, cfg, stats, log, stop, progress)
-        finally:
-            sys.setswitchinterval(switch)
-            gc.enable()
-            gc.unfreeze()
+           progress, live=None) -> None:
+    """Arm the rig (open: run_hil closes it) and run the loop under the run's scheduling,
+    collector off."""
+    # No collector pauses in the loop: it allocates no reference cycles,
+    # so reference counting frees everything (memory stays flat). Collected
+    # before arming: the placed pole is let go at arming.
+    gc.collect()
+    gc.freeze()
+    gc.disable()
+    # The loop waits for the GIL at most this long when the writer or progress
+    # thread holds it (Python's default: 5 ms).
+    switch = sys.getswitchinterval()
+    sys.setswitchinterval(GIL_SWITCH_S)
+    # The virtual clock needs no priority: its time does not pass while it waits.
+    try:
+        with scheduling("normal" if clock.virtual else cfg.priority) as got:
+            stats.scheduling = got
+            _arm(rig, cfg, stats, stop)
+            run_loop(rig, ctrl, clock, cfg, stats, log, stop, progress, live)
+    finally:
+        sys.setswitchinterval(switch)
+        gc.enable()
+        gc.unfreeze()
 
 
 def _finish(cfg: HilConfig, stats: Stats, rig, ran, log_path: Path,
-            summary_path: Path | None, clock) -> dict:
+            summary_path: Path | None, clock, live=None) -> dict:
     """The summary with what its log gives (the balanced stretch's force) and its files:
     the log's metadata, the PNGs, the summary itself."""
     summary = stats.summary(rig)
@@ -442,14 +484,17 @@ def _finish(cfg: HilConfig, stats: Stats, rig, ran, log_path: Path,
     summary["controller_parameters"] = ran
     summary["files"] = {"log": str(log_path),
                         "metadata": str(write_file_metadata(
-                            log_path, "hil_log", {"controller parameters that ran": ran})),
+                            log_path, HIL_LOG, {"controller parameters that ran": ran})),
                         "summary": None if summary_path is None else str(summary_path)}
     if cfg.plots:
         summary["files"]["plots"] = [str(png) for png in plot_log(
             log_path, stats.hist, log_path.with_name(log_path.stem), cfg=cfg,
             stop_reason=summary["stop_reason"])]
+    if live is not None:
+        summary["live"] = live.summary()
+        live.finish(summary)
     if summary_path is not None:
-        summary_path.write_text(json.dumps(summary, indent=2))
+        write_text(summary_path, json.dumps(summary, indent=2), "summary")
     return summary
 
 
@@ -464,8 +509,10 @@ def _first_sample(rig: Rig):
     return sample
 
 
-def _arm(rig: Rig, cfg: HilConfig, stats) -> None:
-    """Arming sequence: zero output, home, a fresh sample with nothing tripped, arm, confirm."""
+def _arm(rig: Rig, cfg: HilConfig, stats, stop=lambda: None) -> None:
+    """Arming sequence: zero output, home, a fresh sample with nothing tripped, arm, confirm;
+    a stop signal (``stop()``, :func:`cartpole.signals.deferred_signals`) that came
+    meanwhile stops it before the amplifier is enabled."""
     rig.zero_output()
     rig.home()
     sample = _first_sample(rig)
@@ -475,6 +522,8 @@ def _arm(rig: Rig, cfg: HilConfig, stats) -> None:
         raise SafeStop("arming: the emergency stop is pressed")
     if sample.limit_left or sample.limit_right or abs(sample.x) > cfg.soft_limit_x:
         raise SafeStop(f"arming: the cart is outside the soft limits (x={sample.x:.3f} m)")
+    if stop() is not None:
+        raise SafeStop(f"signal {stop()}: stopped before arming")
     rig.arm()
     sample = _first_sample(rig)
     if sample is None or not sample.armed:
@@ -582,6 +631,17 @@ def envelope(t, y, columns: int = 1600):
     return t[idx], y[idx]
 
 
+def break_wraps(t, theta_deg):
+    """``(t, theta_deg)`` with a NaN between two points where the angle wraps at +-180 deg
+    (a jump of more than half a turn): the line breaks there instead of drawing a vertical
+    stroke across the figure, and the angle stays within +-180 deg, where the limits are."""
+    import numpy as np
+
+    t, y = np.asarray(t, dtype=float), np.asarray(theta_deg, dtype=float)
+    wraps = np.flatnonzero(np.abs(np.diff(y)) > 180.0) + 1
+    return np.insert(t, wraps, np.nan), np.insert(y, wraps, np.nan)
+
+
 def plot_log(path, hist: LatenessHistogram, stem, cfg: HilConfig | None = None,
              stop_reason: str | None = None) -> list[Path]:
     """PNGs of angle, position, control and lateness: ``<stem>_angle.png`` etc.
@@ -590,6 +650,9 @@ def plot_log(path, hist: LatenessHistogram, stem, cfg: HilConfig | None = None,
     """
     return [save(fig, Path(f"{stem}_{name}.png"), 100)
             for name, fig in log_figures(path, hist, cfg, stop_reason)]
+
+
+PLOTS = ("angle", "position", "control", "lateness")     # log_figures' names, in order
 
 
 def log_figures(path, hist: LatenessHistogram, cfg: HilConfig | None = None,
@@ -629,7 +692,10 @@ def log_figures(path, hist: LatenessHistogram, cfg: HilConfig | None = None,
     t_start = t[0] if len(t) else 0.0
     for name, title, ylabel, series, (limit, limit_label, from_handover) in plots:
         fig, ax = plt.subplots(figsize=(8, 4))
-        ax.plot(*envelope(t, series), lw=0.8, color="tab:blue", label=ylabel.split(" ")[0])
+        drawn = envelope(t, series)
+        if name == "angle":              # the swing-up turns the pole past +-180 deg
+            drawn = break_wraps(*drawn)
+        ax.plot(*drawn, lw=0.8, color="tab:blue", label=ylabel.split(" ")[0])
         if not from_handover or t_hand is not None:
             ax.hlines([-limit, limit], t_hand if from_handover else t_start, t_end,
                       colors="tab:red", linestyles="--", lw=1, label=limit_label)
@@ -655,6 +721,6 @@ def log_figures(path, hist: LatenessHistogram, cfg: HilConfig | None = None,
 
 
 __all__ = ["HilConfig", "run_hil", "controller_params", "SafeStop", "attack_note", "read_log",
-           "plot_log", "balanced_force", "force_line",
+           "plot_log", "break_wraps", "balanced_force", "force_line",
            "log_figures", "envelope", "progress_line", "handover_time", "LatenessHistogram",
            "RESULTS_DIR", "LOG_FIELDS", "summary_beside", "MAX_RATE_HZ", "GIL_SWITCH_S"]

@@ -106,6 +106,7 @@ class RigNode:
         self.offers = {}                 # peer: (session, key) of WELCOMEs not yet taken up
         self._hellos = {}                # the last HELLOS_REMEMBERED masters' nonces, in order
         self.sessions = 0
+        self.datagrams = 0               # every datagram received, valid or not
         self.totals = Counters()
         self.counters = Counters()
         self.log = None                  # where serve() reports sessions
@@ -338,6 +339,7 @@ class RigNode:
         end = None if duration is None else self.now() + duration
         self.log = sys.stderr if log is None else log
         self._stopped = False
+        self._serving_s = duration
         self.sock.setblocking(False)
         gc.collect()
         gc.freeze()
@@ -347,6 +349,7 @@ class RigNode:
             self._serve(end, self.log)
 
     def _serve(self, end, log) -> None:
+        why = "asked to stop"            # by stop(), from another thread
         try:
             while (end is None or self.now() < end) and not self._stopped:
                 ready, _, _ = select.select([self.sock], [], [], 0.001)
@@ -355,15 +358,23 @@ class RigNode:
                         data, addr = self.sock.recvfrom(2048)
                     except (BlockingIOError, ConnectionRefusedError):
                         continue
+                    self.datagrams += 1
                     self.handle(data, addr)
                 elif self.now() - self.physics.t > 0.002:
                     self._advance()
                 self.watchdog()
+            if not self._stopped:
+                why = f"its duration of {self._serving_s:g} s ended"
         except KeyboardInterrupt:
-            pass
+            why = "interrupted"
+        except BaseException as exc:
+            why = f"failed: {type(exc).__name__}: {exc}"
+            raise
         finally:
             gc.enable()
             self.sock.close()
+            print(f"rig-emulator: stopped ({why}) after {self.datagrams} datagrams received",
+                  file=log, flush=True)
             print(f"rig-emulator: {self.sessions} sessions; the last one rejected "
                   f"{self.counters.as_dict()}; all of them and before: "
                   f"{self.all_rejected()}", file=log, flush=True)

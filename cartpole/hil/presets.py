@@ -1,14 +1,14 @@
 """Rig experiments: the gains tuned for a 0.8 m track and the swing-up settings.
 
 The paper's Table 1 gains move the cart metres (docs/reading.md); these keep it
-within the +-0.30 m soft limits. How they were found (``cartpole rig-tune``, the
-README quotes both): every method's catch gains by ``--stage gains``, candidates
+within the +-0.30 m soft limits. How they were found (``cartpole rig-tune``;
+docs/explanation/rig-presets.md quotes both): every method's catch gains by ``--stage gains``, candidates
 on the sim rig over rig variants with the Kalman filter's velocities
 (:data:`RIG_METHOD_GAINS`, :data:`RIG_GAINS`); every method's swing-up gains by
 ``--stage swingup``, on the 60 s swing-up with the Kalman filter's velocities
 (:data:`SWINGUP_METHOD_GAINS`); the swing-up's pump by ``--stage pump``, over rig
 variants (:data:`SWINGUP`), its handover window by hand from virtual-clock runs (the
-``swingup`` preset; README, "Presets").
+``swingup`` preset; docs/explanation/rig-presets.md, "Presets").
 """
 from __future__ import annotations
 
@@ -54,8 +54,9 @@ class Preset:
     handover_v : float
         And with the cart's speed within this many m/s (inf: not checked).
     estimator : str
-        Where the laws' velocities come from (``controller.estimators.ESTIMATORS``): the
-        one the rig gains were tuned with.
+        Where the laws' states come from (``controller.estimators.MASTER_ESTIMATORS``):
+        ``model``, the filter that predicts the motion from the force applied, which keeps
+        the encoders' quantization and noise out of the force (docs/chattering.md).
     method_gains : dict or None
         ``{method name: gains}`` this preset runs a method other than its own with (None:
         its own ``gains`` over that method's paper preset).
@@ -71,7 +72,7 @@ class Preset:
     handover_x: float = 0.1
     handover_mode_deg: float = math.inf
     handover_v: float = math.inf
-    estimator: str = "kalman"
+    estimator: str = "model"
     method_gains: dict | None = None
 
     def __post_init__(self):
@@ -102,7 +103,7 @@ RIG_LQR = {"q_x": 0.25}
 # filtered differences): a force at its limit, the chattering reference of the estimation
 # study and of the implicit law's test; the swing-up now runs SWINGUP_METHOD_GAINS.
 SWINGUP_GAINS = {**RIG_MODEL, "lambda1": 8.0, "lambda2": 1.0, "z_U": 0.15, "phi_z": 1.0,
-                 "L1": 30.0, **RIG_LQR}
+                 "L1": 30.0}
 # The rig designs' cure of the 8-10 Hz limit cycle that quantized encoders drive through the
 # Kalman filter's lag (docs/chattering.md): zdot, the finite difference of z (an acceleration
 # of the cart's velocity estimate), through a 1 Hz low pass; for ASTDTSMC also a boundary
@@ -114,12 +115,12 @@ CURE = {"zdot_cutoff": 1.0}
 # paper's L2 = 1 the cart ran into its soft limit on the rig variants with friction x1.5 to
 # x1.8). With the cure, a gentler cart surface (lambda2 = 0.3) damps the slow cycle the cart's
 # Coulomb friction drives; L1 = 8 and phi_st = 0.15 rad/s (L1/phi_st^(1/2) = 21 in the layer)
-# hold the pole closest within the force's bounds (cartpole rig-tune --stage gains; README,
-# "Rig gains").
+# hold the pole closest within the force's bounds (cartpole rig-tune --stage gains;
+# docs/explanation/rig-presets.md, "Rig gains").
 RIG_GAINS = {**RIG_MODEL, "lambda1": 4.0, "lambda2": 0.3, "z_U": 0.15, "phi_z": 1.0, "L1": 8.0,
              "L2": 20.0, "phi_st": 0.15, **CURE}
 # Every method's rig gains over its paper preset (cartpole rig-tune --stage gains picks
-# them; the README quotes the study). A preset runs its own method with its own gains; asked
+# them; docs/explanation/rig-presets.md quotes the study). A preset runs its own method with its own gains; asked
 # for another method (cartpole hil --method), it runs that method with these.
 RIG_METHOD_GAINS = {
     "dsmc": {**RIG_MODEL, "lambda1": 6.0, "lambda2": 0.5, "z_U": 0.15, "phi_z": 1.0,
@@ -157,14 +158,14 @@ def gains_for(preset: "Preset", method: int) -> dict:
 # pole is not the calibrated one. The centring's damping k_v = 3 1/s outweighs the negative
 # damping the master's friction compensation gives a cart with half the calibrated friction
 # (0.5 x 5.4 N s/m over 1.17 kg: 2.3 1/s). v_pump, k_vel and k_x: cartpole rig-tune --stage
-# pump, over 33 rigs of seed 1 (README, "Presets"): within one rig of the stage's best there
+# pump, over 33 rigs of seed 1 (docs/explanation/rig-presets.md): within one rig of the stage's best there
 # (0.40 m/s, rerun with the energy target's fix), and on the rig study's variants 0.45 m/s
 # balances ASTDTSMC and LQR on all 17 where 0.40 m/s balanced 82 and 94 %.
 SWINGUP = {"v_pump": 0.45, "q_band": 0.1, "k_vel": 30.0, "a_max": 5.0, "k_x": 8.0, "k_v": 3.0,
            "a_kick": 2.0, "omega_kick": 0.2, "band": 0.1, "overshoot": 0.15, "adapt": 1.0,
            "coast": 0.8, "a_coast": 1.0}
 # Every method's swing-up gains over its paper preset, for the Kalman filter's velocities
-# (cartpole rig-tune --stage swingup; README, "Presets"). After the handover the pole sits
+# (cartpole rig-tune --stage swingup; docs/explanation/rig-presets.md). After the handover the pole sits
 # still but the cart swings slowly against its Coulomb friction: a softer cart loop (phi_z
 # above 1: z_U / phi_z is the pole tilt asked per m/s of S2) chatters less, a stiffer pole
 # surface (lambda1) holds the angle closer.
@@ -186,7 +187,7 @@ PRESETS = {
     "swingup": Preset("swingup", "from hanging (-pi) to upright: energy swing-up, then the "
                                  "FMU near upright", 4, SWINGUP_METHOD_GAINS["astdtsmc"],
                       placed=None, swingup=SWINGUP, handover_deg=15.0, handover_x=0.15,
-                      handover_mode_deg=6.0, handover_v=0.25, estimator="kalman",
+                      handover_mode_deg=6.0, handover_v=0.25,
                       method_gains=SWINGUP_METHOD_GAINS),
 }
 

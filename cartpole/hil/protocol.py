@@ -34,7 +34,8 @@ master keeps the latest ones, so the run's summary holds the node's own count
 (the ACK of the master's last DISARM carries the final one).
 
 **Keys.** Both ends hold the same secret key (16 to 64 bytes, a file of hex
-digits readable by its owner only: :func:`load_key`, :func:`create_key`).
+digits owned by the user who runs the command and readable by that user only:
+:func:`load_key`, :func:`create_key`).
 HELLO and WELCOME are authenticated with a key derived from it (BLAKE2b keyed
 with the secret, personalization ``cpsmc-v2-hello``). Every other datagram
 with the session key, BLAKE2b keyed with the secret over the master's nonce,
@@ -79,8 +80,7 @@ disarms by itself when no WRITE came for 100 ms while armed. The operator's
 placed pole (``--place-deg``) is let go at ARM, so the catch does not depend
 on the master's start-up time.
 
-What the link does not protect against (README, "Threat model of the DAQ
-link"): anyone holding the key or root on either host, flooding, eavesdropping
+What the link does not protect against (docs/explanation/threat-model.md): anyone holding the key or root on either host, flooding, eavesdropping
 (authenticated, not encrypted), delays (caught by the watchdogs only).
 """
 from __future__ import annotations
@@ -122,8 +122,12 @@ MAX_OFFERS = 8                       # sessions offered (WELCOME sent) and not y
 KEY_BYTES = (16, 64)                 # the shared key's allowed length (BLAKE2b takes 64)
 NEW_KEY_BYTES = 32
 DEFAULT_KEY_FILE = RESULTS_DIR / "rig.key"
+# What to do when the key file is missing (load_key's ``missing``), for every master.
+MISSING_KEY = ("start cartpole rig-emulator on this machine once (on loopback it creates "
+               "that file), or copy the node's key file here (mode 0600), or give --key-file "
+               "PATH")
 
-__all__ = ["pack", "seal", "unseal", "peek", "hello_key", "session_key", "ProtocolError",
+__all__ = ["MISSING_KEY", "pack", "seal", "unseal", "peek", "hello_key", "session_key", "ProtocolError",
            "AuthenticationError", "Counters", "SeqFilter", "load_key", "create_key",
            "is_loopback", "check_key", "MAGIC", "VERSION", "READ", "SAMPLE", "WRITE",
            "CONTROL", "ACK", "HELLO", "WELCOME", "ARM", "DISARM", "HOME", "ZERO",
@@ -259,13 +263,14 @@ def link_cost_us(periods: int = 20000, repeat: int = 5) -> float:
 def _key_rule() -> str:
     lo, hi = KEY_BYTES
     return (f"a key file holds {lo} to {hi} random bytes as hex digits ({2 * lo} to {2 * hi}) "
-            "and is readable by its owner only (mode 0600)")
+            "and is owned and readable by the user who runs the command only (mode 0600)")
 
 
 def load_key(path, missing: str | None = None) -> bytes:
     """The shared key in the file ``path``; raises ValueError naming the path and the rule
-    when the file is missing (``missing``: what to do then), not a regular file, readable
-    or writable by group or others, empty, larger than a key file can be, not hex, or
+    when the file is missing (``missing``: what to do then), not a regular file, owned by
+    another user than the one running (as ssh refuses), readable or writable by group or
+    others, empty, larger than a key file can be, not hex, or
     shorter than 16 bytes."""
     path = str(path)
     limit = 4 * KEY_BYTES[1] + 16        # the hex digits of the longest key, and some blanks
@@ -281,6 +286,11 @@ def load_key(path, missing: str | None = None) -> bytes:
         st = os.fstat(fd)                # of the file read, not of a name that may change
         if not stat.S_ISREG(st.st_mode):
             raise InvalidValueError(f"key file {path!r} is not a regular file: {_key_rule()}")
+        # As ssh: a key someone else owns is someone else's, whatever its mode says.
+        if hasattr(os, "geteuid") and st.st_uid != os.geteuid():
+            raise InvalidValueError(f"key file {path!r} is owned by uid {st.st_uid}, not by the "
+                                    f"user running this (uid {os.geteuid()}): {_key_rule()}; "
+                                    "copy it to a file of your own (mode 0600)")
         if st.st_mode & 0o077:
             raise InvalidValueError(f"key file {path!r} is open to group or others (mode "
                              f"{stat.S_IMODE(st.st_mode):04o}): {_key_rule()}; "

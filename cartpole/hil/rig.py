@@ -14,8 +14,8 @@ import os
 import time
 from dataclasses import dataclass
 
-from plant.rig import RigParams, dac_code, dac_volts
-from cartpole.errors import InvalidValueError
+from plant.rig import RigParams, dac_code, dac_volts, zero_code
+from cartpole.errors import InvalidValueError, StartupError
 
 
 @dataclass(frozen=True)
@@ -47,7 +47,7 @@ class RigSample:
     armed: bool
 
 
-__all__ = ["RigSample", "Rig", "open_rig", "check_rig", "RealClock", "VirtualClock",
+__all__ = ["RigSample", "Rig", "open_rig", "started", "check_rig", "RealClock", "VirtualClock",
            "SampleClock", "rig_file_path", "scheduling", "PRIORITIES", "RT_PRIORITY"]
 
 
@@ -61,9 +61,33 @@ class Rig(abc.ABC):
     ----------
     params : plant.rig.RigParams
         Calibration: encoder resolutions, DAC, motor (force per volt, back-EMF).
+    write_delay_samples : int
+        Periods between :meth:`write` and the force's reaching the cart, as the master
+        knows it: 0 for a card (its DAC acts at once), 1 where a code reaches the DAC at
+        the next sample (the sim rig, the UDP node).
     """
 
     params: RigParams = RigParams()
+    write_delay_samples: int = 0
+    _latched = False                  # class defaults: a backend need not call __init__
+    _writing = False
+
+    @property
+    def latched(self) -> bool:
+        """True once :meth:`latch_zero` was called: every write puts out zero."""
+        return self._latched
+
+    def latch_zero(self) -> None:
+        """Zero the output for good: from now on :meth:`write` puts out the zero code,
+        whatever force it is asked for. Never raises: for a signal handler.
+
+        A handler runs between two bytecodes of the loop, possibly inside :meth:`write`,
+        after its code was chosen: then that write zeroes the output as it ends (its code
+        may have left already), so after the first zero nothing else leaves.
+        """
+        self._latched = True
+        if not self._writing:
+            self.zero_output()
 
     def __enter__(self):
         self.open()
@@ -113,13 +137,23 @@ class Rig(abc.ABC):
 
     def write(self, force: float) -> float:
         """Command a force [N]; returns the force actually applied at standstill
-        after conversion to volts, 12-bit quantization and saturation."""
+        after conversion to volts, 12-bit quantization and saturation (zero once
+        :meth:`latch_zero` was called)."""
         p = self.params
         if not math.isfinite(force):
             self.zero_output()
             raise InvalidValueError(f"force={force!r} is not allowed: it must be a finite number")
-        code = dac_code(force / (p.motor.force_per_volt * p.motor.amp_gain), p)
-        self.write_code(code)
+        # The order matters against latch_zero() in a signal handler (its docstring).
+        self._writing = True
+        try:
+            latched = self._latched
+            code = zero_code(p) if latched else dac_code(
+                force / (p.motor.force_per_volt * p.motor.amp_gain), p)
+            self.write_code(code)
+        finally:
+            self._writing = False
+        if self._latched and not latched:    # latched while this write was under way
+            self.zero_output()
         return self.applied_force(code)
 
     def applied_force(self, code: int) -> float:
@@ -180,6 +214,25 @@ def open_rig(url: str, **options) -> Rig:
     """The rig at ``url``: ``sim`` or ``sim:...``, ``udp://HOST:PORT``, or any
     ``SCHEME:...`` with a module ``cartpole.hil.rigs.SCHEME``."""
     return _backend(url).open_rig(url, **options)
+
+
+@contextlib.contextmanager
+def started(url: str, rig: Rig | None = None, **options):
+    """The rig at ``url`` (or ``rig``, unopened: a test's), opened for the block, zeroed,
+    disarmed and closed after it, as ``with rig:``; a rig that cannot be made or opened (a
+    udp node that never answers its handshake, a missing card) raises
+    :class:`~cartpole.errors.StartupError` before the block: a start-up failure, with
+    nothing written yet."""
+    try:
+        rig = rig if rig is not None else open_rig(url, **options)
+        rig.open()
+    except Exception as exc:             # a card's driver raises its own kinds
+        raise StartupError(f"the rig {url} did not start: {' '.join(str(exc).split())}; "
+                           "nothing was written") from None
+    try:
+        yield rig
+    finally:
+        rig.__exit__(None, None, None)
 
 
 PRIORITIES = ("realtime", "normal")

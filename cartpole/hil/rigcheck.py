@@ -32,15 +32,20 @@ from plant.model import drift_and_gain
 from plant.rig import dac_code, dac_volts
 
 from cartpole.errors import InvalidValueError, RunError
-from cartpole.hil.rig import RealClock, open_rig, rig_file_path
+from cartpole.hil.protocol import DEFAULT_KEY_FILE, MISSING_KEY, load_key
+from cartpole.hil.rig import RealClock, open_rig, rig_file_path, started
 from cartpole.hil.rigfile import load_rig_file, update_rig_file
 from cartpole.hil.rigs.sim import SimRig
 
 __all__ = ["CheckConfig", "CheckFailed", "rig_check", "StdinOperator", "fit_pulse",
-           "ROLES", "POLE_TOLERANCE", "CART_TOLERANCE", "MAX_VOLTS_SHARE"]
+           "ROLES", "PRESS", "POLE_TOLERANCE", "CART_TOLERANCE", "MAX_VOLTS_SHARE"]
 
 ROLES = {"limit_left": "the left limit switch", "limit_right": "the right limit switch",
          "estop": "the emergency stop"}
+# What the operator does to press each switch, then to release it.
+PRESS = {"limit_left": ("push the cart onto it", "move the cart back to the centre"),
+         "limit_right": ("push the cart onto it", "move the cart back to the centre"),
+         "estop": ("press its button", "release its button")}
 POLE_TOLERANCE = 0.01         # counts per turn within 1 %: the pole comes back to rest
 CART_TOLERANCE = 0.03         # a hand-measured distance within 3 %
 MAX_VOLTS_SHARE = 0.25        # the pulse: at most a quarter of the output's full scale
@@ -59,7 +64,8 @@ class CheckConfig:
     Attributes
     ----------
     rig : str
-        ``sim``, or ``SCHEME:RIGFILE`` (sim, nidaqmx, comedi).
+        ``sim``, ``SCHEME:RIGFILE`` (sim, nidaqmx, comedi), or ``udp://HOST:PORT`` (a DAQ
+        node; the calibration is then the built-in IP02's, and nothing is written back).
     distance : float
         How far [m] the operator moves the cart by hand, measured (0.02 to 0.3).
     volts : float
@@ -71,6 +77,9 @@ class CheckConfig:
         Sampling during the pulse [Hz]: an NI card's sample clock runs at it.
     write : bool or None
         Write the calibration back: True without asking, False never, None ask.
+    key_file : str
+        ``udp://`` rigs: the key shared with the node (:func:`cartpole.hil.protocol.load_key`),
+        as ``cartpole hil --key-file``.
     """
 
     rig: str = "sim"
@@ -79,6 +88,7 @@ class CheckConfig:
     pulse_s: float = 0.3
     rate: float = 500.0
     write: bool | None = None
+    key_file: str = str(DEFAULT_KEY_FILE)
 
     def __post_init__(self):
         for name, low, high in (("distance", 0.02, 0.3), ("pulse_s", 0.05, 1.0),
@@ -92,6 +102,16 @@ class CheckConfig:
                     + ("a finite number > 0" if name == "volts" else f"from {low:g} to {high:g}"))
         if self.write not in (True, False, None):
             raise InvalidValueError(f"write={self.write!r} is not allowed: True, False or None")
+        if self.rig.startswith("udp:"):
+            load_key(self.key_file, missing=MISSING_KEY)    # refused before anything opens
+        if self.write is not False and self.rig_file:
+            # It may be written back at the end: by the output policy, before the rig moves.
+            from cartpole.results.outputs import check_file
+            try:
+                check_file(self.rig_file, "rig file")
+            except InvalidValueError as exc:
+                raise InvalidValueError(f"{exc}; it is written back at the end (or give "
+                                        "--no-write, write=False)") from None
 
     @property
     def rig_file(self) -> str | None:
@@ -186,7 +206,7 @@ def _on(sample) -> dict:
             "estop": sample.estop}
 
 
-def rig_check(cfg: CheckConfig, operator, rig=None, clock=None) -> dict:
+def rig_check(cfg: CheckConfig, operator, rig=None, clock=None, live=None) -> dict:
     """Run the check; returns what it measured and wrote (raises :class:`CheckFailed` when a
     step saw something unexpected).
 
@@ -199,17 +219,25 @@ def rig_check(cfg: CheckConfig, operator, rig=None, clock=None) -> dict:
         An unopened rig to use instead of opening ``cfg.rig`` (tests).
     clock : RealClock or VirtualClock, optional
         Default: the rig's, else a RealClock.
+    live : cartpole.hil.live.LiveView, optional
+        A started live view: it draws every reading, and its DISARM stops the check.
     """
     from cartpole.signals import deferred_signals
 
     path = cfg.rig_file
     file = load_rig_file(path) if path else None
     clock = clock or getattr(rig, "clock", None) or RealClock()
-    rig = rig if rig is not None else _open(cfg, clock)
+    rig = rig if rig is not None else open_rig(cfg.rig, **_options(cfg, clock))
     if isinstance(rig, SimRig) and isinstance(operator, StdinOperator):
         operator = SimHand(rig, operator, cfg.distance)
     # A card's sample clock (nidaqmx: a SampleClock) paces the reads and the pulse.
     clock = getattr(rig, "clock", None) or clock
+    if live is not None:
+        from cartpole.hil.live.bringup import WatchedRig
+
+        params = rig.params
+        rig = WatchedRig(rig, live.feed, clock, CheckFailed, lambda code: dac_volts(
+            code, params) * params.motor.amp_gain * params.motor.force_per_volt)
     p = rig.params
     top = MAX_VOLTS_SHARE * p.dac_range
     if cfg.volts > top:
@@ -217,7 +245,8 @@ def rig_check(cfg: CheckConfig, operator, rig=None, clock=None) -> dict:
                                 f"quarter of the output's +-{p.dac_range:g} V")
     report = {"rig": cfg.rig, "file": path, "updates": {}, "written": False}
     # Ctrl-C and SIGTERM: the output is zeroed in the handler, then the with block unwinds.
-    with deferred_signals(defer=False, on_signal=rig.zero_output), rig:
+    # A rig that does not open (a udp node that never answers): a start-up failure.
+    with started(cfg.rig, rig), deferred_signals(defer=False, on_signal=rig.zero_output):
         rig.zero_output()
         rig.disarm()
         operator.say(f"rig-check on {cfg.rig}: the amplifier is off and the output at zero "
@@ -231,12 +260,15 @@ def rig_check(cfg: CheckConfig, operator, rig=None, clock=None) -> dict:
     return report
 
 
-def _open(cfg: CheckConfig, clock):
-    """The rig of ``cfg.rig``, unopened; an NI card's sample clock runs at ``cfg.rate``."""
+def _options(cfg: CheckConfig, clock) -> dict:
+    """What ``open_rig`` takes for ``cfg.rig``: an NI card's sample clock runs at
+    ``cfg.rate``, a udp node's key is ``cfg.key_file``'s."""
     options = {"clock": clock}
     if cfg.rig.startswith("nidaqmx:"):
         options["period"] = 1.0 / cfg.rate
-    return open_rig(cfg.rig, **options)
+    if cfg.rig.startswith("udp:"):
+        options["key"] = load_key(cfg.key_file, missing=MISSING_KEY)
+    return options
 
 
 def _tick(rig) -> None:
@@ -317,8 +349,9 @@ def _check_switches(rig, operator) -> None:
     """Step 4: each limit switch and the e-stop, pressed (on, and only it) and released."""
     roles = _roles(rig)
     for role in roles:
-        operator.ask(f"press_{role}", f"Press {ROLES[role]} (for a limit switch: push "
-                     "the cart onto it) and hold it; press Enter.")
+        press, release = PRESS[role]
+        name = ROLES[role].removeprefix("the ")
+        operator.ask(f"press_{role}", f"{name}: {press} and hold it; press Enter.")
         on = _on(_read(rig))
         if not on[role]:
             raise CheckFailed(f"{ROLES[role]} does not read on while pressed: check its "
@@ -327,8 +360,7 @@ def _check_switches(rig, operator) -> None:
         if others:
             raise CheckFailed(f"pressing {ROLES[role]} also turned on "
                               f"{', '.join(ROLES[r] for r in others)}: lines swapped?")
-        operator.ask(f"release_{role}", "Release it (limit switch: move the cart back "
-                     "to the centre); press Enter.")
+        operator.ask(f"release_{role}", f"{name}: {release}; press Enter.")
         _nothing_pressed(_read(rig), f"after releasing {ROLES[role]}")
         operator.say(f"{ROLES[role]}: seen on, then off.")
 

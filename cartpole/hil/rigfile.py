@@ -26,6 +26,7 @@ from plant.model import CartPoleParams
 from plant.rig import CalibratedMotor, MotorParams, RigParams
 
 __all__ = ["Encoder", "Line", "Actuator", "RigFile", "load_rig_file", "parse_rig_file",
+           "read_toml", "MAX_TOML_DEPTH", "MAX_TOML_BYTES",
            "update_rig_file", "require_channels", "ACTIVE_LEVELS",
            "ACTUATOR_KINDS", "ENCODER_KINDS"]
 
@@ -398,27 +399,77 @@ def parse_rig_file(data: dict, source: str = "<rig file>") -> RigFile:
     return rig
 
 
-def load_rig_file(path) -> RigFile:
-    """Read and validate the rig file at ``path``; raises InvalidValueError naming the file
-    and what is wrong (a missing file, a TOML syntax error, a bad key or value)."""
+# The deepest nesting of tables and arrays a TOML file of ours may have (a rig file needs 2,
+# a study 3): deeper is refused by name, never a "maximum recursion depth exceeded".
+MAX_TOML_DEPTH = 32
+# The largest TOML file of ours read (a study of a thousand grid values is some 20 kB).
+MAX_TOML_BYTES = 1 << 20
+
+
+def _kind(mode: int) -> str:
+    """What a path that is not a regular file is, in words."""
+    import stat
+
+    for test, words in ((stat.S_ISDIR, "a folder"), (stat.S_ISFIFO, "a FIFO (named pipe)"),
+                        (stat.S_ISCHR, "a character device"), (stat.S_ISBLK, "a block device"),
+                        (stat.S_ISSOCK, "a socket")):
+        if test(mode):
+            return words
+    return "not a file"
+
+
+def _depth(value) -> int:
+    """The nesting depth of parsed TOML: 0 for a scalar."""
+    children = value.values() if isinstance(value, dict) else \
+        value if isinstance(value, list) else ()
+    return 1 + max(map(_depth, children), default=0) if isinstance(value, (dict, list)) else 0
+
+
+def read_toml(path, what: str) -> dict:
+    """The TOML file at ``path`` parsed; raises InvalidValueError naming ``what`` (``"rig
+    file"``, ``"--study"``) and the path when it is missing, not a regular file (a folder, a
+    FIFO, a device: never opened, so a FIFO cannot hang us), unreadable, larger than
+    :data:`MAX_TOML_BYTES`, not UTF-8 TOML, or nested deeper than :data:`MAX_TOML_DEPTH`."""
+    import os
+    import stat
+
     path = Path(path)
-    if path.exists() and not path.is_file():
-        # A folder, a FIFO, a device: reading one would fail or block for ever.
-        raise InvalidValueError(f"rig file {str(path)!r} is not allowed: it is not a regular "
-                                "file")
+    where = f"{what} {str(path)!r}"
     try:
-        text = path.read_bytes()
+        mode = os.stat(path).st_mode
+    except FileNotFoundError:
+        raise InvalidValueError(f"{where} not found") from None
     except OSError as exc:
-        raise InvalidValueError(f"rig file {str(path)!r} cannot be read: "
-                                f"{exc.strerror or exc}") from None
+        raise InvalidValueError(f"{where} cannot be read: {exc.strerror or exc}") from None
+    if not stat.S_ISREG(mode):
+        raise InvalidValueError(f"{where} is not allowed: it is not a regular file but "
+                                f"{_kind(mode)}: give a TOML file")
+    try:
+        with open(path, "rb") as f:
+            text = f.read(MAX_TOML_BYTES + 1)
+    except OSError as exc:
+        raise InvalidValueError(f"{where} cannot be read: {exc.strerror or exc}") from None
+    if len(text) > MAX_TOML_BYTES:
+        raise InvalidValueError(f"{where} is not allowed: it is larger than "
+                                f"{MAX_TOML_BYTES} bytes")
+    deep = (f"{where} is not allowed: its tables or arrays are nested too deeply (more than "
+            f"{MAX_TOML_DEPTH} levels)")
     try:
         data = tomllib.loads(text.decode("utf-8"))
     except (UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
-        raise InvalidValueError(f"rig file {str(path)!r} is not valid TOML: {exc}") from None
+        raise InvalidValueError(f"{where} is not valid TOML: {exc}") from None
     except RecursionError:
-        raise InvalidValueError(f"rig file {str(path)!r} is not allowed: its tables or "
-                                "arrays are nested too deeply for a rig file") from None
-    return parse_rig_file(data, str(path))
+        raise InvalidValueError(deep) from None
+    if _depth(data) > MAX_TOML_DEPTH:
+        raise InvalidValueError(deep)
+    return data
+
+
+def load_rig_file(path) -> RigFile:
+    """Read and validate the rig file at ``path``; raises InvalidValueError naming the file
+    and what is wrong (a missing file or one that is no regular file, a TOML syntax error,
+    a bad key or value): :func:`read_toml`."""
+    return parse_rig_file(read_toml(path, "rig file"), str(path))
 
 
 def update_rig_file(path, updates: dict) -> RigFile:
@@ -429,6 +480,8 @@ def update_rig_file(path, updates: dict) -> RigFile:
     import tempfile
 
     import tomlkit
+
+    from cartpole.results import outputs
 
     path = Path(path)
     load_rig_file(path)                       # a bad file is refused before any change
@@ -447,7 +500,7 @@ def update_rig_file(path, updates: dict) -> RigFile:
     try:
         with os.fdopen(fd, "w", encoding="utf-8") as f:
             f.write(text)
-        os.replace(tmp, path)
+        outputs.replace(tmp, path, "rig file")   # a link or device there is refused
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise

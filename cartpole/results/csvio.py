@@ -10,9 +10,9 @@ from __future__ import annotations
 
 import contextlib
 import csv
-import os
 from pathlib import Path
 from cartpole.errors import InvalidValueError
+from cartpole.results.outputs import open_file, replace
 
 __all__ = ["cells", "write_rows", "appender", "read_rows", "iter_columns", "read_columns"]
 
@@ -35,16 +35,16 @@ def write_rows(path, fields, rows, atomic: bool = False) -> None:
     path = Path(path)
     target = path.with_name(f".{path.name}.part") if atomic else path
     try:
-        with open(target, "w", newline="") as f:
+        with open_file(target, "w", newline="") as f:
             w = csv.writer(f)
             w.writerow(fields)
             for row in rows:
                 w.writerow(_dict_cells(fields, row) if isinstance(row, dict) else cells(row))
         if atomic:
-            os.replace(target, path)
+            replace(target, path)
     finally:
-        if atomic:
-            target.unlink(missing_ok=True)
+        if atomic and target.is_file() and not target.is_symlink():
+            target.unlink()
 
 
 @contextlib.contextmanager
@@ -54,10 +54,9 @@ def appender(path, fields):
     The header is written when the file is new or empty.
     """
     path = Path(path)
-    header = not path.exists() or path.stat().st_size == 0
-    with open(path, "a", newline="") as f:
+    with open_file(path, "a", newline="") as f:
         w = csv.writer(f)
-        if header:
+        if f.tell() == 0:                 # new or empty: of the file opened, not a name
             w.writerow(fields)
 
         def add(row: dict) -> None:

@@ -16,9 +16,16 @@ def pyplot():
 
 
 def save(fig, path, dpi: int):
-    """Write ``fig`` to ``path`` at ``dpi`` and close it; returns ``path``."""
+    """Write ``fig`` to ``path`` at ``dpi`` (in the format its suffix names) and close it;
+    returns ``path``. The file is opened by the output policy's
+    :func:`~cartpole.results.outputs.open_file`."""
+    from pathlib import Path
+
+    from cartpole.results.outputs import open_file
+
     try:
-        fig.savefig(path, dpi=dpi)
+        with open_file(path, "wb") as f:
+            fig.savefig(f, dpi=dpi, format=Path(path).suffix.lstrip(".") or None)
     finally:
         pyplot().close(fig)
     return path

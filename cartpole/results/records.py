@@ -16,7 +16,7 @@ from cartpole.errors import InvalidValueError
 from cartpole.results.csvio import cells, read_columns, write_rows
 from plant import interface
 
-__all__ = ["FIELDS", "UNITS", "RESULT_DTYPE", "INDEX_COLUMNS", "INDEX_UNITS",
+__all__ = ["FIELDS", "UNITS", "RESULT_DTYPE", "CSV_ROW_BYTES", "INDEX_COLUMNS", "INDEX_UNITS",
            "CHATTERING_COLUMNS", "CHATTERING_UNITS", "PSD_SEGMENT_S", "REST_OMEGA_DEG_S", "REST_V",
            "as_result", "write_csv", "write_csv_header", "append_csv_rows", "read_csv",
            "indices", "RunningIndices", "late_start", "total_variation_per_s", "psd", "rms_above",
@@ -54,9 +54,15 @@ def as_result(rows) -> np.ndarray:
     return rows.view(RESULT_DTYPE).reshape(-1)
 
 
+CSV_ROW_BYTES = 24 * len(FIELDS) + len(FIELDS) + 1   # a row's most: 24 characters a float
+CHUNK_ROWS = 10_000           # rows converted to Python floats at a time when written
+
+
 def write_csv(result: np.ndarray, path) -> None:
-    """Write a result as CSV with a header of the field names, full precision."""
-    write_rows(path, FIELDS, result.tolist())
+    """Write a result as CSV with a header of the field names, full precision; a chunk of
+    rows at a time (a whole long result as Python floats would take ~5 times its memory)."""
+    write_rows(path, FIELDS, (row for k in range(0, len(result), CHUNK_ROWS)
+                              for row in result[k:k + CHUNK_ROWS].tolist()))
 
 
 def write_csv_header(f) -> None:

@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import os
 import platform
 import statistics
 import subprocess
@@ -51,7 +52,7 @@ from cartpole.cosim.master import (CONTROLLER_INPUTS, CONTROLLER_OUTPUTS, PLANT_
 PATHS = ("batched", "standard")    # one cartpole_doStepIO per FMU and step, or three calls
 
 __all__ = ["PATHS", "measure", "step_share", "timed_cosimulation", "first_run_s", "peak_rss_mb",
-           "main", "LABELS"]
+           "plants", "study_throughput", "plants_markdown", "main", "LABELS", "page"]
 
 _RSS_SCRIPT = """
 import resource, sys
@@ -446,7 +447,181 @@ def _print_share(way: str, parts: dict) -> None:
           "and its call into Python)")
 
 
+def study_throughput(controller_fmu, plant_fmus: dict, runs: int = 20, horizon: float = 10.0,
+                     workers: int = 2, repeats: int = 2) -> dict:
+    """A study's throughput [runs/s] on a warm LocalCluster of ``workers``, per plant FMU.
+
+    One cluster for all: each plant's FMU files travel in a worker plugin of their own, the
+    plants' passes alternate ``repeats`` times (the machine's speed drifts; alternating keeps
+    the ratio fair), each pass after every worker has loaded that pair of FMUs.
+
+    Parameters
+    ----------
+    controller_fmu : str or Path
+    plant_fmus : dict
+        ``{label: plant FMU path}``.
+    runs, horizon, workers, repeats : int, float, int, int
+        The study (ASTDTSMC, initial angles from -60 to 60 deg), the cluster, the passes.
+
+    Returns
+    -------
+    dict
+        ``{label: median runs/s}``.
+    """
+    from dataclasses import asdict
+
+    from dask.distributed import Client
+
+    from cartpole.studies import sweep
+
+    study = sweep.Study(methods=["astdtsmc"], ranges={"theta0_deg": [-60.0, 60.0]},
+                        samples=runs, seed=0, horizon=horizon)
+    sd, todo = asdict(study), study.runs()
+    ctrl = Path(controller_fmu).read_bytes()
+    plugins = {label: sweep._new_plugin(dict(zip(sweep.FMU_FILES, (ctrl, Path(p).read_bytes()))))
+               for label, p in plant_fmus.items()}
+    passes = {label: [] for label in plant_fmus}
+    with sweep.local_cluster(workers) as cluster, Client(cluster) as client:
+        for plugin in plugins.values():
+            client.register_plugin(plugin)
+        for _ in range(repeats):
+            for label, plugin in plugins.items():
+                submit = partial(client.submit, sweep._run_on_worker, study_dict=sd,
+                                 plugin=plugin.name, pure=False)
+                client.gather([submit(r) for r in todo[:workers]])    # the workers load them
+                t = time.perf_counter()
+                rows = client.gather([submit(r) for r in todo])
+                passes[label].append(len(todo) / (time.perf_counter() - t))
+                failed = [r for r in rows if not r.get("ok")]
+                if failed:
+                    raise RuntimeError(f"{label} plant: {len(failed)} runs failed: "
+                                       f"{failed[0]['reason']}")
+    return {label: statistics.median(v) for label, v in passes.items()}
+
+
+def plants(stop_time=10.0, repeat=7, controller_fmu=paths.CONTROLLER_FMU,
+           plant_fmu=paths.PLANT_FMU, native_fmu=paths.NATIVE_PLANT_FMU, study_runs=20,
+           workers=2, study_repeats=2) -> dict:
+    """The Python plant FMU and the native (C) plant FMU side by side, in one run.
+
+    Interleaved, medians of ``repeat``: our master's whole run and its stepping (nominal
+    ASTDTSMC, the same controller FMU) and each plant FMU alone, per 1 ms step; the wall
+    time of 10 s of that case; then a study's throughput on ``workers`` workers
+    (:func:`study_throughput`). The two closed loops' results are checked equal bit for bit
+    first: the figures compare the same computation.
+    """
+    import numpy as np
+
+    from cartpole.studies import sweep
+
+    case = Case("astdtsmc", "nominal", stop_time=stop_time)
+    sweep.Study(methods=["astdtsmc"], horizon=stop_time)      # refused now, not after minutes
+    n = case.n_steps
+    fmus = {"python": plant_fmu, "native": native_fmu}
+    results = {label: cosimulate(case, controller_fmu, p) for label, p in fmus.items()}
+    same = bool(np.array_equal(results["python"], results["native"]))
+    if not same:
+        raise RuntimeError("the native plant's closed loop differs from the Python plant's: "
+                           "the figures would not compare the same computation")
+    whole = {label: [] for label in fmus}
+    stepping = {label: [] for label in fmus}
+    cpu = {label: [] for label in fmus}
+    alone = {label: [] for label in fmus}
+    for _ in range(repeat):
+        for label, p in fmus.items():
+            w, s_, c, _ = timed_cosimulation(case, controller_fmu, p)
+            whole[label].append(w)
+            stepping[label].append(s_)
+            cpu[label].append(c)
+            alone[label].append(_alone(p, "plant", PLANT_INPUTS, PLANT_OUTPUTS,
+                                       case.plant_values(), n, case.step))
+    med = statistics.median
+    fig = {label: {"us_per_step": med(whole[label]) / n * 1e6,
+                   "cpu_us_per_step": med(cpu[label]) / n * 1e6,
+                   "stepping_us_per_step": med(stepping[label]) / n * 1e6,
+                   "plant_alone_us_per_step": med(alone[label]) / n * 1e6,
+                   "wall_s_10s_astdtsmc": med(whole[label]) * 10.0 / stop_time}
+           for label in fmus}
+    throughput = study_throughput(controller_fmu, fmus, study_runs, stop_time, workers,
+                                  study_repeats)
+    for label in fmus:
+        fig[label]["study_runs_per_s"] = throughput[label]
+    return {"plants": fig,
+            "speedup": {key: fig["python"][key] / fig["native"][key]
+                        for key in ("us_per_step", "cpu_us_per_step", "stepping_us_per_step",
+                                    "plant_alone_us_per_step", "wall_s_10s_astdtsmc")}
+            | {"study_runs_per_s": throughput["native"] / throughput["python"]},
+            "bit_for_bit": same, "case": f"ASTDTSMC, nominal, {stop_time:g} s, {n} steps of "
+            f"1 ms", "repeat": repeat, "study": f"{study_runs} runs of {stop_time:g} s, "
+            f"ASTDTSMC, theta0 from -60 to 60 deg, LocalCluster({workers}) warm, median of "
+            f"{study_repeats} alternating passes",
+            "machine": f"{platform.processor() or platform.machine()}, Python "
+                       f"{platform.python_version()}, {platform.system()}, "
+                       f"{os.cpu_count()} cores",
+            "load_average": os.getloadavg()}
+
+
+PLANT_ROWS = (("us_per_step", "co-simulation step through both FMUs, whole run", "us"),
+              ("cpu_us_per_step", "    the same on this process's CPU time", "us"),
+              ("stepping_us_per_step", "    stepping only", "us"),
+              ("plant_alone_us_per_step", "plant FMU alone, a step", "us"),
+              ("wall_s_10s_astdtsmc", "10 s ASTDTSMC run, wall", "s"),
+              ("study_runs_per_s", "study throughput, 2 workers", "runs/s"))
+
+
+def plants_markdown(fig: dict) -> str:
+    """The side-by-side figures of :func:`plants` as a Markdown page (the docs' results)."""
+    workers = fig["study"].split("LocalCluster(")[1].split(")")[0]
+    lines = ["# Bench: the Python plant FMU and the native plant FMU", "",
+             "Generated by `cartpole bench --plants-only --page FILE`; the figures of one run, "
+             "side by side.", "",
+             f"Case: {fig['case']}; medians of {fig['repeat']} interleaved runs. Study: "
+             f"{fig['study']}. Machine: {fig['machine']}, load average "
+             + ", ".join(f"{x:.1f}" for x in fig["load_average"])
+             + " when it ended (a shared machine: other processes' load inflates every figure).",
+             "", "| figure | Python plant (pythonfmu) | native plant (C) | ratio |",
+             "|---|---|---|---|"]
+    for key, label, unit in PLANT_ROWS:
+        label = label.replace("2 workers", f"{workers} workers").strip()
+        py, nat = fig["plants"]["python"][key], fig["plants"]["native"][key]
+        fmt = ".3f" if unit == "s" else ".2f"
+        lines.append(f"| {label} | {py:{fmt}} {unit} | {nat:{fmt}} {unit} | "
+                     f"{fig['speedup'][key]:.2f}x |")
+    lines += ["", f"Both closed loops give the same result bit for bit: "
+              f"{'yes' if fig['bit_for_bit'] else 'no'}.", ""]
+    return "\n".join(lines)
+
+
+def _print_plants(fig: dict) -> None:
+    print(f"plants side by side: {fig['case']}, medians of {fig['repeat']}; study: "
+          f"{fig['study']}; closed loops equal bit for bit: {fig['bit_for_bit']}")
+    for key, label, unit in PLANT_ROWS:
+        py, nat = fig["plants"]["python"][key], fig["plants"]["native"][key]
+        print(f"  {label:48s} python {py:9.3f} {unit:6s} native {nat:9.3f} {unit:6s} "
+              f"({fig['speedup'][key]:.2f}x)")
+
+
 def main(args) -> int:
+    from cartpole.results.outputs import write_text
+
+    native = getattr(args, "native_plant_fmu", None)
+    plant_fig = None
+    if native:
+        plant_fig = plants(args.stop_time, args.repeat, args.controller_fmu, args.plant_fmu,
+                           native, study_runs=args.study_runs, workers=args.workers)
+        _print_plants(plant_fig)
+    if getattr(args, "plants_only", False):
+        if args.json:
+            write_text(args.json, json.dumps({"plants": plant_fig}, indent=2), "--json")
+        if args.page:
+            from cartpole.results.outputs import page_header
+
+            command = (f"cartpole bench --plants-only --stop-time {args.stop_time:g} "
+                       f"--repeat {args.repeat} --study-runs {args.study_runs} "
+                       f"--workers {args.workers}")
+            write_text(args.page, page_header(command, args.page) + "\n"
+                       + plants_markdown(plant_fig), "--page")
+        return 0
     fig = measure(args.stop_time, args.repeat, args.controller_fmu, args.plant_fmu,
                   rss_stop_time=args.rss_stop_time)
     print(f"case: {fig['case']}; median of {fig['repeat']} interleaved runs; {fig['machine']}")
@@ -477,6 +652,38 @@ def main(args) -> int:
     print(f"  peak RSS of a {fig['rss_stop_time_s']:g} s streamed co-simulation: "
           f"{fig['peak_rss_mb_600s']:.1f} MB")
     if args.json:
-        with open(args.json, "w") as f:
-            json.dump(fig, f, indent=2)
+        write_text(args.json, json.dumps({**fig, "plants": plant_fig}, indent=2), "--json")
+    if args.page:
+        command = (f"cartpole bench --stop-time {args.stop_time:g} --repeat {args.repeat} "
+                   f"--rss-stop-time {args.rss_stop_time:g}")
+        text = page(fig, command, args.page)
+        if plant_fig is not None:                # the plants' table after the engines'
+            text += "\n" + plants_markdown(plant_fig).split("\n", 1)[1]
+        write_text(args.page, text, "--page")
     return 0
+
+
+def page(fig: dict, command: str, written_to: str) -> str:
+    """The figures of :func:`measure` as a results page: the command, the machine and its load
+    while it ran, the table of rows and the ratios."""
+    import os
+
+    from cartpole.results.outputs import page_header
+
+    r, rc, load = fig["ratios"], fig["cpu_ratios"], os.getloadavg()
+    lines = [page_header(command, written_to), "# Speed: the cost of a step\n",
+             f"Measured by `{command}` on {fig['machine']} (load average at the end "
+             f"{load[0]:.1f}, {load[1]:.1f}, {load[2]:.1f}: other processes inflate every "
+             f"row); case: {fig['case']}, median of {fig['repeat']} interleaved runs. What the "
+             "rows measure is in [Speed](../explanation/speed.md).\n",
+             "| row | us per step |", "|---|---:|"]
+    lines += [f"| {LABELS[name]} | {fig['us_per_step'][name]:.2f} |" for name in LABELS]
+    lines += ["", f"- b/a = {r['b_over_a']:.2f} (stepping only {r['b_stepping_over_a']:.2f}) "
+              f"on the {fig['fmpy_path']} path, {r['b_standard_over_a']:.2f} with the standard "
+              f"calls; on CPU time {rc['b_over_a']:.2f} and {rc['b_standard_over_a']:.2f}.",
+              f"- c/b = {r['c_over_b']:.2f}, d/b = {r['d_over_b']:.2f}; a first run in a fresh "
+              f"process b/a = {r['b_first_over_a']:.2f}.",
+              f"- 10 s of ASTDTSMC through the FMUs: {fig['wall_s_10s_astdtsmc']:.3f} s of wall "
+              f"time; peak RSS of a {fig['rss_stop_time_s']:g} s streamed co-simulation "
+              f"{fig['peak_rss_mb_600s']:.1f} MB.", ""]
+    return "\n".join(lines)

@@ -10,6 +10,7 @@ differs). Extra rows of ``indices.csv``
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 from pathlib import Path
 
@@ -24,7 +25,12 @@ from cartpole.results.plotting import figure
 from cartpole.results.records import (FIELDS, as_result, chattering, indices, late_start, tail,
                                       write_csv)
 
-__all__ = ["SAMPLE_PERIODS", "VARIANTS", "SCENARIOS", "RIG_SCENARIO", "rig_force_limit",
+# Shared with cartpole.studies.reproduce, which runs this study: its sample period, the
+# default communication step of a Case, and the stretch that shows where a run settled.
+STUDY_TS = {f.name: f.default for f in dataclasses.fields(Case)}["step"]
+TAIL_S = 2.0                 # "settled": what the last 2 s of a run show
+
+__all__ = ["STUDY_TS", "TAIL_S", "row_of", "SAMPLE_PERIODS", "VARIANTS", "SCENARIOS", "RIG_SCENARIO", "rig_force_limit",
            "run_file", "run_rig", "run_chattering", "rows", "after", "summary", "report_lines",
            "plot"]
 
@@ -45,7 +51,8 @@ def rig_force_limit() -> float:
 
 
 # How the rig preset's velocities are estimated, in the report's words.
-_ESTIMATES = {"difference": "filtered differences", "kalman": "Kalman-filtered estimates"}
+_ESTIMATES = {"difference": "filtered differences", "kalman": "Kalman-filtered estimates",
+              "model": "the model filter's estimates"}
 
 
 def _rig_result(log_path, Ts) -> np.ndarray:
@@ -74,7 +81,6 @@ def run_file(scenario: str, method: str, Ts: float) -> str:
 def run_rig(method: str, Ts: float, stop_time: float, controller_fmu, log_path) -> tuple:
     """The rig preset ``catch`` for one variant, with the paper's super-twisting term
     (``phi_st = 0``: only the discretization differs); returns ``(result, stop_reason)``."""
-    import dataclasses
 
     from cartpole.hil.master import HilConfig, run_hil
 
@@ -133,9 +139,17 @@ def after(stop_time: float) -> float:
     return late_start(stop_time)
 
 
-def _row(table, sc, m, Ts):
-    from cartpole.studies.reproduce import row_of
+def row_of(rows: list[dict], scenario: str, method: str, Ts: float = STUDY_TS) -> dict:
+    """The one row of ``rows`` for ``scenario``, ``method`` and sample period ``Ts``."""
+    found = [r for r in rows if r["scenario"] == scenario and r["method"] == method
+             and math.isclose(float(r["Ts"]), Ts, rel_tol=1e-9)]
+    if len(found) != 1:
+        raise KeyError(f"{len(found)} rows for scenario={scenario!r}, method={method!r}, "
+                       f"Ts={Ts!r}: expected exactly one")
+    return found[0]
 
+
+def _row(table, sc, m, Ts):
     return row_of(table, sc, m, Ts)
 
 
@@ -149,8 +163,6 @@ def _linear_zone(Ts: float) -> float:
 
 def _settle_text(res) -> str:
     """What the last 2 s of ``res`` show, in words that hold for this run."""
-    from cartpole.studies.reproduce import TAIL_S
-
     tl = tail(res, TAIL_S)
     text = f"keeps |theta| <= {tl['theta_max_deg']:.1f} deg over the last {tl['window']:g} s"
     if tl["at_rest"]:
@@ -161,9 +173,7 @@ def _settle_text(res) -> str:
 
 
 def summary(found: dict, table: list[dict]) -> list[str]:
-    """The README's lines on the chattering study: the nominal table and the findings."""
-    from cartpole.studies.reproduce import STUDY_TS, TAIL_S
-
+    """The results page's lines on the chattering study: the nominal table and the findings."""
     need = [("nominal", m, Ts) for m in VARIANTS for Ts in SAMPLE_PERIODS]
     if any(k not in found for k in need):
         return []
@@ -245,8 +255,6 @@ def report_lines(found: dict, table: list[dict], smoothest: tuple) -> list[str]:
     ``smoothest``: ``(method, row)`` of the smoothest boundary-layer law on the nominal
     scenario at the study's ``Ts``.
     """
-    from cartpole.studies.reproduce import STUDY_TS
-
     t_end = next(iter(found.values()))[0]["t"][-1]
     start = after(t_end)
     L = ["## Chattering: explicit against implicit super-twisting\n",

@@ -34,8 +34,8 @@ import random
 import numpy as np
 
 import controller
-from controller.estimators import (JERK_CART, JERK_POLE, NOISE_COUNTS, FilteredDifference,
-                                   KinematicKalman)
+from controller.estimators import (JERK_CART, JERK_POLE, MASTER_ESTIMATORS, NOISE_COUNTS,
+                                   FilteredDifference, KinematicKalman)
 from controller.surfaces import sliding_surfaces
 from plant.rig import Encoders, RigParams, RigPhysics, dac_code, dac_volts, jitter
 
@@ -64,7 +64,7 @@ def _difference(hz):
 # and the factory of its (pole, cart) pair. The default ones first. The Kalman filters are
 # designed for NOISE_COUNTS of encoder noise but the one for quantization alone.
 CANDIDATES = (
-    ("difference 40 Hz (today)", "difference", _difference(40.0)),
+    ("difference 40 Hz", "difference", _difference(40.0)),
     ("difference 20 Hz", None, _difference(20.0)),
     (f"kalman, jerk {JERK_POLE / 4:g} / {JERK_CART / 4:g}", None,
      _kalman(JERK_POLE / 4, JERK_CART / 4)),
@@ -208,7 +208,7 @@ def force_measures(log, rate: float, balance_start: float = 0.0) -> dict:
 HIL_RUNS = (("catch", 30.0), ("swingup", 60.0))
 
 
-def hil_rows(controller_fmu, methods=("lqr", "astdtsmc"), estimators=("difference", "kalman"),
+def hil_rows(controller_fmu, methods=("lqr", "astdtsmc"), estimators=MASTER_ESTIMATORS,
              runs=HIL_RUNS, rates=RATES, folder=None) -> list:
     """One HIL run (sim rig, virtual clock) per method, estimator, preset and rate: the
     summary's ``balanced`` and ``iae_theta_deg_s`` with :func:`force_measures`."""

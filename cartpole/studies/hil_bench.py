@@ -2,6 +2,7 @@
 
     cartpole hil-bench [--stop-time 60] [--rate 1000] [--priority normal]
     cartpole hil-bench --plots [--stop-time 60]
+    cartpole hil-bench --live [--stop-time 60] [--tabs 1]
 
 1. a bare Python loop paced like the HIL master (sleep to 150 us before the
    deadline, then spin), doing nothing: what this machine's scheduler allows;
@@ -12,6 +13,9 @@ Both at ``--priority`` (realtime: SCHED_FIFO where permitted). Prints the
 lateness percentiles and missed periods of both. ``--plots``: instead, the
 time ``plot_log`` takes for the log of a ``--stop-time`` s swing-up (virtual
 clock; matplotlib's import counted when this process had not imported it).
+``--live``: instead, what the live view costs the loop: two sim-rig real-clock catches
+of ``--stop-time`` s one after the other, the page closed, then open in ``--tabs``
+tabs of a headless Chromium (:func:`live_cost`).
 Nothing is asserted: these are figures of this machine.
 """
 from __future__ import annotations
@@ -23,6 +27,7 @@ import tempfile
 import time
 from pathlib import Path
 
+from cartpole.results.outputs import write_text
 from cartpole.cosim import paths
 from cartpole.hil.loop import LatenessHistogram, Pacer
 from cartpole.hil.master import HilConfig, plot_log, read_log, run_hil
@@ -63,15 +68,72 @@ def plot_time(duration: float, controller: str) -> dict:
                 "matplotlib_import_included": fresh}
 
 
+def _figures(s: dict) -> dict:
+    return {"periods_run": s["samples"], "overruns": s["overruns"],
+            **{f"{k}_us": v for k, v in s["lateness_us"].items()},
+            "stop_reason": s["stop_reason"], "scheduling": s["scheduling"]}
+
+
+def live_cost(duration: float, rate: float, priority: str, controller: str,
+              tabs: int = 1) -> dict:
+    """Lateness and overruns of a sim-rig real-clock catch with the live view's page closed
+    (no ``--live``), then open in ``tabs`` headless Chromium processes attached before the run
+    starts; ``pages``: the sockets the server had (each tab's)."""
+    from cartpole.hil.live import LiveView
+    from cartpole.hil.live.browser import open_headless
+
+    out = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        def config(name):
+            return HilConfig(controller=controller, rate=rate, duration=duration,
+                             log=str(Path(tmp) / f"{name}.csv"), plots=False,
+                             priority=priority, preset="catch")
+        out["closed"] = _figures(run_hil(config("closed")))
+        cfg = config("open")
+        view = LiveView(cfg)
+        url = view.start()
+        browsers = [open_headless(url, Path(tmp) / f"profile{i}") for i in range(tabs)]
+        try:
+            until = time.monotonic() + 30.0
+            while view.requests().get("sockets", 0) < tabs and time.monotonic() < until:
+                time.sleep(0.1)
+            s = run_hil(cfg, live=view)
+        finally:
+            for browser in browsers:
+                browser.terminate()
+                browser.wait(timeout=10)
+            view.close(0.0)
+        out["open"] = {**_figures(s), "pages": s["live"]["requests"]["sockets"],
+                       "rows_dropped": s["live"]["rows_dropped"]}
+    return out
+
+
 def report(duration: float = 60.0, rate: float = 1000.0, priority: str = "realtime",
            plots: bool = False, controller_fmu: str = paths.CONTROLLER_FMU,
-           json_path: str | None = None) -> int:
+           json_path: str | None = None, live: bool = False, tabs: int = 1) -> int:
     """Measure and print: the bare loop beside the HIL loop over UDP, or (``plots``) the
     cost of the log's figures; also into ``json_path``. ``cartpole hil-bench`` runs it."""
     if plots:
         r = plot_time(duration, controller_fmu)
         print(f"plot_log of a {duration:g} s log ({r['rows']} rows): {r['plot_s']:.2f} s"
               + (" (matplotlib's import included)" if r["matplotlib_import_included"] else ""))
+        if json_path:
+            write_text(json_path, json.dumps(r, indent=2), "--json")
+        return 0
+    if live:
+        r = live_cost(duration, rate, priority, controller_fmu, tabs)
+        print(f"sim-rig real-clock catch, {duration:g} s at {rate:g} Hz: the live view's page "
+              "closed and open")
+        print(f"{'':26s} {'p50':>7s} {'p99':>7s} {'p99.9':>7s} {'max':>8s}  overruns")
+        for name, label in (("closed", "page closed"),
+                            ("open", f"page open ({r['open']['pages']} tab(s))")):
+            f = r[name]
+            print(f"{label:26s} {f['p50_us']:7.0f} {f['p99_us']:7.0f} {f['p999_us']:7.0f} "
+                  f"{f['max_us']:8.0f}  {f['overruns']} of {f['periods_run']}; stop: "
+                  f"{f['stop_reason']}")
+        closed, opened = r["closed"]["p99_us"], r["open"]["p99_us"]
+        print(f"p99 lateness open/closed: {opened / max(closed, 1.0):.2f} "
+              f"(scheduling: {r['open']['scheduling']})")
         if json_path:
             Path(json_path).write_text(json.dumps(r, indent=2))
         return 0
@@ -104,8 +166,8 @@ def report(duration: float = 60.0, rate: float = 1000.0, priority: str = "realti
           f"{hil['stop_reason']}")
     print(f"scheduling: {got}")
     if json_path:
-        Path(json_path).write_text(json.dumps({"bare": bare, "hil": hil}, indent=2))
+        write_text(json_path, json.dumps({"bare": bare, "hil": hil}, indent=2), "--json")
     return 0
 
 
-__all__ = ["bare_loop", "plot_time", "report"]
+__all__ = ["bare_loop", "plot_time", "live_cost", "report"]

@@ -59,12 +59,14 @@ import controller
 from cartpole.cosim import paths
 from cartpole.errors import InvalidValueError
 from cartpole.results.balance import FORCE_CUTOFF_HZ, METRICS, MIN_STRETCH_S, SETTLE_S
+from cartpole.results.columns import Column, Table, write_metadata
 from cartpole.results.csvio import read_rows
+from cartpole.results.outputs import check_folder, folder_lock, open_file, page_header, replace, write_text
 from cartpole.results.records import PSD_SEGMENT_S, psd
 from cartpole.studies import rig_study
 
 __all__ = ["KNOBS", "BASELINE", "FACTORS", "PRESET", "DEFAULT_STOP_S", "PSD_MAX_HZ",
-           "RESULT_FIELDS", "PREDICTION_FIELDS", "LimitCycleStudy", "factor_table",
+           "RESULT_FIELDS", "PREDICTION_FIELDS", "LIMIT_CYCLE", "FORCE_PSD", "LimitCycleStudy", "factor_table",
            "design_gains", "rig_run", "run_case", "plant_model", "controller_model",
            "predict", "force_spectrum", "run_limit_cycle", "summarize", "markdown",
            "write_force_psd", "plot_force_psd", "read_results"]
@@ -86,7 +88,8 @@ FACTORS = {
     "encoders": (("10x finer", {"encoder_scale": 10}), ("100x finer", {"encoder_scale": 100})),
     "estimator": (("difference 40 Hz", {"estimator": "difference"}),
                   ("kalman, 0 counts", {"kalman_noise_counts": 0}),
-                  ("kalman, 5 counts", {"kalman_noise_counts": 5})),
+                  ("kalman, 5 counts", {"kalman_noise_counts": 5}),
+                  ("model filter", {"estimator": "model"})),
     "loop rate": (("500 Hz", {"rate_hz": 500.0}), ("250 Hz", {"rate_hz": 250.0})),
     "actuator delay": (("+1 sample", {"extra_delay_samples": 1}),
                        ("+2 samples", {"extra_delay_samples": 2})),
@@ -101,6 +104,61 @@ RESULT_FIELDS = ("run", "method", "factor", "level", *KNOBS, "balanced", "balanc
                  *METRICS, *PREDICTION_FIELDS, "stop_reason")
 # A run's identity on --resume: these as text, the numeric settings as numbers.
 IDENTITY = ("method", "factor", "level", "estimator", "design")
+
+
+def _limit_cycle_columns() -> dict:
+    """The limit-cycle study's columns: the rig study's where they mean the same."""
+    own = {
+        "factor": ("", "the factor switched from the baseline (baseline: none; "
+                       "cartpole.studies.limit_cycle.FACTORS)"),
+        "level": ("", "its level (preset on the baseline row)"),
+        "encoder_scale": ("1", "the encoders' resolution over the calibrated one's: 10 is 10x "
+                               "finer (the sim rig and the master both)"),
+        "estimator": ("", "where the laws' states came from: kalman, difference "
+                          "(40 Hz) or model (controller.estimators)"),
+        "kalman_noise_counts": ("1", "the encoder noise the Kalman filter was designed for "
+                                     "(the rig's own noise is 0)"),
+        "rate_hz": ("Hz", "loop rate"),
+        "extra_delay_samples": ("1", "actuator delay beyond the DAQ's one sample, in samples"),
+        "coulomb_scale": ("1", "the cart's Coulomb friction over the calibrated 0.4 N (the "
+                               "physics only; the master knows the calibrated rig)"),
+        "discretization": ("1", "the FMU's discretization code: 1 explicit, 2 implicit "
+                                "super-twisting (ASTDTSMC)"),
+        "design": ("", "preset: the catch preset's gains as they are; paper: the same with "
+                       "zdot_cutoff = 0 and phi_st = 0, the paper's law"),
+        "predicted_hz": ("Hz", "the linearized loop's force PSD peak above "
+                               f"{FORCE_CUTOFF_HZ:g} Hz, the quantizers as white noise "
+                               "(empty when unstable or not predicted)"),
+        "predicted_rms_n": ("N", f"the linearized loop's force RMS above {FORCE_CUTOFF_HZ:g} "
+                                 "Hz, the quantizers as white noise (empty when unstable or "
+                                 "not predicted)"),
+        "mode_hz": ("Hz", "frequency of the linearized closed loop's least damped oscillatory "
+                          f"pole above {FORCE_CUTOFF_HZ:g} Hz"),
+        "mode_abs_z": ("1", "its abs(z): above 1 the linear loop oscillates by itself"),
+        "prediction": ("", "why the prediction does not apply, or what it leaves out (empty: "
+                           "it applies as it stands)"),
+    }
+    return {n: own.get(n) or rig_study.RESULT_COLUMNS[n] for n in RESULT_FIELDS}
+
+
+LIMIT_CYCLE = Table(
+    "limit_cycle", "Limit-cycle study, one row per run",
+    "`cartpole limit-cycle --out DIR`: `DIR/results.csv`, in the order the runs finish",
+    tuple(Column(n, *c) for n, c in _limit_cycle_columns().items()),
+    f"Each method's catch preset on the calibrated sim rig, one factor switched at a "
+    f"time from the baseline. The balanced stretch starts {SETTLE_S:g} s after the "
+    "catch, as in the rig study. The predicted columns are the linearized sampled "
+    "loop's (cartpole.studies.limit_cycle.predict), not the run's.")
+FORCE_PSD = Table(
+    "force_psd", "Force PSD of each method's baseline (the limit-cycle study's figure)",
+    "`cartpole limit-cycle --out DIR`: `DIR/force_psd.csv`, the data "
+    "`DIR/force_psd.png` draws",
+    (Column("freq_hz", "Hz", "frequency of the bin"),
+     *(Column(f"psd_{m}", "N^2/Hz", f"one-sided Welch PSD ({PSD_SEGMENT_S:g} s Hann "
+              f"segments) of {m}'s applied force over its balanced stretch; nan when "
+              "the study did not run it or it never balanced")
+       for m in controller.METHODS)),
+    f"Bins from 0 to {PSD_MAX_HZ:g} Hz.")
 NUMBERS = tuple(k for k in KNOBS if k not in IDENTITY)
 # The sliding-mode laws' settings that the design factor zeroes (LQR reads neither).
 _PAPER_LAW = {"dsmc": ("zdot_cutoff",), "dtsmc": ("zdot_cutoff",), "adtsmc": ("zdot_cutoff",),
@@ -224,9 +282,10 @@ def force_spectrum(cols: dict) -> tuple[np.ndarray, np.ndarray]:
 def _write_spectrum(path: Path, freqs, density) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + f".{os.getpid()}.tmp")
-    np.savetxt(tmp, np.column_stack([freqs, density]), delimiter=",",
-               header="freq_hz,psd_n2_per_hz", comments="")
-    os.replace(tmp, path)
+    with open_file(tmp, "w") as f:
+        np.savetxt(f, np.column_stack([freqs, density]), delimiter=",",
+                   header="freq_hz,psd_n2_per_hz", comments="")
+    replace(tmp, path)
 
 
 def run_case(run: dict, study_dict: dict, fmus) -> dict:
@@ -300,6 +359,7 @@ class _MasterLaw:
         from cartpole.hil.loop import Estimator
         from cartpole.hil.master import HilConfig, controller_params
         from cartpole.hil.presets import PRESETS
+        from cartpole.hil.rigs.sim import SimRig
 
         code = _code(method)
         preset = dc.replace(PRESETS[PRESET], method=code,
@@ -309,11 +369,12 @@ class _MasterLaw:
                         kalman_noise_counts=int(knobs["kalman_noise_counts"]),
                         discretization=int(knobs["discretization"]))
         self.period = 1.0 / cfg.rate
-        self.estimator = Estimator(cfg, params)
+        self.estimator = Estimator(cfg, params, SimRig.write_delay_samples)
         self.law = controller.make_controller(controller_params(cfg, code, self.period,
                                                                 params.cart_pole))
         self.kb = params.motor.back_emf_damping + params.B_eq
-        self.parts = (self.estimator.pole, self.estimator.cart, self.law)
+        model = (self.estimator.model,) if self.estimator.model is not None else ()
+        self.parts = (self.estimator.pole, self.estimator.cart, *model, self.law)
 
     def state(self) -> np.ndarray:
         return np.array([v for p in self.parts for v in p.get_state()], float)
@@ -332,7 +393,9 @@ class _MasterLaw:
                                        pole_counts=(theta + math.pi) / e.res_pole,
                                        cart_counts=x / e.res_cart)
         th, omega, xh, v = e.update(sample)
-        return self.law.step(th, omega, xh, v) + self.kb * v
+        force = self.law.step(th, omega, xh, v) + self.kb * v
+        e.applied(force)
+        return force
 
 
 def controller_model(method: str, knobs: dict, params, warmup: int = 50):
@@ -430,7 +493,9 @@ def predict(method: str, knobs: dict) -> dict:
     params = rig_study.calibrated_rig(knobs)
     K = controller_model(method, knobs, params)
     Ts = K.dt
-    P = plant_model(params, Ts, 1 + int(knobs["extra_delay_samples"]))
+    from cartpole.hil.rigs.sim import SimRig
+
+    P = plant_model(params, Ts, SimRig.write_delay_samples + int(knobs["extra_delay_samples"]))
     T = control.feedback(K, P, sign=1)           # readings' noise -> force written
     poles = T.poles()
     fz = np.abs(np.angle(poles)) / (2 * math.pi * Ts)
@@ -487,7 +552,7 @@ def run_limit_cycle(study: LimitCycleStudy, out, workers: int | None = None,
     The workers write each baseline's force spectrum to ``out/spectra/METHOD.csv``: with a
     ``scheduler`` elsewhere, its workers must see ``out`` at the same path.
     """
-    from cartpole.cosim.paths import check_fmu
+    from cartpole.cosim.describe import check_fmu
     from cartpole.studies import sweep
 
     out = Path(out)
@@ -497,12 +562,14 @@ def run_limit_cycle(study: LimitCycleStudy, out, workers: int | None = None,
     for r in runs:
         if (r["factor"], r["level"]) == BASELINE_ROW:
             r["spectrum"] = str((out / SPECTRA / f"{r['method']}.csv").resolve())
-    sweep.run_on_cluster(runs, asdict(study), out, RESULT_FIELDS,
-                         {sweep.FMU_FILES[0]: controller_fmu}, workers=workers,
-                         scheduler=scheduler, resume=resume, progress=progress,
-                         desc="limit-cycle", task=TASK, failed=_failed, names=IDENTITY,
-                         numbers=NUMBERS)
-    return summarize(out, study)
+    check_folder(out, "out")
+    with folder_lock(out, "out"):        # the runs and the pages: one study at a time
+        sweep.run_on_cluster(runs, asdict(study), out, RESULT_FIELDS,
+                             {sweep.FMU_FILES[0]: controller_fmu}, workers=workers,
+                             scheduler=scheduler, resume=resume, progress=progress,
+                             desc="limit-cycle", task=TASK, failed=_failed, names=IDENTITY,
+                             numbers=NUMBERS)
+        return summarize(out, study)
 
 
 _TYPES = {"run": int, "balanced": lambda c: c == "True",
@@ -584,7 +651,7 @@ def write_force_psd(out, methods) -> Path:
             cells.append(repr(float(data[i, 1])) if ok else "nan")
         lines.append(",".join(cells))
     target = out / "force_psd.csv"
-    target.write_text("\n".join(lines) + "\n")
+    write_text(target, "\n".join(lines) + "\n")
     return target
 
 
@@ -622,23 +689,27 @@ def summarize(out, study: LimitCycleStudy) -> dict:
     """Writes ``limit_cycle.md``, ``force_psd.csv``, ``force_psd.png`` and the columns' CSVW
     metadata from ``results.csv`` and the baselines' spectra; returns ``{"rows": rows,
     "psd": what the figure drew}``."""
-    from cartpole.results.columns import write_metadata
-
     out = Path(out)
     rows = read_results(out / "results.csv")
-    write_metadata(out, {"results.csv": "limit_cycle", "force_psd.csv": "force_psd"})
+    write_metadata(out, {"results.csv": LIMIT_CYCLE, "force_psd.csv": FORCE_PSD})
     csv_path = write_force_psd(out, study.methods)
     drawn = plot_force_psd(csv_path, out / "force_psd.png")
-    (out / "limit_cycle.md").write_text(
+    write_text(out / "limit_cycle.md",
+        page_header(f"cartpole limit-cycle --methods {','.join(study.methods)} "
+                    f"--stop-time {study.stop_time:g}",
+                    "DIR/limit_cycle.md") + "\n"
         "# The limit cycle, one factor at a time\n\n"
         f"Each method's catch preset on the calibrated sim rig (virtual clock, {study.stop_time:g} s "
-        "a run), one factor switched at a time from the baseline (1 kHz, the Kalman filter "
-        "designed for 2 counts of noise, the DAQ's one-sample delay, the preset's gains). "
+        "a run), one factor switched at a time from the baseline (1 kHz, the kinematic Kalman "
+        "filter designed for 2 counts of noise, the DAQ's one-sample delay, the preset's "
+        "gains; the presets themselves run the model filter, the row \"estimator: model "
+        "filter\"). "
         f"Simulated: over the balanced stretch from {SETTLE_S:g} s after the catch, the applied "
         f"force's dominant frequency above {FORCE_CUTOFF_HZ:g} Hz, its RMS above it, its "
         "peak-to-peak and the angle's standard deviation. Predicted: the linearized sampled "
         "loop with each encoder's quantization as white noise of variance q^2/12 "
         "(cartpole.studies.limit_cycle.predict); the least damped mode is the closed loop's "
         "oscillatory pole of largest abs(z) above 2 Hz (abs(z) > 1: the linear loop "
-        "oscillates by itself).\n\n" + markdown(rows, study))
+        "oscillates by itself).\n\n" + markdown(rows, study)
+        + "\n![The force PSD of each method's baseline](force_psd.png)\n")
     return {"rows": rows, "psd": drawn}

@@ -3,8 +3,9 @@
 Writes ``indices.csv``, one CSV per run under ``runs/`` (with ``csv-metadata.json``
 giving every column's unit), the figures of the paper's Figs 2-5 (nominal) and 6-9
 (robust), and ``report.md``. Every number and every claim of the report is computed
-from the rows it names (scenario, method and ``Ts``); its section "Summary" is what
-the README quotes in "What the study finds" and "Beyond the paper".
+from the rows it names (scenario, method and ``Ts``); its section "Summary" is also
+written as ``PAGE`` beside it, the docs' results page (docs/results/paper_study.md is
+the default run's).
 """
 from __future__ import annotations
 
@@ -22,13 +23,17 @@ from cartpole.cosim import paths
 from cartpole.cosim.case import Case
 from cartpole.cosim.master import cosimulate
 from cartpole.results.csvio import write_rows
+from cartpole.results.outputs import write_text
 from cartpole.results.plotting import figure
-from cartpole.results.records import (CHATTERING_COLUMNS, INDEX_COLUMNS, chattering, indices,
-                                      tail, write_csv)
+from cartpole.hil.loop import HIL_LOG
+from cartpole.results.columns import RUN, Column, Table, write_metadata
+from cartpole.results.records import (CHATTERING_COLUMNS, CHATTERING_UNITS, INDEX_COLUMNS,
+                                      INDEX_UNITS, chattering, indices, tail, write_csv)
 from cartpole.studies import chattering as chatter
+from cartpole.studies.chattering import STUDY_TS, TAIL_S, row_of
 from cartpole.studies import paper
 
-__all__ = ["METHODS", "BASELINE", "run_baseline", "SCENARIOS", "COLUMNS", "STUDY_TS", "PAPER_HORIZON", "TAIL_S",
+__all__ = ["METHODS", "BASELINE", "run_baseline", "SCENARIOS", "COLUMNS", "INDICES", "STUDY_TS", "PAPER_HORIZON", "TAIL_S",
            "run_study", "study_rows", "write_indices", "row_of", "plot_figures",
            "run_diagnostic", "summary_study", "write_report", "reproduce"]
 
@@ -37,20 +42,40 @@ METHODS = controller.PAPER_METHODS          # the paper's four, in its order
 BASELINE = "lqr"
 SCENARIOS = ("nominal", "robust")
 COLUMNS = ("scenario", "method", "Ts") + INDEX_COLUMNS + CHATTERING_COLUMNS
+_INDEX = {
+    "scenario": "nominal, robust (the paper's Section 4) or rig-catch (HIL on the sim rig)",
+    "method": "dsmc, dtsmc, adtsmc, astdtsmc, or astdtsmc-implicit (discretization = 2)",
+    "Ts": "controller sample period (and communication step)",
+    "iae_x1": "integral of |x1| over the run, x1 in degrees, trapezoidal rule",
+    "iae_x3": "integral of |x3| over the run",
+    "itae_x1": "integral of t |x1| over the run, x1 in degrees",
+    "itae_x3": "integral of t |x3| over the run",
+    "beta_hat_end": "adaptive gain at the end of the run (empty/nan on the rig rows)",
+    "u_total_variation": "sum of |u_k - u_(k-1)| over the run",
+    "x3_peak": "largest |x3| over the run",
+    "u_tv_per_s": "total variation of u past the first swing (t >= 1 s), per second",
+    "u_rms_above_50hz": "RMS of the held force's content above 50 Hz, past t = 1 s",
+    "s1_band": "largest |S1| over the last half of the run",
+    "u_reversals": "fraction of consecutive steps of u past t = 1 s that change direction",
+    "u_step_p50": "median |u_k - u_(k-1)| past t = 1 s",
+}
+_INDEX_UNITS = {"scenario": "", "method": "", "Ts": "s",
+                **dict(zip(INDEX_COLUMNS + CHATTERING_COLUMNS, INDEX_UNITS + CHATTERING_UNITS))}
+INDICES = Table("indices", "Indices of the study",
+                "`cartpole reproduce`: `results/indices.csv`, one row per scenario, method and Ts",
+                tuple(Column(n, _INDEX_UNITS[n], _INDEX[n]) for n in COLUMNS))
 FIGURES = (("pole_angle", "pole angle x1", "x1 [deg]"),
            ("cart_position", "cart position x3", "x3 [m]"),
            ("sliding_surfaces", "sliding surfaces", None),
            ("control_input", "control input u", "u [N]"))
 PAPER_FIGS = {"nominal": (2, 3, 4, 5), "robust": (6, 7, 8, 9)}
-# The study's sample period: the default communication step of a Case.
-STUDY_TS = {f.name: f.default for f in dataclasses.fields(Case)}["step"]
-# The README quotes the default run of `cartpole reproduce`.
-README_HORIZON = {f.name: f.default for f in dataclasses.fields(Case)}["stop_time"]
+# The docs' results page is the default run of `cartpole reproduce`.
+DOCS_HORIZON = {f.name: f.default for f in dataclasses.fields(Case)}["stop_time"]
+PAGE = "paper_study.md"      # the Summary as a page of its own, beside report.md
 INDEX_LABELS = {"iae_x1": "IAE x1", "iae_x3": "IAE x3", "itae_x1": "ITAE x1",
                 "itae_x3": "ITAE x3"}
 # The horizon the project reads for Table 2 (the paper prints none: erratum E5).
 PAPER_HORIZON = 10.0
-TAIL_S = 2.0                 # "settled": what the last 2 s of a run show
 READING = "docs/reading.md"  # the project's reading of the paper, relative to the repo
 
 
@@ -129,16 +154,6 @@ def write_indices(results: dict, path: Path, extra=()) -> list[dict]:
     rows += [r for r in extra if (r["scenario"], r["method"], r["Ts"]) not in seen]
     write_rows(path, COLUMNS, rows)
     return rows
-
-
-def row_of(rows: list[dict], scenario: str, method: str, Ts: float = STUDY_TS) -> dict:
-    """The one row of ``rows`` for ``scenario``, ``method`` and sample period ``Ts``."""
-    found = [r for r in rows if r["scenario"] == scenario and r["method"] == method
-             and math.isclose(float(r["Ts"]), Ts, rel_tol=1e-9)]
-    if len(found) != 1:
-        raise KeyError(f"{len(found)} rows for scenario={scenario!r}, method={method!r}, "
-                       f"Ts={Ts!r}: expected exactly one")
-    return found[0]
 
 
 def _has(rows, scenario, method, Ts=STUDY_TS) -> bool:
@@ -293,7 +308,7 @@ def _horizon_note(stop_time):
 
 
 def _summary_table(rows, nominal, stop_time) -> list[str]:
-    """The README's table: our nominal indices, the paper's in brackets."""
+    """The results page's table: our nominal indices, the paper's in brackets."""
     ms = f"{STUDY_TS * 1e3:g} ms"
     L = [f"Measured by `cartpole reproduce` ({stop_time:g} s, {ms}, through the FMUs); the "
          f"paper's Table 2 in brackets.\n",
@@ -422,7 +437,7 @@ def _summary_convergence(results) -> list[str]:
 
 def summary_study(results: dict, rows: list[dict], stop_time: float,
                   diagnostic: dict | None = None) -> list[str]:
-    """The README's "What the study finds": the table and its findings, from ``rows``."""
+    """The results page's study part: the table and its findings, from ``rows``."""
     nominal = _nominal(rows)
     if not nominal:
         return []
@@ -451,18 +466,35 @@ def _report_intro(stop_time) -> list[str]:
 
 
 def _report_summary(results, rows, stop_time, diagnostic, chatter_runs) -> list[str]:
-    """The section the README quotes: :func:`summary_study` and the chattering study's."""
+    """The section the docs' results page is: :func:`summary_study` and the chattering
+    study's."""
     L = []
     summary = summary_study(results, rows, stop_time, diagnostic)
     chat_summary = chatter.summary(chatter_runs, rows) if chatter_runs else []
     if summary or chat_summary:
         L.append("## Summary\n")
-        L.append("(The README's sections \"What the study finds\" and \"Beyond the paper\" "
-                 "quote these lines.)\n" if stop_time == README_HORIZON else
-                 f"(The README quotes the {README_HORIZON:g} s run; this one lasts "
+        L.append(f"(`{PAGE}` beside this report is this section; the docs' results page is "
+                 "that of the default run.)\n" if stop_time == DOCS_HORIZON else
+                 f"(The docs' results page is the {DOCS_HORIZON:g} s run; this one lasts "
                  f"{stop_time:g} s.)\n")
         L += summary + chat_summary
     return L
+
+
+def summary_page(results, rows, stop_time, diagnostic, chatter_runs) -> str:
+    """``PAGE``: the report's Summary as a page, naming the command and the machine."""
+    from cartpole.results.outputs import machine, page_header
+
+    summary = summary_study(results, rows, stop_time, diagnostic)
+    chat_summary = chatter.summary(chatter_runs, rows) if chatter_runs else []
+    return "\n".join([
+        page_header(f"cartpole reproduce --stop-time {stop_time:g}",
+                    f"{PAGE} beside results/report.md"),
+        "# The paper's study, re-run through the FMUs\n",
+        f"Measured by `cartpole reproduce` ({stop_time:g} s, {STUDY_TS * 1e3:g} ms, through "
+        f"the FMUs) on {machine()}; `results/report.md` has the full comparison, the robust "
+        "scenario and the figures. The paper's Table 2 in brackets.\n",
+        *summary, *chat_summary, ""])
 
 
 def _report_table2(rows, nominal) -> list[str]:
@@ -654,15 +686,14 @@ def write_report(results: dict, rows: list[dict], out: Path, stop_time: float,
     L += _report_figures(out)
     L.append("")
     path = out / "report.md"
-    path.write_text("\n".join(L))
+    write_text(path, "\n".join(L))
+    write_text(out / PAGE, summary_page(results, rows, stop_time, diagnostic, chatter_runs))
     return path
 
 
 def reproduce(out="results", stop_time: float = 10.0, controller_fmu=paths.CONTROLLER_FMU,
               plant_fmu=paths.PLANT_FMU, progress=True) -> Path:
     """Run the study and write every output into ``out``; returns the report's path."""
-    from cartpole.results.columns import write_metadata
-
     out = Path(out)
     results = run_study(out, stop_time, controller_fmu, plant_fmu, progress)
     chatter_runs = chatter.run_chattering(
@@ -671,10 +702,10 @@ def reproduce(out="results", stop_time: float = 10.0, controller_fmu=paths.CONTR
     baseline = run_baseline(out, stop_time, controller_fmu, plant_fmu, progress)
     rows = write_indices(results, out / "indices.csv",
                          chatter.rows(chatter_runs) + study_rows(baseline))
-    write_metadata(out, {"indices.csv": "indices"})
+    write_metadata(out, {"indices.csv": INDICES})
     names = ([f"{sc}_{m}.csv" for sc, m in {**results, **baseline}]
              + [chatter.run_file(*k) for k in chatter_runs])
-    write_metadata(out / "runs", {n: "hil_log" if n.startswith(chatter.RIG_SCENARIO) else "run"
+    write_metadata(out / "runs", {n: HIL_LOG if n.startswith(chatter.RIG_SCENARIO) else RUN
                                   for n in names if (out / "runs" / n).exists()})
     plot_figures(results, out)
     chatter.plot(chatter_runs, rows, out)

@@ -39,13 +39,17 @@ from controller.estimators import NOISE_COUNTS
 
 from cartpole.cosim import paths
 from cartpole.errors import InvalidValueError
+from cartpole.results.columns import Column, Table, write_metadata
 from cartpole.results.csvio import read_rows
+from cartpole.results.outputs import check_folder, folder_lock, page_header, write_text
+from cartpole.results.records import PSD_SEGMENT_S
 from cartpole.results.plotting import figure
 from cartpole.results.balance import (FORCE_CUTOFF_HZ, MA_WINDOW_S, METRICS, MIN_STRETCH_S,
                                       SETTLE_S, balance_quality)
 
-__all__ = ["VARIANT_AXES", "RANGES", "RATES_HZ", "SETTLE_S", "MA_WINDOW_S", "TARGETS",
-           "RESULT_FIELDS", "METRICS", "RUN_OPTIONS", "RigStudy", "calibrated_rig",
+__all__ = ["VARIANT_AXES", "RANGES", "RATES_HZ", "EDGE_RIGS", "SETTLE_S", "MA_WINDOW_S",
+           "TARGETS", "RESULT_FIELDS", "RESULT_COLUMNS", "RIG_STUDY", "METRICS", "RUN_OPTIONS",
+           "RigStudy", "calibrated_rig",
            "rig_variant", "balance_quality", "meets_targets", "targets_met", "run_case", "run_rig_study",
            "summarize", "verdict"]
 
@@ -57,6 +61,9 @@ RANGES = {"m_p_scale": (0.8, 1.2), "m_c_scale": (0.8, 1.2), "L_scale": (0.8, 1.2
 RATES_HZ = (200.0, 250.0, 500.0, 1000.0)   # the loop rates drawn: round ones, as rigs run
 NOMINAL = {"m_p_scale": 1.0, "m_c_scale": 1.0, "L_scale": 1.0, "friction_scale": 1.0,
            "noise_counts": 0, "rate_hz": 1000.0}
+# The calibrated rig with one figure at the edge of its range, after the drawn variants:
+# twice and half the friction, a 500 Hz loop.
+EDGE_RIGS = ({"friction_scale": 2.0}, {"friction_scale": 0.5}, {"rate_hz": 500.0})
 # The targets for a force a rig can take, over the balanced stretch (from SETTLE_S after the
 # FMU took over): issue 22's for every method, the force's oscillation above FORCE_CUTOFF_HZ
 # and its swing (a 9 Hz limit cycle passes the moving average and changes sign only twice a
@@ -65,7 +72,68 @@ TARGETS = {"u_rms_above_2hz_n": 0.6, "u_peak_to_peak_n": 4.0, "at_limit_share": 
            "sign_change_share": 0.05, "u_rms_above_ma_n": 0.5,
            "max_abs_theta_last10_deg": 1.0, "max_abs_x_m": 0.25}
 RESULT_FIELDS = ("run", "preset", "method", "gains", "estimator", "variant", *VARIANT_AXES,
-                 "balanced", "balance_start_s", *METRICS, "stop_reason")
+                 "balanced", "balance_start_s", *METRICS, "overruns", "lateness_p99_us",
+                 "stop_reason")
+# What the wall clock adds to a real-clock study's table (the worst run's).
+TIMING = ("overruns", "lateness_p99_us")
+# The rig study's force figures: over the balanced stretch (cartpole.results.balance), which
+# the table's notes define.
+_STRETCH = "over the balanced stretch"
+
+RESULT_COLUMNS = {
+    "run": ("1", "run number within the study"),
+    "preset": ("", "the rig experiment: catch or swingup (cartpole.hil.presets)"),
+    "method": ("", "control law"),
+    "gains": ("", "the gains it ran over the method's paper preset and the rig's model, as JSON; "
+                  "{} for the method's rig gains (cartpole.hil.presets.RIG_METHOD_GAINS), a "
+                  "candidate's in a tuning study; its key swingup: the swing-up settings it ran "
+                  "over the preset's (cartpole rig-tune --stage pump)"),
+    "estimator": ("", "where the laws' states came from (controller.estimators: difference, "
+                      "kalman or model)"),
+    "variant": ("1", "rig variant; 0 is the calibrated rig at 1 kHz, the same variants for "
+                     "every method and preset"),
+    "m_p_scale": ("1", "the rig's pole mass over the calibrated one"),
+    "m_c_scale": ("1", "the rig's cart mass over the calibrated one"),
+    "L_scale": ("1", "the rig's pole length over the calibrated one"),
+    "friction_scale": ("1", "the rig's friction (cart viscous and Coulomb, pivot) over the "
+                            "calibrated one"),
+    "noise_counts": ("1", "encoder noise: each reading off by up to this many counts"),
+    "rate_hz": ("Hz", "loop rate"),
+    "balanced": ("", "True when the run lasted its whole duration and ended balanced "
+                     "(the HIL summary's duration_reached and balanced)"),
+    "balance_start_s": ("s", "when the FMU took over (0 for the catch); empty if never"),
+    "u_rms_above_2hz_n": ("N", f"RMS of the applied force's content above {FORCE_CUTOFF_HZ:g} "
+                               f"Hz (one-sided spectrum, mean removed), {_STRETCH}"),
+    "u_dominant_hz": ("Hz", f"frequency of the applied force's largest spectral peak above "
+                            f"{FORCE_CUTOFF_HZ:g} Hz (Welch, {PSD_SEGMENT_S:g} s segments), "
+                            f"{_STRETCH}"),
+    "u_peak_to_peak_n": ("N", f"largest minus smallest applied force, {_STRETCH}"),
+    "theta_std_deg": ("deg", f"standard deviation of theta, {_STRETCH}"),
+    "sign_change_share": ("1", "share of samples whose force has the other sign than the "
+                               f"sample before, {_STRETCH}"),
+    "u_rms_above_ma_n": ("N", f"RMS of the applied force minus its {MA_WINDOW_S * 1e3:g} ms "
+                              f"moving average, {_STRETCH}"),
+    "at_limit_share": ("1", f"share of samples at the force limit, {_STRETCH}"),
+    "u_tv_per_s": ("N/s", f"total variation of the applied force per second, {_STRETCH}"),
+    "u_rms_above_50hz": ("N", f"RMS of the applied force's content above 50 Hz, {_STRETCH}"),
+    "iae_theta_deg_s": ("deg s", "integral of |theta| over the balancing"),
+    "max_abs_x_m": ("m", "largest |x| over the run"),
+    "max_abs_theta_last10_deg": ("deg", "largest |theta| over the last 10 s of balancing (its "
+                                        "second half if that is shorter than 20 s)"),
+    "overruns": ("1", "periods the loop started late by more than a period (the HIL summary's; "
+                      "0 on the virtual clock)"),
+    "lateness_p99_us": ("us", "99th percentile of the loop's lateness (the HIL summary's)"),
+    "stop_reason": ("", "why the run ended (the HIL summary's), or why it failed"),
+}
+RIG_STUDY = Table(
+    "rig_study", "Rig study, one row per run",
+    "`cartpole rig-study --out DIR`: `DIR/results.csv`, in the order the runs finish",
+    tuple(Column(n, *RESULT_COLUMNS[n]) for n in RESULT_FIELDS),
+    f"The balanced stretch starts {SETTLE_S:g} s after the FMU took over (the catch "
+    "or the swing-up's handover) and runs to the end of the run; its figures are empty "
+    f"(NaN) when it is shorter than {MIN_STRETCH_S:g} s. Balancing figures are empty "
+    "for a run that never balanced; a run that failed has every figure empty and its "
+    "reason in `stop_reason`.")
 # A run's identity on --resume: these as text, VARIANT_AXES as numbers.
 IDENTITY = ("preset", "method", "gains", "estimator")
 PRESET_NAMES = ("catch", "swingup")
@@ -90,11 +158,18 @@ class RigStudy:
     presets : list of str
         ``catch`` and/or ``swingup`` (:mod:`cartpole.hil.presets`).
     variants : int
-        Rig variants besides the calibrated one (variant 0).
+        Rig variants drawn besides the calibrated one (variant 0).
+    edge_rigs : bool
+        The :data:`EDGE_RIGS` too, after the drawn variants.
+    rate : float or None
+        Every drawn variant's loop rate [Hz] (None: drawn from :data:`RATES_HZ`).
     seed : int
         Of the variants' draw; a run's sim-rig seed is its variant number.
     duration_catch, duration_swingup : float
         Each run's length [s].
+    clock : str
+        ``virtual`` (as fast as it computes) or ``real`` (the wall clock, as on a bench:
+        the host's stalls count; run it with one worker on a quiet machine).
     estimator : str or None
         Where the laws' velocities come from (``controller.estimators.ESTIMATORS``); None:
         each preset's own (:attr:`cartpole.hil.presets.Preset.estimator`).
@@ -109,14 +184,17 @@ class RigStudy:
     methods: list = field(default_factory=lambda: list(controller.METHODS))
     presets: list = field(default_factory=lambda: list(PRESET_NAMES))
     variants: int = 16
+    edge_rigs: bool = False
+    rate: float | None = None
     seed: int = 0
     duration_catch: float = 30.0
     duration_swingup: float = 60.0
+    clock: str = "virtual"
     estimator: str | None = None
     candidates: dict = field(default_factory=dict)
 
     def __post_init__(self):
-        from controller.estimators import ESTIMATORS
+        from controller.estimators import MASTER_ESTIMATORS as ESTIMATORS
 
         if self.estimator is not None and self.estimator not in ESTIMATORS:
             raise InvalidValueError(f"estimator={self.estimator!r} is not allowed: choose one "
@@ -131,7 +209,9 @@ class RigStudy:
                                         "non-empty list of gain dicts for a method of the study")
             for g in grid:
                 try:
-                    controller.preset(m, **{k: v for k, v in g.items() if k != "swingup"})
+                    gains = {k: v for k, v in g.items() if k != "swingup"}
+                    controller.preset(m, **gains)
+                    controller.check_used(m, gains, strict=True)    # one the law ignores
                 except (TypeError, ValueError) as exc:
                     raise InvalidValueError(f"candidate {g!r} of {m}: {exc}") from None
                 if "swingup" in g:
@@ -142,6 +222,15 @@ class RigStudy:
                     v not in allowed for v in values) or len(set(values)) < len(values):
                 raise InvalidValueError(f"{name}={values!r} is not allowed: give each of "
                                         f"{', '.join(allowed)} at most once")
+        if self.clock not in ("virtual", "real"):
+            raise InvalidValueError(f"clock={self.clock!r} is not allowed: choose virtual or real")
+        if not isinstance(self.edge_rigs, bool):
+            raise InvalidValueError(f"edge_rigs={self.edge_rigs!r} is not allowed: True or False")
+        rate = self.rate
+        if rate is not None and (isinstance(rate, bool) or not isinstance(rate, (int, float))
+                                 or not (math.isfinite(rate) and 100 <= rate <= 5000)):
+            raise InvalidValueError(f"rate={self.rate!r} is not allowed: a loop rate in "
+                                    "[100, 5000] Hz, or None to draw it")
         for name in ("variants", "seed"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or not 0 <= v <= 100_000:
@@ -155,19 +244,23 @@ class RigStudy:
                                         f"({SETTLE_S + MIN_STRETCH_S:g}, 3600]")
 
     def variant_points(self) -> list[dict]:
-        """Variant 0 (the calibrated rig at 1 kHz), then ``variants`` drawn at random."""
+        """Variant 0 (the calibrated rig at 1 kHz), ``variants`` drawn at random, then the
+        :data:`EDGE_RIGS` if ``edge_rigs``."""
         rng = np.random.default_rng(self.seed)
         points = [dict(NOMINAL)]
         for _ in range(self.variants):
             lo, hi = RANGES["friction_scale"]
+            sizes = {a: float(rng.uniform(*RANGES[a])) for a in ("m_p_scale", "m_c_scale",
+                                                                 "L_scale")}
+            drawn_rate = float(rng.choice(RATES_HZ))       # drawn always: the same rigs
             points.append({
-                **{a: float(rng.uniform(*RANGES[a])) for a in ("m_p_scale", "m_c_scale",
-                                                                "L_scale")},
-                "rate_hz": float(rng.choice(RATES_HZ)),
+                **sizes, "rate_hz": drawn_rate if self.rate is None else float(self.rate),
                 # friction: as likely halved as doubled
                 "friction_scale": float(math.exp(rng.uniform(math.log(lo), math.log(hi)))),
                 "noise_counts": int(rng.integers(RANGES["noise_counts"][0],
                                                  RANGES["noise_counts"][1] + 1))})
+        if self.edge_rigs:
+            points += [{**NOMINAL, **edge} for edge in EDGE_RIGS]
         return points
 
     def runs(self) -> list[dict]:
@@ -248,7 +341,7 @@ def meets_targets(row: dict) -> bool:
 def _failed(run: dict, reason: str) -> dict:
     row = {k: run[k] for k in ("run", *IDENTITY, "variant", *VARIANT_AXES)}
     row.update(dict.fromkeys(METRICS, math.nan), balanced=False, balance_start_s=math.nan,
-               stop_reason=reason[:500])
+               overruns=math.nan, lateness_p99_us=math.nan, stop_reason=reason[:500])
     return row
 
 
@@ -262,7 +355,7 @@ def run_case(run: dict, study_dict: dict, fmus, on_log=None) -> dict:
     the run as any error does."""
     from cartpole.hil.master import HilConfig, read_log, run_hil
     from cartpole.hil.presets import PRESETS, RIG_MODEL, gains_for
-    from cartpole.hil.rig import VirtualClock
+    from cartpole.hil.rig import RealClock, VirtualClock
     from cartpole.hil.rigs.sim import SimRig
 
     study = RigStudy(**study_dict)
@@ -282,12 +375,13 @@ def run_case(run: dict, study_dict: dict, fmus, on_log=None) -> dict:
             cfg = HilConfig(rig="sim", controller=fmus.paths()[0], preset=preset,
                             method=code, rate=run["rate_hz"],
                             duration=study.duration(run["preset"]), log=str(log),
-                            clock="virtual", plots=False, seed=run["variant"],
+                            clock=study.clock, plots=False, seed=run["variant"],
                             estimator=run["estimator"],
                             kalman_noise_counts=int(option["kalman_noise_counts"]),
                             discretization=int(option["discretization"]))
             params = calibrated_rig(run)
-            rig = SimRig(VirtualClock(), params, placed=preset.placed, seed=run["variant"],
+            clock = RealClock() if study.clock == "real" else VirtualClock()
+            rig = SimRig(clock, params, placed=preset.placed, seed=run["variant"],
                          physics_params=rig_variant(run), noise_counts=int(run["noise_counts"]),
                          extra_delay_samples=int(option["extra_delay_samples"]))
             summary = run_hil(cfg, rig=rig)
@@ -299,6 +393,7 @@ def run_case(run: dict, study_dict: dict, fmus, on_log=None) -> dict:
         return _failed(run, f"{type(exc).__name__}: {exc}")
     row = {k: run[k] for k in ("run", *IDENTITY, "variant", *VARIANT_AXES)}
     row.update(quality, balanced=bool(summary["duration_reached"] and summary["balanced"]),
+               overruns=summary["overruns"], lateness_p99_us=summary["lateness_us"]["p99"],
                stop_reason=summary["stop_reason"][:500])
     return row
 
@@ -311,22 +406,25 @@ def run_rig_study(study: RigStudy, out, workers: int | None = None,
                   controller_fmu=paths.CONTROLLER_FMU, progress=True) -> dict:
     """Run ``study`` into ``out`` on Dask (:func:`cartpole.studies.sweep.run_on_cluster`);
     returns :func:`summarize`'s table."""
-    from cartpole.cosim.paths import check_fmu
+    from cartpole.cosim.describe import check_fmu
     from cartpole.studies import sweep
 
     out = Path(out)
     check_fmu(controller_fmu, "controller")
     sweep.check_workers(workers)
-    sweep.run_on_cluster(study.runs(), asdict(study), out, RESULT_FIELDS,
-                         {sweep.FMU_FILES[0]: controller_fmu}, workers=workers,
-                         scheduler=scheduler, resume=resume, progress=progress,
-                         desc="rig-study", task=TASK, failed=_failed,
-                         names=IDENTITY, numbers=VARIANT_AXES)
-    return summarize(out, study)
+    check_folder(out, "out")
+    with folder_lock(out, "out"):        # the runs and the pages: one study at a time
+        sweep.run_on_cluster(study.runs(), asdict(study), out, RESULT_FIELDS,
+                             {sweep.FMU_FILES[0]: controller_fmu}, workers=workers,
+                             scheduler=scheduler, resume=resume, progress=progress,
+                             desc="rig-study", task=TASK, failed=_failed,
+                             names=IDENTITY, numbers=VARIANT_AXES)
+        return summarize(out, study)
 
 
 _TYPES = {"run": int, "variant": int, "balanced": lambda c: c == "True",
-          **{k: float for k in (*VARIANT_AXES, "balance_start_s", *METRICS)}}
+          **{k: float for k in (*VARIANT_AXES, "balance_start_s", *METRICS, "overruns",
+                                "lateness_p99_us")}}
 
 
 def read_results(path) -> list[dict]:
@@ -359,7 +457,10 @@ def table(rows: list[dict], study: RigStudy) -> list[dict]:
                             "balanced_share": len(ok) / len(mine) if mine else math.nan,
                             "targets_share": (sum(map(meets_targets, mine)) / len(mine)
                                               if mine else math.nan),
-                            **{k: _median(ok, k) for k in METRICS}})
+                            **{k: _median(ok, k) for k in METRICS},
+                            # the host's share, on the wall clock: the worst run's
+                            **({k: max((r[k] for r in mine), default=math.nan)
+                                for k in TIMING} if study.clock == "real" else {})})
     return out
 
 
@@ -417,7 +518,9 @@ def verdict(entries: list[dict]) -> list[str]:
             f"sample at the force limit; |theta| <= {TARGETS['max_abs_theta_last10_deg']} deg, "
             f"|x| <= {TARGETS['max_abs_x_m']} m) in {a['targets_share']:.0%}: the paper's "
             f"claim of a chattering-free experiment {'holds' if holds else 'does not hold'} "
-            f"on this rig with quantized encoders; its median force above {FORCE_CUTOFF_HZ:g} "
+            f"over this study's {a['runs']} rig{'s' if a['runs'] != 1 else ''} with quantized "
+            f"encoders (it holds where at least 95% meet every target); its median force "
+            f"above {FORCE_CUTOFF_HZ:g} "
             f"Hz {_force(a)}.")
         others = sorted((m for m in mine if m != "astdtsmc"),
                         key=lambda m: controller.METHODS.index(m))
@@ -451,11 +554,26 @@ def markdown(entries: list[dict]) -> str:
                                   else ()), "runs", "nominal_meets", "nominal_targets_met",
             "balanced_share",
             "targets_share",
-            *METRICS)
+            *METRICS, *(k for k in TIMING if entries and k in entries[0]))
     lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
     for e in entries:
         lines.append("| " + " | ".join(_fmt(e[c]) for c in cols) + " |")
     return "\n".join(lines) + "\n"
+
+
+def describe_rigs(study: RigStudy) -> str:
+    """The study's rigs and clock, in words."""
+    parts = ["variant 0 the calibrated rig at 1 kHz"]
+    if study.variants:
+        rate = ("each at " + f"{study.rate:g} Hz" if study.rate is not None else
+                "the loop at " + ", ".join(f"{r:g}" for r in RATES_HZ) + " Hz")
+        parts.append(f"{_count(study.variants, 'variant')} drawn (seed {study.seed}; {rate})")
+    if study.edge_rigs:
+        parts.append("then the calibrated rig with twice the friction, with half, and at "
+                     "500 Hz")
+    clock = ("the virtual clock" if study.clock == "virtual" else
+             "the real clock (the worst run's overruns and p99 lateness in the table)")
+    return "; ".join(parts) + f"; on {clock}"
 
 
 def summarize(out, study: RigStudy) -> dict:
@@ -465,19 +583,23 @@ def summarize(out, study: RigStudy) -> dict:
     rows = read_results(out / "results.csv")
     entries = table(rows, study)
     lines = verdict(entries)
-    from cartpole.results.columns import write_metadata
-
-    write_metadata(out, {"results.csv": "rig_study"})    # the columns' units, CSVW
-    (out / "table.md").write_text(markdown(entries))
+    write_metadata(out, {"results.csv": RIG_STUDY})    # the columns' units, CSVW
+    write_text(out / "table.md", markdown(entries))
     if study.candidates:                 # a tuning study: the winners, no verdict
         best = best_candidates(entries)
-        (out / "tuning.md").write_text(
+        write_text(out / "tuning.md",
             "# Rig gains: the best candidate of each method\n\n"
             + markdown([e for group in best.values() for e in group]))
-    (out / "rig_study.md").write_text(
-        "# Rig study\n\n" + f"{_count(len(rows), 'run')}: {', '.join(study.methods)} on "
-        f"{', '.join(study.presets)}, over {_count(study.variants + 1, 'rig variant')} "
-        "(variant 0: the calibrated rig at 1 kHz).\n\n" + markdown(entries) + "\n" + "\n".join(lines) + "\n")
+    command = (f"cartpole rig-study --methods {','.join(study.methods)} --presets "
+               f"{','.join(study.presets)} --variants {study.variants} --seed {study.seed}"
+               + (" --edge-rigs" if study.edge_rigs else "")
+               + (f" --rate {study.rate:g}" if study.rate is not None else "")
+               + (" --clock real" if study.clock == "real" else ""))
+    write_text(out / "rig_study.md",
+        page_header(command, "DIR/rig_study.md") + "\n# Rig study\n\n"
+        + f"{_count(len(rows), 'run')}: {', '.join(study.methods)} on "
+        f"{', '.join(study.presets)}, over {_count(len(study.variant_points()), 'rig')}: "
+        + describe_rigs(study) + ".\n\n" + markdown(entries) + "\n" + "\n".join(lines) + "\n")
     plot(rows, study, out / "rig_study.png")
     return {"table": entries, "verdict": lines}
 

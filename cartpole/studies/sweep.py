@@ -30,7 +30,6 @@ import sys
 import tempfile
 import threading
 import time
-import tomllib
 from dataclasses import MISSING, asdict, dataclass, field
 from dataclasses import fields as dataclass_fields
 from pathlib import Path
@@ -42,12 +41,13 @@ from tqdm import tqdm
 
 from cartpole.cosim import paths
 from cartpole.cosim.scratch import private_folder
+from cartpole.results.columns import Column, Table, write_metadata
 from cartpole.results.csvio import appender, read_rows, write_rows
-from cartpole.results.outputs import check_writable
+from cartpole.results.outputs import check_folder, folder_lock, write_text
 from cartpole.results.plotting import figure, pyplot, save
 from cartpole.errors import InvalidValueError, RunError
 
-__all__ = ["AXES", "AXIS_UNITS", "FMU_FILES", "RESULT_FIELDS", "RETRIES", "FMUPlugin", "Study",
+__all__ = ["AXES", "AXIS_UNITS", "FMU_FILES", "RESULT_FIELDS", "SWEEP", "RETRIES", "FMUPlugin", "Study",
            "WorkerFMUs", "axes_that_ran", "axis_defaults", "bench", "case_for",
            "check_same_study", "check_workers", "done_runs", "local_cluster", "run_on_cluster", "plot_study",
            "read_results", "read_study_file", "run_one", "run_study", "score",
@@ -61,6 +61,38 @@ AXIS_UNITS = {"theta0_deg": "deg", "m_p_err_pct": "%", "m_c_err_pct": "%", "L_er
 FMU_FILES = (paths.FILES["controller"], paths.FILES["plant"])   # the workers' file names
 RESULT_FIELDS = ("run", "method", *AXES, "ok", "balanced", "iae_x1", "iae_x3",
                  "max_abs_theta_deg", "max_abs_x_m", "final_theta_deg", "final_x_m", "reason")
+
+_SWEEP = {
+    "run": ("1", "run number within the study"),
+    "method": ("", "control law"),
+    "theta0_deg": "initial pole angle",
+    "m_p_err_pct": "pole mass of the plant above the controller's model",
+    "m_c_err_pct": "cart mass of the plant above the controller's model",
+    "L_err_pct": "pole half length of the plant above the controller's model",
+    "dist_amp": "amplitude of the disturbances d1 [rad/s2] and d2 [m/s2]",
+    "dist_freq": "angular frequency of the disturbances, sin(dist_freq t)",
+    "ok": ("", "True when the run finished (no invalid parameter, FMU error, non-finite "
+               "result, or a run that killed its worker every time it was tried)"),
+    "balanced": ("", "True when the run finished and |theta| and |x| stayed within the "
+                     "study's limits over its last settle_s seconds (table.md says which)"),
+    "iae_x1": ("deg s", "integral of |x1| over the run, x1 in degrees"),
+    "iae_x3": ("m s", "integral of |x3| over the run"),
+    "max_abs_theta_deg": ("deg", "largest |theta| over the run"),
+    "max_abs_x_m": ("m", "largest |x| over the run"),
+    "final_theta_deg": ("deg", "theta at the end of the run"),
+    "final_x_m": ("m", "x at the end of the run"),
+    "reason": ("", "why a run failed (empty when ok); \"the worker running it died N "
+                   "times: ...\" for a run that killed its worker each of the N times it "
+                   "was tried"),
+}
+SWEEP = Table(
+    "sweep", "Robustness study, one row per run",
+    "`cartpole sweep --out DIR`: `DIR/results.csv`, in the order the runs finish",
+    tuple(Column(n, AXIS_UNITS[n], _SWEEP[n]) if n in AXIS_UNITS
+          else Column(n, *_SWEEP[n]) for n in RESULT_FIELDS),
+    "The axis values are what the FMUs ran, checked against their read-back "
+    "parameters. A run whose result was lost (cancelled, its worker gone) more often "
+    "than `cartpole.studies.sweep.RETRIES` allows has no row until `--resume` runs it.")
 
 
 def axis_defaults() -> dict:
@@ -215,17 +247,17 @@ def read_study_file(path, name: str = "study file") -> dict:
     """The fields of a study TOML file, unchecked but for their names.
 
     Raises InvalidValueError naming ``name`` (e.g. ``"--study"``) and the path when the
-    file is missing or a folder, is not TOML, or holds a key that is not a field of
+    file cannot be read as TOML (:func:`cartpole.hil.rigfile.read_toml`: missing, no regular
+    file, nested too deeply, ...), is empty, or holds a key that is not a field of
     :class:`Study`; the values are :class:`Study`'s to check.
     """
-    path = Path(path)
-    if not path.is_file():
-        raise InvalidValueError(f"{name} {str(path)!r} " + (
-            "is a folder: give the TOML file" if path.is_dir() else "not found"))
-    try:
-        data = tomllib.loads(path.read_text())
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise InvalidValueError(f"{name} {str(path)!r} is not valid TOML: {exc}") from None
+    from cartpole.hil.rigfile import read_toml
+
+    data = read_toml(path, name)
+    if not data:                         # an empty file would run the default study
+        raise InvalidValueError(f"{name} {str(path)!r} is empty: give the study's fields "
+                                f"({', '.join(_FIELD_TYPES)}); without --study the options "
+                                "define it")
     for key in data:
         if key not in _FIELD_TYPES:
             raise InvalidValueError(f"{name} {str(path)!r}: key {key!r} is not allowed: "
@@ -594,7 +626,7 @@ def _dead_worker_reason(exc) -> str:
 
 def _check_request(map_axes, workers, controller_fmu, plant_fmu) -> None:
     """Refuse what would stop the study later, before anything is written."""
-    from cartpole.cosim.paths import check_fmu
+    from cartpole.cosim.describe import check_fmu
 
     for a in map_axes or ():
         if a not in AXES:
@@ -738,11 +770,13 @@ def run_study(study: Study, out, workers: int | None = None, scheduler: str | No
     """
     out = Path(out)
     _check_request(map_axes, workers, controller_fmu, plant_fmu)
-    run_on_cluster(study.runs(), asdict(study), out, RESULT_FIELDS,
-                   dict(zip(FMU_FILES, (controller_fmu, plant_fmu))),
-                   workers=workers, scheduler=scheduler, resume=resume, progress=progress,
-                   desc="sweep")
-    return summarize(out, study, map_axes)
+    check_folder(out, "out")
+    with folder_lock(out, "out"):        # the runs and the pages: one study at a time
+        run_on_cluster(study.runs(), asdict(study), out, RESULT_FIELDS,
+                       dict(zip(FMU_FILES, (controller_fmu, plant_fmu))),
+                       workers=workers, scheduler=scheduler, resume=resume,
+                       progress=progress, desc="sweep")
+        return summarize(out, study, map_axes)
 
 
 def run_on_cluster(runs: list[dict], study_dict: dict, out: Path, fields, fmu_files: dict,
@@ -762,6 +796,18 @@ def run_on_cluster(runs: list[dict], study_dict: dict, out: Path, fields, fmu_fi
     (:data:`RETRIES`); what is still lost is left out and said on stderr.
     """
     blobs = {name: Path(path).read_bytes() for name, path in fmu_files.items()}
+    # Before a cluster starts (it would be left running): the folder by the output policy,
+    # then this process's, for the study's life (a second study there is refused at once).
+    check_folder(out, "out")
+    with folder_lock(out, "out"):
+        _run_locked(runs, study_dict, out, fields, blobs, workers=workers,
+                    scheduler=scheduler, resume=resume, progress=progress, desc=desc,
+                    task=task, failed=failed, names=names, numbers=numbers)
+
+
+def _run_locked(runs, study_dict, out, fields, blobs, *, workers, scheduler, resume, progress,
+                desc, task, failed, names, numbers) -> None:
+    """:func:`run_on_cluster` once ``out`` is checked and locked."""
     results = out / "results.csv"
     if resume:
         check_same_study(out / "study.json", study_dict)
@@ -769,7 +815,6 @@ def run_on_cluster(runs: list[dict], study_dict: dict, out: Path, fields, fmu_fi
     todo = [r for r in runs if r["run"] not in done]
     if not todo:                          # resumed with nothing left: no cluster needed
         return
-    check_writable(out, "out")            # before a cluster starts: it would be left running
     client, cluster = _connect(scheduler, workers)
     bar = tqdm(total=len(runs), initial=len(done), unit="run", desc=desc,
                disable=not progress, file=sys.stderr)
@@ -778,7 +823,7 @@ def run_on_cluster(runs: list[dict], study_dict: dict, out: Path, fields, fmu_fi
         out.mkdir(parents=True, exist_ok=True)      # only once the study can start
         if not resume and results.exists():
             results.unlink()
-        (out / "study.json").write_text(json.dumps(study_dict, indent=2))
+        write_text(out / "study.json", json.dumps(study_dict, indent=2))
         client.register_plugin(plugin)
         flight = _Flight(client, todo, study_dict, plugin, task, failed)
         with appender(results, fields) as add:
@@ -841,10 +886,8 @@ def summarize(out, study: Study, map_axes=None) -> dict:
         lines.append(f"| {m} | {t['runs']} | {t['errors']} | {t['not_balanced']} | "
                      f"{t['balanced']} | {t['balanced_rate']:.3f} | {t['iae_x1_p10']:.3f} | "
                      f"{t['iae_x1_p50']:.3f} | {t['iae_x1_p90']:.3f} |")
-    (out / "table.md").write_text("\n".join(lines) + "\n")
-    from cartpole.results.columns import write_metadata
-
-    write_metadata(out, {"results.csv": "sweep"})    # the columns' units, CSVW
+    write_text(out / "table.md", "\n".join(lines) + "\n")
+    write_metadata(out, {"results.csv": SWEEP})    # the columns' units, CSVW
     plot_study(rows, study, out, map_axes)
     return table
 

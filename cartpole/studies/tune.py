@@ -72,7 +72,7 @@ GAIN_GRIDS = {
 }
 # The catch as long as the targets' (their |theta| bound is over the last 10 s of 30 s). The
 # swing-up is not in the study: with the Kalman filter's velocities every candidate of the
-# SMC laws lost the pole within 0.5 s of the handover (README, "Rig gains").
+# SMC laws lost the pole within 0.5 s of the handover (docs/explanation/rig-presets.md, "Rig gains").
 GAIN_VARIANTS, GAIN_SEED, GAIN_DURATION = 4, 1, 30.0
 
 

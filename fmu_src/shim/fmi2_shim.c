@@ -8,7 +8,7 @@
  * _Py_NoneStruct). This shim makes the FMU load in any host without
  * LD_PRELOAD.
  *
- * Where it looks for Python, in order (README, "C hosts"):
+ * Where it looks for Python, in order (docs/how-to/fmus-in-other-tools.md):
  *   1. a Python already in the process (a Python host: fmpy, libcosimpy);
  *   2. CARTPOLE_FMU_LIBPYTHON: a libpython path; when set, the only candidate;
  *   3. resources/python_runtime.txt: the runtime build.py was run with;
@@ -21,7 +21,7 @@
  * status warning and above always reach the host; others only with logging
  * on and their category enabled by fmi2SetDebugLogging.
  *
- * Four more jobs (README, "Wrong calls, exit safety and speed"):
+ * Four more jobs (docs/explanation/fmu-internals.md):
  *   - wrong calls are refused with fmi2Error and a message naming the call, the
  *     variable and the rule, before Python sees them: a set of an output, of a
  *     fixed parameter after initialization, of an unknown value reference or of
@@ -52,28 +52,7 @@
 
 #define EXPORT __attribute__((visibility("default")))
 
-/* FMI 2.0 types (fmi2TypesPlatform.h, fmi2FunctionTypes.h). */
-typedef void *fmi2Component;
-typedef void *fmi2ComponentEnvironment;
-typedef void *fmi2FMUstate;
-typedef unsigned int fmi2ValueReference;
-typedef double fmi2Real;
-typedef int fmi2Integer;
-typedef int fmi2Boolean;
-typedef char fmi2Char;
-typedef const fmi2Char *fmi2String;
-typedef char fmi2Byte;
-typedef enum { fmi2OK, fmi2Warning, fmi2Discard, fmi2Error, fmi2Fatal, fmi2Pending } fmi2Status;
-typedef enum { fmi2ModelExchange, fmi2CoSimulation } fmi2Type;
-typedef enum { fmi2DoStepStatus, fmi2PendingStatus, fmi2LastSuccessfulTime, fmi2Terminated } fmi2StatusKind;
-typedef void (*fmi2CallbackLogger)(fmi2ComponentEnvironment, fmi2String, fmi2Status, fmi2String, fmi2String, ...);
-typedef struct {
-    fmi2CallbackLogger logger;
-    void *(*allocateMemory)(size_t, size_t);
-    void (*freeMemory)(void *);
-    void (*stepFinished)(fmi2ComponentEnvironment, fmi2Status);
-    fmi2ComponentEnvironment componentEnvironment;
-} fmi2CallbackFunctions;
+#include "fmi2_types.h"
 
 /* The variable table build.py generates (-include): X(name, type, causality, variability,
  * shared index: the slot in the shared reals (Real) or booleans (Boolean), -1 if none). */
@@ -94,10 +73,20 @@ static const char *const TYPE_NAMES[] = {"Real", "Integer", "Boolean", "String"}
 static const char *const CAUSALITY_NAMES[] = {"parameter", "calculatedParameter", "input",
                                               "output", "local", "independent"};
 
-/* Where an instance is in FMI 2.0's co-simulation state machine. */
-typedef enum { PHASE_INSTANTIATED, PHASE_INIT_MODE, PHASE_STEPPING, PHASE_TERMINATED } Phase;
-static const char *const PHASE_NAMES[] = {"instantiated", "initialization mode",
-                                          "initialized", "terminated"};
+/* FMI 2.0's co-simulation state machine (fmu_src/fmi_states.py, which build.py passes
+ * with -include too): its states, and per call CARTPOLE_MASK_<call> (bit i: state i) and
+ * CARTPOLE_ALLOWED_<call> (their names). The slave keeps the instance's state in the
+ * shim's memory (cartpole_shim_attach); the shim checks every call against it first. */
+#ifndef CARTPOLE_STATES
+#error "build.py passes the FMU's state table with -include (CARTPOLE_STATES)"
+#endif
+#ifndef CARTPOLE_GUID
+#error "build.py passes the FMU's GUID with -include (CARTPOLE_GUID)"
+#endif
+#define STATE_ENUM(name) S_##name,
+#define STATE_NAME(name) #name,
+enum { CARTPOLE_STATES(STATE_ENUM) N_STATES };
+static const char *const STATE_NAMES[] = {CARTPOLE_STATES(STATE_NAME)};
 
 #define MAX_CATEGORIES 16
 #define MAX_MESSAGE 4096
@@ -113,8 +102,8 @@ typedef struct {
     int errors;                   /* error messages logged during the current call */
     fmi2FMUstate *states;         /* the states this instance handed out and not yet freed */
     size_t n_states, cap_states;
-    Phase phase;
-    int attached;                 /* the slave reads and writes `reals`/`booleans` */
+    int fmi_state;                /* the slave's, in the state machine (written by the slave) */
+    int attached;                 /* the slave reads and writes `reals`/`booleans`/`fmi_state` */
     void *slave, *log_queue;      /* borrowed: the Python slave and its log queue (attach) */
     int stepped;                  /* a doStep went the direct way: last_successful is ours */
     double last_successful;       /* fmi2LastSuccessfulTime, as pythonfmu's cppfmu keeps it */
@@ -162,134 +151,7 @@ typedef struct {
 #define DECLARE(ret, name, args) static ret(*inner_##name) args;
 INNER_FUNCTIONS(DECLARE)
 
-static pthread_mutex_t load_lock = PTHREAD_MUTEX_INITIALIZER;
-static int loaded = 0;
-static char load_error[MAX_MESSAGE];   /* why loading failed, for every later instance */
-
-/* ---- locating and loading Python ---------------------------------------- */
-
-static void append(char *buf, const char *fmt, ...) {
-    size_t len = strlen(buf);
-    va_list ap;
-    va_start(ap, fmt);
-    vsnprintf(buf + len, MAX_MESSAGE - len, fmt, ap);
-    va_end(ap);
-}
-
-static int file_exists(const char *path) { return access(path, R_OK) == 0; }
-
-/* The directory of this shim (binaries/linux64). */
-static int shim_dir(char *out, size_t size) {
-    Dl_info info;
-    if (!dladdr((void *)&shim_dir, &info) || !info.dli_fname) return 0;
-    snprintf(out, size, "%s", info.dli_fname);
-    char *slash = strrchr(out, '/');
-    if (!slash) return 0;
-    *slash = '\0';
-    return 1;
-}
-
-/* Read "key=value" from resources/python_runtime.txt next to binaries/. */
-static int recorded(const char *key, char *out, size_t size) {
-    char dir[PATH_MAX], path[PATH_MAX + 64], line[PATH_MAX + 64];
-    if (!shim_dir(dir, sizeof dir)) return 0;
-    snprintf(path, sizeof path, "%s/../../resources/python_runtime.txt", dir);
-    FILE *f = fopen(path, "r");
-    if (!f) return 0;
-    size_t klen = strlen(key);
-    int found = 0;
-    while (fgets(line, sizeof line, f)) {
-        if (strncmp(line, key, klen) == 0 && line[klen] == '=') {
-            line[strcspn(line, "\r\n")] = '\0';
-            snprintf(out, size, "%s", line + klen + 1);
-            found = out[0] != '\0';
-            break;
-        }
-    }
-    fclose(f);
-    return found;
-}
-
-/* Ask the python3 on PATH for its libpython and home. */
-static int from_path(char *lib, size_t lsize, char *home, size_t hsize) {
-    FILE *p = popen("python3 -c \"import os,sys,sysconfig as s;"
-                    "print(os.path.join(s.get_config_var('LIBDIR') or '',"
-                    "s.get_config_var('INSTSONAME') or ''));print(sys.base_prefix)\" 2>/dev/null",
-                    "r");
-    if (!p) return 0;
-    int ok = fgets(lib, (int)lsize, p) != NULL && fgets(home, (int)hsize, p) != NULL;
-    int rc = pclose(p);
-    if (!ok || rc != 0) return 0;
-    lib[strcspn(lib, "\r\n")] = '\0';
-    home[strcspn(home, "\r\n")] = '\0';
-    return lib[0] != '\0';
-}
-
-static int try_load(const char *what, const char *lib, char *tried) {
-    if (dlopen(lib, RTLD_NOW | RTLD_GLOBAL)) return 1;
-    const char *err = dlerror();
-    append(tried, "%s %s: %s; ", what, lib, err ? err : "not loadable");
-    return 0;
-}
-
-/* Start the interpreter we loaded, with its home checked first: a wrong home
- * makes Py_Initialize abort the whole process. */
-static int start_python(const char *home, char *tried) {
-    int (*is_init)(void) = (int (*)(void))dlsym(RTLD_DEFAULT, "Py_IsInitialized");
-    if (!is_init) {
-        append(tried, "the loaded library has no Py_IsInitialized; ");
-        return 0;
-    }
-    if (is_init()) return 1;
-    const char *(*get_version)(void) = (const char *(*)(void))dlsym(RTLD_DEFAULT, "Py_GetVersion");
-    void (*set_home)(const wchar_t *) = (void (*)(const wchar_t *))dlsym(RTLD_DEFAULT, "Py_SetPythonHome");
-    wchar_t *(*decode)(const char *, size_t *) =
-        (wchar_t * (*)(const char *, size_t *)) dlsym(RTLD_DEFAULT, "Py_DecodeLocale");
-    void (*init)(int) = (void (*)(int))dlsym(RTLD_DEFAULT, "Py_InitializeEx");
-    void *(*save_thread)(void) = (void *(*)(void))dlsym(RTLD_DEFAULT, "PyEval_SaveThread");
-    if (!get_version || !init || !save_thread) {
-        append(tried, "the loaded library lacks the Python C API; ");
-        return 0;
-    }
-    if (home && home[0] && !getenv("PYTHONHOME") && set_home && decode) {
-        int major = 0, minor = 0;
-        char landmark[PATH_MAX + 64];
-        sscanf(get_version(), "%d.%d", &major, &minor);
-        snprintf(landmark, sizeof landmark, "%s/lib/python%d.%d/os.py", home, major, minor);
-        if (!file_exists(landmark)) {
-            append(tried, "home %s has no %s; ", home, landmark);
-            return 0;
-        }
-        set_home(decode(home, NULL)); /* kept for the interpreter's lifetime */
-    }
-    init(0);          /* no signal handlers: they belong to the host */
-    save_thread();    /* release the GIL: pythonfmu takes it per call, from any thread */
-    return 1;
-}
-
-static int load_python(char *tried) {
-    char lib[PATH_MAX], home[PATH_MAX];
-    if (dlsym(RTLD_DEFAULT, "Py_IsInitialized")) return 1;   /* a Python host */
-    const char *forced = getenv("CARTPOLE_FMU_LIBPYTHON");
-    if (forced && forced[0]) {
-        if (!try_load("CARTPOLE_FMU_LIBPYTHON", forced, tried)) return 0;
-        const char *forced_home = getenv("CARTPOLE_FMU_PYTHONHOME");
-        return start_python(forced_home, tried);
-    }
-    if (recorded("libpython", lib, sizeof lib)) {
-        if (!recorded("home", home, sizeof home)) home[0] = '\0';
-        if (try_load("resources/python_runtime.txt", lib, tried) && start_python(home, tried))
-            return 1;
-    } else {
-        append(tried, "resources/python_runtime.txt: missing or without libpython=; ");
-    }
-    if (from_path(lib, sizeof lib, home, sizeof home)) {
-        if (try_load("python3 on PATH:", lib, tried) && start_python(home, tried)) return 1;
-    } else {
-        append(tried, "python3 on PATH: not found or not usable; ");
-    }
-    return 0;
-}
+#include "python_loader.h"   /* append, shim_dir, load_python, load_once: finding a Python */
 
 /* pythonfmu 0.7.0's binary keeps a static std::shared_ptr<PyState> and also resets it
  * in a destructor function, finalizePythonInterpreter. At exit the static's C++
@@ -371,28 +233,7 @@ static int python_alive(void) {
 }
 
 /* Load once per process; remember a failure and its reason. */
-static int ensure_loaded(void) {
-    pthread_mutex_lock(&load_lock);
-    if (!loaded) {
-        char tried[MAX_MESSAGE] = "";
-        if (!load_python(tried)) {
-            snprintf(load_error, sizeof load_error,
-                     "no usable Python runtime: the FMU runs on a Python 3 interpreter and looked "
-                     "for one in the host process, then %s(set CARTPOLE_FMU_LIBPYTHON to a "
-                     "libpython3.X.so to choose one)", tried);
-            loaded = -1;
-        } else if (!load_inner(tried)) {
-            snprintf(load_error, sizeof load_error, "cannot load pythonfmu's binary: %s", tried);
-            loaded = -1;
-        } else {
-            resolve_liveness();
-            loaded = 1;
-        }
-    }
-    int ok = loaded == 1;
-    pthread_mutex_unlock(&load_lock);
-    return ok;
-}
+static int ensure_loaded(void) { return load_once(load_inner, resolve_liveness, "pythonfmu's"); }
 
 /* ---- logging ------------------------------------------------------------ */
 
@@ -453,6 +294,15 @@ static fmi2Status refuse(Shim *s, const char *fmt, ...) {
 #define ALIVE_OR_ERROR(s)                  \
     if (!python_alive()) return fmi2Error;
 
+/* A call the state machine does not allow in the instance's state: fmi2Error, in the words
+ * of fmi_states.StateMachine.refusal, and nothing changes. Without an attached slave the
+ * shim does not know the state: the slave's own guard checks what reaches it. */
+#define ALLOWED(s, call)                                                                     \
+    if (s->attached && !((CARTPOLE_MASK_##call >> s->fmi_state) & 1u))                     \
+        return refuse(s, #call " is not allowed in state %s: " CARTPOLE_MACHINE_NAME         \
+                      " allows it only in " CARTPOLE_ALLOWED_##call "; the instance stays "  \
+                      "in %s", STATE_NAMES[s->fmi_state], STATE_NAMES[s->fmi_state]);
+
 /* ---- the variable table and the shared values ---------------------------- */
 
 /* The instance whose slave is being made (fmi2Instantiate, fmi2Reset): the one
@@ -464,13 +314,15 @@ static __thread Shim *attaching;
  * from plant/interface.py; 0 (the slave keeps its own) if the counts differ or no
  * instance is being made. */
 EXPORT int cartpole_shim_attach(size_t n_real, size_t n_boolean, double **reals,
-                                fmi2Boolean **booleans, void *slave, void *log_queue) {
+                                fmi2Boolean **booleans, int **fmi_state, void *slave,
+                                void *log_queue) {
     Shim *s = attaching;
-    if (!s || !reals || !booleans || n_real != CARTPOLE_N_SHARED_REAL ||
+    if (!s || !reals || !booleans || !fmi_state || n_real != CARTPOLE_N_SHARED_REAL ||
         n_boolean != CARTPOLE_N_SHARED_BOOLEAN)
         return 0;
     *reals = s->reals;
     *booleans = s->booleans;
+    *fmi_state = &s->fmi_state;
     s->attached = 1;
     s->slave = slave;             /* pythonfmu holds both for the instance's life */
     s->log_queue = log_queue;
@@ -506,11 +358,12 @@ static int check_refs(Shim *s, const char *call, int type, int setting,
         }
         if (setting && var->causality == C_PARAMETER &&
             (var->variability == V_CONSTANT ||
-             (var->variability == V_FIXED && s->phase >= PHASE_STEPPING))) {
+             (var->variability == V_FIXED && s->fmi_state != S_instantiated &&
+              s->fmi_state != S_initializationMode))) {
             refuse(s, "%s: %s (value reference %u) is a fixed parameter: a host may set it "
                    "only before fmi2ExitInitializationMode (FMI 2.0), and this instance is %s; "
                    "the value that runs stays (fmi2Reset to choose another)", call, var->name,
-                   vr[i], PHASE_NAMES[s->phase]);
+                   vr[i], STATE_NAMES[s->fmi_state]);
             return 0;
         }
         if (var->shared < 0) *shared = 0;
@@ -603,6 +456,26 @@ EXPORT fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, 
         }
         return NULL;
     }
+    /* pythonfmu never looks at the GUID: a host that loaded another build of this FMU (or
+     * another FMU under this name) would run it against the wrong modelDescription. */
+    if (!fmuGUID || strcmp(fmuGUID, CARTPOLE_GUID) != 0 || fmuType != fmi2CoSimulation) {
+        if (functions && functions->logger) {
+            char text[MAX_MESSAGE], escaped[MAX_MESSAGE];
+            if (fmuType != fmi2CoSimulation)
+                snprintf(text, sizeof text, "fmi2Instantiate: fmuType %d is not allowed: this "
+                         "FMU is for co-simulation only (fmi2CoSimulation = 1); no instance "
+                         "made", (int)fmuType);
+            else
+                snprintf(text, sizeof text, "fmi2Instantiate: GUID %s%s%s is not this FMU's: "
+                         "its modelDescription.xml says %s; no instance made (load the "
+                         "modelDescription of the FMU you extracted)", fmuGUID ? "\"" : "",
+                         fmuGUID ? fmuGUID : "NULL", fmuGUID ? "\"" : "", CARTPOLE_GUID);
+            escape_percent(text, escaped, sizeof escaped);
+            functions->logger(functions->componentEnvironment, instanceName, fmi2Error,
+                              "logStatusError", escaped);
+        }
+        return NULL;
+    }
     Shim *s = calloc(1, sizeof *s);
     if (!s) return NULL;
     if (functions) s->host = *functions;
@@ -611,7 +484,7 @@ EXPORT fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, 
     s->mine.componentEnvironment = s;
     s->name = strdup(instanceName ? instanceName : "");
     s->logging_on = loggingOn;
-    s->phase = PHASE_INSTANTIATED;
+    s->fmi_state = S_instantiated;
     attaching = s;
     s->inner = inner_fmi2Instantiate(instanceName, fmuType, fmuGUID, fmuResourceLocation, &s->mine,
                                      visible, 1 /* filtered here */);
@@ -640,6 +513,7 @@ EXPORT fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean loggingOn, si
                                       const fmi2String categories[]) {
     Shim *s = (Shim *)c;
     if (!s) return fmi2Error;
+    ALLOWED(s, fmi2SetDebugLogging)
     for (int i = 0; i < s->n_categories; i++) free(s->categories[i]);
     s->n_categories = 0;
     s->logging_on = loggingOn;
@@ -648,44 +522,34 @@ EXPORT fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean loggingOn, si
     return fmi2OK;
 }
 
-/* Every other function: forward, then report an error the slave logged. */
+/* Every other function: check the state, forward, then report an error the slave logged.
+ * The slave moves the instance through the state machine (fmu_support._guarded). */
 #define FORWARD(name, params, args)                  \
     EXPORT fmi2Status name params {                  \
         Shim *s = (Shim *)c;                         \
         if (!s) return fmi2Error;                    \
         ALIVE_OR_ERROR(s)                            \
+        ALLOWED(s, name)                             \
         s->errors = 0;                               \
         return honest(s, inner_##name args);         \
     }
 
-/* The calls that move the instance through FMI's state machine. */
-#define TRANSITION(name, params, args, next)                  \
-    EXPORT fmi2Status name params {                           \
-        Shim *s = (Shim *)c;                                  \
-        if (!s) return fmi2Error;                             \
-        ALIVE_OR_ERROR(s)                                     \
-        s->errors = 0;                                        \
-        fmi2Status status = honest(s, inner_##name args);     \
-        if (status < fmi2Error || (next) == PHASE_STEPPING) s->phase = (next); \
-        return status;                                        \
-    }
-
 FORWARD(fmi2SetupExperiment, (fmi2Component c, fmi2Boolean td, fmi2Real tol, fmi2Real t0, fmi2Boolean sd, fmi2Real t1), (s->inner, td, tol, t0, sd, t1))
-TRANSITION(fmi2EnterInitializationMode, (fmi2Component c), (s->inner), PHASE_INIT_MODE)
-/* Initialized even when it fails (a bad parameter): every later doStep then says why. */
-TRANSITION(fmi2ExitInitializationMode, (fmi2Component c), (s->inner), PHASE_STEPPING)
-TRANSITION(fmi2Terminate, (fmi2Component c), (s->inner), PHASE_TERMINATED)
+FORWARD(fmi2EnterInitializationMode, (fmi2Component c), (s->inner))
+FORWARD(fmi2ExitInitializationMode, (fmi2Component c), (s->inner))
+FORWARD(fmi2Terminate, (fmi2Component c), (s->inner))
 
 EXPORT fmi2Status fmi2Reset(fmi2Component c) {
     Shim *s = (Shim *)c;
     if (!s) return fmi2Error;
     ALIVE_OR_ERROR(s)
+    ALLOWED(s, fmi2Reset)
     s->errors = 0;
     s->slave = s->log_queue = NULL;      /* pythonfmu drops the slave ... */
+    s->stepped = 0;
     attaching = s;                       /* ... and the one it makes anew attaches again */
     fmi2Status status = honest(s, inner_fmi2Reset(s->inner));
     attaching = NULL;
-    if (status < fmi2Error) s->phase = PHASE_INSTANTIATED;
     return status;
 }
 /* Getters and setters: pythonfmu reads vr[0..n) and v[0..n) unchecked, so each
@@ -696,6 +560,7 @@ EXPORT fmi2Status fmi2Reset(fmi2Component c) {
     EXPORT fmi2Status name params {                                                          \
         Shim *s = (Shim *)c;                                                                 \
         if (!s) return fmi2Error;                                                            \
+        ALLOWED(s, name)                                                                     \
         if (n > 0 && (!vr || !v))                                                            \
             return refuse(s, #name ": %zu values with the value references at %p and the "   \
                           "values at %p: neither may be NULL", n, (const void *)vr,          \
@@ -726,6 +591,7 @@ EXPORT fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *st) {
     Shim *s = (Shim *)c;
     if (!s) return fmi2Error;
     ALIVE_OR_ERROR(s)
+    ALLOWED(s, fmi2GetFMUstate)
     if (!receivable(s, "fmi2GetFMUstate", st)) return fmi2Error;
     fmi2FMUstate fresh = NULL;
     s->errors = 0;
@@ -737,6 +603,7 @@ EXPORT fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate st) {
     Shim *s = (Shim *)c;
     if (!s) return fmi2Error;
     ALIVE_OR_ERROR(s)
+    ALLOWED(s, fmi2SetFMUstate)
     KNOWN_STATE("fmi2SetFMUstate", st)
     s->errors = 0;
     return honest(s, inner_fmi2SetFMUstate(s->inner, st));
@@ -746,6 +613,7 @@ EXPORT fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *st) {
     Shim *s = (Shim *)c;
     if (!s) return fmi2Error;
     ALIVE_OR_ERROR(s)
+    ALLOWED(s, fmi2FreeFMUstate)
     if (!st || !*st) return fmi2OK;            /* the standard: a NULL state is ignored */
     KNOWN_STATE("fmi2FreeFMUstate", *st)
     release_state(s, state_index(s, *st));
@@ -757,6 +625,7 @@ EXPORT fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate st, s
     Shim *s = (Shim *)c;
     if (!s) return fmi2Error;
     ALIVE_OR_ERROR(s)
+    ALLOWED(s, fmi2SerializedFMUstateSize)
     KNOWN_STATE("fmi2SerializedFMUstateSize", st)
     if (!size) return refuse(s, "fmi2SerializedFMUstateSize: the size pointer is NULL");
     s->errors = 0;
@@ -768,6 +637,7 @@ EXPORT fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate st, fmi2By
     Shim *s = (Shim *)c;
     if (!s) return fmi2Error;
     ALIVE_OR_ERROR(s)
+    ALLOWED(s, fmi2SerializeFMUstate)
     KNOWN_STATE("fmi2SerializeFMUstate", st)
     size_t needed = 0;
     s->errors = 0;
@@ -784,6 +654,7 @@ EXPORT fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte b[], s
     Shim *s = (Shim *)c;
     if (!s) return fmi2Error;
     ALIVE_OR_ERROR(s)
+    ALLOWED(s, fmi2DeSerializeFMUstate)
     if (!receivable(s, "fmi2DeSerializeFMUstate", st)) return fmi2Error;
     if (!b || size == 0 || size > MAX_SERIALIZED_STATE)
         return refuse(s, "fmi2DeSerializeFMUstate: %zu bytes at %p are not a serialized state "
@@ -801,15 +672,7 @@ FORWARD(fmi2GetRealOutputDerivatives, (fmi2Component c, const fmi2ValueReference
 EXPORT fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean noSetPrior) {
     Shim *s = (Shim *)c;
     if (!s) return fmi2Error;
-    if (s->phase != PHASE_STEPPING)
-        return refuse(s, "fmi2DoStep(t=%.17g, h=%.17g): this instance is %s, not initialized: "
-                      "call %s first", t, h, PHASE_NAMES[s->phase],
-                      s->phase == PHASE_TERMINATED
-                          ? "fmi2Reset, then fmi2SetupExperiment, fmi2EnterInitializationMode "
-                            "and fmi2ExitInitializationMode"
-                      : s->phase == PHASE_INIT_MODE ? "fmi2ExitInitializationMode"
-                          : "fmi2SetupExperiment, fmi2EnterInitializationMode and "
-                            "fmi2ExitInitializationMode");
+    ALLOWED(s, fmi2DoStep)
     if (!isfinite(t) || !isfinite(h) || h < 0)
         return refuse(s, "fmi2DoStep(t=%.17g, h=%.17g) is not allowed: t and h must be finite "
                       "and h >= 0 (FMI 2.0: a step never goes back in time); the instance is "
@@ -843,31 +706,13 @@ EXPORT fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolea
     s->last_successful = ok ? t + h : t;
     return honest(s, ok ? fmi2OK : fmi2Discard);
 }
-/* Not FMI: our master's one call per FMU per step (README, "Speed"). fmi2SetReal(in),
- * fmi2DoStep(t, h), fmi2GetReal(out): the three exported calls themselves, in that order,
- * so every check, status and message is theirs; a status above fmi2Warning stops the
- * batch (the master stops there too). Returns the highest status of the three calls
- * (fmi2OK or fmi2Warning), or that of the one that failed plus CARTPOLE_IO_CALL times
- * its place (0 fmi2SetReal, 1 fmi2DoStep, 2 fmi2GetReal). Saves two foreign calls of the
- * host's (~0.5 us each from Python's ctypes). */
-#define CARTPOLE_IO_CALL 8
-EXPORT int cartpole_doStepIO(fmi2Component c, const fmi2ValueReference in_vr[], size_t nin,
-                             const fmi2Real in[], fmi2Real t, fmi2Real h, fmi2Boolean noSetPrior,
-                             const fmi2ValueReference out_vr[], size_t nout, fmi2Real out[]) {
-    fmi2Status worst = fmi2SetReal(c, in_vr, nin, in);
-    if (worst > fmi2Warning) return worst;
-    fmi2Status status = fmi2DoStep(c, t, h, noSetPrior);
-    if (status > fmi2Warning) return status + CARTPOLE_IO_CALL;
-    if (status > worst) worst = status;
-    status = fmi2GetReal(c, out_vr, nout, out);
-    if (status > fmi2Warning) return status + 2 * CARTPOLE_IO_CALL;
-    return status > worst ? status : worst;
-}
+#include "step_io.h"
 FORWARD(fmi2CancelStep, (fmi2Component c), (s->inner))
 FORWARD(fmi2GetStatus, (fmi2Component c, const fmi2StatusKind k, fmi2Status *v), (s->inner, k, v))
 EXPORT fmi2Status fmi2GetRealStatus(fmi2Component c, const fmi2StatusKind k, fmi2Real *v) {
     Shim *s = (Shim *)c;
     if (!s) return fmi2Error;
+    ALLOWED(s, fmi2GetRealStatus)
     if (s->stepped && k == fmi2LastSuccessfulTime && v) {   /* the shim stepped: its own */
         *v = s->last_successful;
         return fmi2OK;

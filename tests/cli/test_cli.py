@@ -176,7 +176,7 @@ def test_a_run_that_faults_writes_no_file_and_says_how_to_get_the_rows(fmus, wor
     err = capsys.readouterr().err
     assert len(err.splitlines()) == 1 and "fmi2DoStep failed with status discard" in err
     assert f"{out} was not written" in err
-    assert sorted(_files(workdir)) == ["runs"]   # the run started: its folder, no file
+    assert sorted(_files(workdir)) == []         # no file, and no empty folder left
     # The hint's horizon ends at the fault: that shorter run finishes and ends at horizontal.
     stop = err.split("--stop-time ")[1].split()[0]
     assert 0 < float(stop) < 1

@@ -1,7 +1,11 @@
-"""The README and the examples stay true."""
+"""The README, the docs site and the examples stay true: the site builds strict, every
+```bash and ```python block runs as printed, the README stays a short guide."""
+import os
 import re
+import shutil
 import subprocess
 import sys
+import textwrap
 from pathlib import Path
 
 import pytest
@@ -9,12 +13,126 @@ import pytest
 from cartpole.cosim.describe import variable_table
 
 ROOT = Path(__file__).resolve().parents[2]
+# What renders docs/data.md's tables (docs/data.md names it).
+DATA_COMMAND = ("python -c 'import cartpole; from cartpole.results.columns import document; "
+                "print(document(cartpole.tables().values()), end=\"\")'")
 README = (ROOT / "README.md").read_text()
+DOCS = ROOT / "docs"
+README_MAX_LINES = 250
+# A block that runs: ```bash or ```python at any indentation, up to its closing fence.
+BLOCK = re.compile(r"^( *)```(bash|python)\n(.*?)^\1```$", re.S | re.M)
+BLOCK_TIMEOUT_S = 120          # each block must run in < 20 s on a quiet machine
 
 
-def test_readme_variable_tables_match_the_built_fmus(fmus):
+def _pages():
+    return [ROOT / "README.md", *sorted(DOCS.rglob("*.md"))]
+
+
+def _blocks(path):
+    text = path.read_text()
+    return [(m.group(2), textwrap.dedent(m.group(3)), text.count("\n", 0, m.start()) + 1)
+            for m in BLOCK.finditer(text)]
+
+
+def test_the_site_builds_strict_with_the_generated_reference(fmus, tmp_path, monkeypatch):
+    """mkdocs build --strict; the generated pages are the code's: every subcommand's help,
+    both FMUs' variable tables (of this session's build), every CSV table, the FMU rules."""
+    import docs_hooks
+
+    import cartpole
+
+    site = tmp_path / "site"
+    env = {**os.environ, "CARTPOLE_DOCS_FMUS": str(Path(fmus[0]).parent),
+           "NO_MKDOCS_2_WARNING": "1"}
+    proc = subprocess.run([sys.executable, "-m", "mkdocs", "build", "--strict", "--site-dir",
+                           str(site)], cwd=ROOT, env=env, capture_output=True, text=True,
+                          timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    html = {p.relative_to(site).parent.as_posix(): p.read_text() for p in site.rglob("index.html")}
+    nav = {line.split(": ", 1)[1].strip() for line in (ROOT / "mkdocs.yml").read_text().splitlines()
+           if re.match(r"^ +- [^:]+: [\w/.-]+\.md$", line)}
+    committed = {p.relative_to(DOCS).as_posix() for p in DOCS.rglob("*.md")}
+    assert committed | set(docs_hooks.PAGES) == nav, "every page is in mkdocs.yml's nav"
+    for name in ("simulate", "reproduce", "hil", "fmus", "sweep", "rig-check"):
+        assert f"cartpole {name}" in html["reference/cli"]
+    monkeypatch.setenv("CARTPOLE_DOCS_FMUS", str(Path(fmus[0]).parent))
+    page = docs_hooks.fmu_variables()
     for path in fmus:
-        assert variable_table(path) in README, f"README table of {path.name} is stale"
+        assert variable_table(path) in page
+    assert "<code>theta0</code>" in html["reference/fmu-variables"]
+    for table in cartpole.tables().values():
+        assert table.title in html["data"]
+    assert "generated:" not in "".join(html.values())
+    assert "fmi2Discard" in html["reference/fmus"] and "MPL-2.0" in html["reference/fmus"]
+    assert "cartpole.cosim.master.cosimulate" in html["reference/api"]
+
+
+def test_a_generated_page_is_never_committed_and_an_unknown_block_fails():
+    import docs_hooks
+
+    for uri in docs_hooks.PAGES:
+        assert not (DOCS / uri).exists(), f"docs/{uri} is generated at build: remove it"
+    with pytest.raises(KeyError, match="generated block 'nothing' is unknown"):
+        docs_hooks.expand("a\n<!-- generated: nothing -->\n", "x.md")
+    assert "| parameter out of range |" in docs_hooks.expand("<!-- generated: fmu-refusals -->")
+
+
+@pytest.fixture(scope="session")
+def docs_workspace_template(fmus, tmp_path_factory):
+    """What a reader's clone has: dist/ with the built FMUs and SSP, examples/, studies/."""
+    base = tmp_path_factory.mktemp("docs_template")
+    shutil.copytree(Path(fmus[0]).parent, base / "dist")
+    for name in ("examples", "studies"):
+        shutil.copytree(ROOT / name, base / name)
+    return base
+
+
+@pytest.mark.parametrize("page", [str(p.relative_to(ROOT)) for p in _pages() if _blocks(p)])
+def test_every_code_block_runs_as_printed(page, docs_workspace_template, tmp_path):
+    """The page's ```bash and ```python blocks, in order, in a folder like a clone's root
+    (the commands of the virtual environment first on PATH); ```text blocks are not run."""
+    work = tmp_path / "clone"
+    shutil.copytree(docs_workspace_template, work, symlinks=True)
+    env = {**os.environ, "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}",
+           "MPLBACKEND": "Agg"}
+    for kind, code, line in _blocks(ROOT / page):
+        if kind == "bash":
+            cmd = ["bash", "-euo", "pipefail", "-c", code]
+        else:
+            script = tmp_path / f"block_{line}.py"
+            script.write_text(code)
+            cmd = [sys.executable, str(script)]
+        proc = subprocess.run(cmd, cwd=work, env=env, capture_output=True, text=True,
+                              timeout=BLOCK_TIMEOUT_S)
+        assert proc.returncode == 0, f"{page}:{line}: the block fails:\n{code}\n{proc.stderr}"
+
+
+HISTORY = {"a date": r"\b20\d\d-\d\d-\d\d\b", "an issue number": r"\b[Ii]ssues? \d+|#\d+\b",
+           "a before note": r"\([Bb]efore[:,]|\bbefore: ", "a day": r"\b(today|yesterday)\b|"
+           r"\bthis (morning|afternoon|evening)\b"}
+
+
+@pytest.mark.parametrize("page", [str(p.relative_to(ROOT)) for p in _pages()])
+def test_docs_carry_no_history(page):
+    """Users' docs: no dates, no issue numbers, no "before:" notes (history is CHANGELOG.md's)."""
+    text = (ROOT / page).read_text()
+    for what, pattern in HISTORY.items():
+        found = re.search(pattern, text)
+        assert not found, f"{page} has {what}: {text[max(0, found.start() - 60):found.end() + 20]!r}"
+
+
+def test_readme_is_a_short_guide_without_history():
+    lines = README.splitlines()
+    assert len(lines) <= README_MAX_LINES, f"README has {len(lines)} lines"
+    assert any(re.search(pattern, "see issue 23, fixed 2026-12-12 (before: a crash)")
+               for pattern in HISTORY.values())
+    for use in ("## Use 1: the FMUs in another tool", "## Use 2: a co-simulation or a study",
+                "## Use 3: hardware in the loop", "## Documentation", "## Quick start"):
+        assert use in README
+    # each use has an example that runs (a ```bash or ```python block in its section)
+    for part in README.split("\n## ")[1:]:
+        if part.startswith("Use "):
+            assert BLOCK.search(part), part.splitlines()[0]
 
 
 def test_readme_test_command_is_what_ci_runs():
@@ -42,14 +160,17 @@ def test_cli_help_lists_every_subcommand():
 
 
 def test_data_document_is_the_code_column_lists():
-    """docs/data.md is rendered from cartpole.results.columns, whose tables are the writers' lists."""
+    """docs/data.md's tables are generated from cartpole.tables(), whose tables are the
+    writers' lists."""
     from cartpole.results import columns
     from cartpole.studies import reproduce
     from cartpole.results import records as results
     from cartpole.studies import sweep
     from cartpole.hil import master
 
-    t = columns.tables()
+    import cartpole
+
+    t = cartpole.tables()
     assert [c.name for c in t["run"].columns] == list(results.FIELDS)
     assert [c.unit for c in t["run"].columns] == list(results.UNITS)
     assert [c.name for c in t["indices"].columns] == list(reproduce.COLUMNS)
@@ -62,8 +183,10 @@ def test_data_document_is_the_code_column_lists():
     import controller
     assert [c.name for c in t["force_psd"].columns] == ["freq_hz", *(
         f"psd_{m}" for m in controller.METHODS)]
-    doc = (ROOT / "docs" / "data.md").read_text()
-    assert columns.document() in doc, "docs/data.md is stale: python -m cartpole.results.columns"
+    import docs_hooks
+
+    doc = docs_hooks.expand((ROOT / "docs" / "data.md").read_text())
+    assert columns.document(t.values()) in doc
 
 
 def test_no_tracked_file_sends_the_reader_to_shared():
@@ -86,20 +209,8 @@ def test_reading_is_in_the_repository_and_cites_the_paper():
     assert "docs/reading.md" in README
 
 
-def test_readme_python_blocks_run(fmus):
-    """Every ```python block of the README runs as written (on the test session's FMUs)."""
-    import re
-
-    blocks = re.findall(r"```python\n(.*?)```", README, re.S)
-    assert blocks
-    for code in blocks:
-        code = (code.replace('"dist/CartPoleController.fmu"', repr(str(fmus[0])))
-                .replace('"dist/CartPolePlant.fmu"', repr(str(fmus[1]))))
-        exec(compile(code, "README.md", "exec"), {})
-
-
 def test_the_layout_section_names_what_is_there():
-    block = README.split("## Layout", 1)[1].split("```", 2)[1]
+    block = (DOCS / "reference" / "layout.md").read_text().split("```", 2)[1]
     top, inner = [], []                  # names at the left margin; cartpole/'s, indented 2
     for line in block.splitlines():
         indent = len(line) - len(line.lstrip())
@@ -118,12 +229,13 @@ def test_the_layout_section_names_what_is_there():
             assert f"{folder.name}/" in block, folder.name
 
 
-def test_describe_updates_the_readme_tables_in_place(fmus, tmp_path):
+def test_describe_updates_the_tables_of_a_markdown_file_in_place(fmus, tmp_path):
     from cartpole import cli
 
-    copy = tmp_path / "README.md"
+    page = "\n".join(f"### `{p.name}`\n\n{variable_table(p)}\n" for p in fmus) + "\nend\n"
+    copy = tmp_path / "tables.md"
     # Tables of another build in a copy: the command puts each back under its heading.
-    copy.write_text(README.replace(variable_table(fmus[0]), "| stale |"))
+    copy.write_text(page.replace(variable_table(fmus[0]), "| stale |"))
     assert cli.main(["describe", str(fmus[0]), str(fmus[1]), "--update-readme", str(copy)]) == 0
-    assert copy.read_text() == README
+    assert copy.read_text() == page
     assert cli.main(["describe", str(fmus[0]), "--update-readme", str(tmp_path / "none.md")]) == 2

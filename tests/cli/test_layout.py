@@ -65,40 +65,48 @@ def test_the_fmu_files_are_named_only_in_cosim_paths():
 
 def test_the_layout_section_names_every_module():
     """Every module of cartpole/ but the subcommands' (cli/: one module per subcommand) is
-    named in the README's layout block."""
-    block = (ROOT / "README.md").read_text().split("## Layout", 1)[1].split("```", 2)[1]
+    named in the layout block of docs/reference/layout.md."""
+    block = (ROOT / "docs" / "reference" / "layout.md").read_text().split("```", 2)[1]
     words = set(re.findall(r"[A-Za-z_]\w*", block))
     missing = sorted(str(p.relative_to(ROOT)) for p in (ROOT / "cartpole").rglob("*.py")
                      if p.stem not in ("__init__", "__main__") and "cli" not in p.parts
                      and p.stem not in words)
-    assert not missing, "the README's Layout section does not name " + ", ".join(missing)
+    assert not missing, "docs/reference/layout.md does not name " + ", ".join(missing)
 
 
-def imports(name: str, tree, top_level_only: bool) -> set:
-    """The project's modules that ``name`` (a tracked file) imports, relative imports
-    resolved; with ``top_level_only``, only those its module body imports at import time."""
+def modules() -> dict:
+    """``{dotted module name: tracked file}`` of every project module outside tests/."""
+    names = subprocess.run(["git", "ls-files", "*.py"], capture_output=True, text=True,
+                           cwd=ROOT, check=True).stdout.split()
+    return {n[:-3].replace("/", ".").removesuffix(".__init__"): n for n in names
+            if not n.startswith("tests/")}
+
+
+def imports(name: str, tree) -> set:
+    """The project's modules that ``name`` (a tracked file) imports anywhere in it: every
+    ``import`` and ``from ... import`` node of its tree, those inside functions (imported
+    when called) and under ``try`` included, relative imports resolved, and ``from PACKAGE
+    import MODULE`` counted as that module."""
     package = name[:-3].replace("/", ".").removesuffix(".__init__").split(".")
     if not name.endswith("__init__.py"):
         package = package[:-1]
-    nodes = tree.body if top_level_only else ast.walk(tree)
+    known = modules()
     found = set()
-    for node in nodes:
+    for node in ast.walk(tree):
         if isinstance(node, ast.Import):
             found |= {a.name for a in node.names}
         elif isinstance(node, ast.ImportFrom):
             base = package[:len(package) - node.level + 1] if node.level else []
-            found.add(".".join(base + ([node.module] if node.module else [])))
-        elif top_level_only and isinstance(node, ast.Try):     # try: a; except ImportError: b
-            found |= imports(name, ast.Module(body=node.body + [h for x in node.handlers
-                                                                for h in x.body],
-                                              type_ignores=[]), True)
+            module = ".".join(base + ([node.module] if node.module else []))
+            for alias in node.names:
+                sub = f"{module}.{alias.name}"
+                found.add(sub if sub in known else module)
     return {m for m in found if m.split(".")[0] in ("plant", "controller", "fmu_src",
                                                      "cartpole", "build")}
 
 
 # What each layer may import of the project (the README's "What depends on what"): a layer
-# never imports one above it. cartpole.results.columns reads the writers' column lists
-# inside tables(), when called: the one exception, so results is held at import time only.
+# never imports one above it, not even inside a function.
 MAY_IMPORT = {
     "plant": ("plant",),
     "controller": ("controller", "plant"),
@@ -122,9 +130,28 @@ def test_imports_flow_one_way_down_the_layers():
                       or module.startswith(k.replace(".", "/"))), None)
         if layer is None:
             continue
-        at_import = layer == "cartpole.results"
-        for imported in imports(name, tree, top_level_only=at_import):
+        for imported in imports(name, tree):
             if not any(imported == ok or imported.startswith(ok + ".")
                        for ok in MAY_IMPORT[layer]):
                 wrong.append(f"{name} imports {imported}")
     assert not wrong, "\n".join(wrong)
+
+
+def test_no_module_imports_itself_through_others():
+    """No import circle, function-local imports included: a module that needs another's
+    helper while that one needs it back means the helper belongs below both."""
+    graph = {m: imports(n, ast.parse((ROOT / n).read_text(), n)) & set(modules())
+             for m, n in modules().items() if (ROOT / n).is_file()}
+    circles = []
+
+    def visit(module, path, seen):
+        for nxt in sorted(graph.get(module, ())):
+            if nxt == path[0]:
+                circles.append(" -> ".join(path + [nxt]))
+            elif nxt not in seen and nxt > path[0]:     # each circle once, from its least module
+                seen.add(nxt)
+                visit(nxt, path + [nxt], seen)
+
+    for start in sorted(graph):
+        visit(start, [start], {start})
+    assert not circles, "import circles:\n" + "\n".join(sorted(set(circles))[:20])

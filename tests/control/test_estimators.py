@@ -180,8 +180,98 @@ def test_the_closed_loop_study_refuses_a_missing_fmu_before_it_runs(capsys, tmp_
     assert err.startswith("cartpole estimation: error: ") and str(missing) in err
 
 
-def test_the_readme_quotes_the_study():
+def test_the_docs_quote_the_study():
     from pathlib import Path
 
-    readme = (Path(__file__).resolve().parents[2] / "README.md").read_text()
-    assert estimation.table(estimation.study()) in readme
+    page = (Path(__file__).resolve().parents[2] / "docs" / "explanation" /
+            "lqr-estimation.md").read_text()
+    assert estimation.table(estimation.study()) in page
+
+
+# The model filter (estimator "model"): the cart pole's state from its encoders and the force.
+
+def _model_design(Ts=1e-3, noise=E.NOISE_COUNTS):
+    from plant.rig import RigParams
+
+    cp = RigParams().cart_pole
+    return cp, E.model_kalman_gain(Ts, cp.m_p, cp.m_c, cp.L, cp.g, E.POLE_RAD_PER_COUNT,
+                                   E.CART_M_PER_COUNT, noise)
+
+
+@pytest.mark.parametrize("Ts", [1e-3, 4e-3])
+def test_the_model_filters_gain_matches_dlqe(Ts):
+    cp, (Ad, Bd, M) = _model_design(Ts)
+    A, B = controller.lqr.linearize(cp.m_p, cp.m_c, cp.L, cp.g)
+    Aa = np.zeros((5, 5))
+    Aa[:4, :4], Aa[:4, 4] = A, np.array(B)[:, 0]
+    sys_d = control.c2d(control.ss(Aa, np.vstack([B, [[0.0]]]), np.eye(5), 0), Ts)
+    np.testing.assert_allclose(Ad, sys_d.A, rtol=1e-10, atol=1e-13)
+    np.testing.assert_allclose(Bd, sys_d.B[:, 0], rtol=1e-10, atol=1e-15)
+    C = np.array([[1.0, 0, 0, 0, 0], [0, 0, 1.0, 0, 0]])
+    q = np.array([0.0, E.MODEL_NOISE["omega"], 0.0, E.MODEL_NOISE["v"], E.MODEL_NOISE["force"]])
+    R = np.diag([E.measurement_variance(E.POLE_RAD_PER_COUNT, E.NOISE_COUNTS),
+                 E.measurement_variance(E.CART_M_PER_COUNT, E.NOISE_COUNTS)])
+    L, P, _ = control.dlqe(sys_d.A, np.eye(5), C, np.diag(q * q * Ts), R)
+    # dlqe's L is the predictor's gain, A M
+    np.testing.assert_allclose(sys_d.A @ np.array(M), L, rtol=1e-6, atol=1e-9)
+
+
+def _linear_run(delay_true, n=4000, Ts=1e-3, noise=2, seed=1):
+    """The linearized cart pole under a swept force and a friction step, the force reaching
+    it ``delay_true`` samples late, read by noisy quantized encoders."""
+    cp, (Ad, Bd, _) = _model_design(Ts)
+    rng = np.random.default_rng(seed)
+    Ad, Bd = np.array(Ad), np.array(Bd)
+    z = np.array([0.02, 0.0, 0.0, 0.0, 0.0])
+    t = np.arange(n) * Ts
+    force = 0.8 * np.sin(2 * np.pi * (0.5 + 2.0 * t) * t)      # a chirp, 0.5 to 16 Hz
+    K, _, _ = control.dlqr(Ad[:4, :4], Bd[:4, None], np.diag([10.0, 1.0, 10.0, 1.0]), 1.0)
+    K = np.append(K[0], 0.0)                                  # a stabilizing state feedback
+    truth, readings, written = [], [], []
+    for k in range(n):
+        z[4] = -0.3 if k > n // 2 else 0.0                    # a friction-like force step
+        truth.append(z[:4].copy())
+        theta = np.round(z[0] / E.POLE_RAD_PER_COUNT + rng.integers(-noise, noise + 1)) * \
+            E.POLE_RAD_PER_COUNT
+        x = np.round(z[2] / E.CART_M_PER_COUNT + rng.integers(-noise, noise + 1)) * \
+            E.CART_M_PER_COUNT
+        readings.append((theta, x))
+        written.append(force[k] - K @ z)
+        f = written[k - delay_true] if k >= delay_true else 0.0
+        z = Ad @ z + Bd * f
+    return cp, np.array(truth), readings, written
+
+
+@pytest.mark.parametrize("delay", [0, 1])
+def test_the_model_filter_follows_the_rate_from_noisy_encoders_with_the_rigs_delay(delay):
+    cp, truth, readings, written = _linear_run(delay)
+    errors = {}
+    for assumed in (0, 1, 3):
+        f = E.ForceModelKalman(1e-3, cp, E.POLE_RAD_PER_COUNT, E.CART_M_PER_COUNT,
+                               delay_samples=assumed)
+        kin = E.estimator_pair("kalman", 1e-3)
+        est, kin_omega = [], []
+        for k, (theta, x) in enumerate(readings):
+            start = (theta, kin[0].update(theta, k * 1e-3), x, kin[1].update(x, k * 1e-3))
+            kin_omega.append(start[1])
+            est.append(f.update(theta, x, start) or start)
+            f.applied(written[k])
+        e = np.array(est)[500:, 1] - truth[500:, 1]
+        errors[assumed] = np.sqrt(np.mean(e ** 2))
+    kin_error = np.sqrt(np.mean((np.array(kin_omega)[500:] - truth[500:, 1]) ** 2))
+    # The right delay is the best; it estimates the rate at least 3 times better than the
+    # kinematic filter from the same readings, the force bias's step included.
+    assert errors[delay] == min(errors.values()), errors
+    assert errors[delay] < kin_error / 3, (errors, kin_error)
+
+
+def test_the_model_filter_serves_near_upright_only_and_restarts_from_the_callers_estimate():
+    cp, _ = _model_design()
+    f = E.ForceModelKalman(1e-3, cp, E.POLE_RAD_PER_COUNT, E.CART_M_PER_COUNT)
+    w = math.radians(E.MODEL_WINDOW_DEG)
+    assert f.update(0.0, 0.0, (0.0, 0.0, 0.0, 0.0)) is None        # the first: a restart
+    assert f.update(0.0, 0.0, (9.0, 9.0, 9.0, 9.0)) is not None    # then its own
+    assert f.update(w * 1.01, 0.0, (w, 1.0, 0.0, 0.0)) is None      # outside: none
+    assert f.update(w * 0.5, 0.01, (w * 0.5, 1.5, 0.01, 0.2)) is None   # back: a restart
+    theta, omega, x, v = f.update(w * 0.5 + 1.5e-3, 0.01 + 2e-4, (0, 0, 0, 0))
+    assert omega == pytest.approx(1.5, abs=0.2) and v == pytest.approx(0.2, abs=0.05)

@@ -114,7 +114,7 @@ def test_lqr_is_method_5_and_not_one_of_the_papers_four():
     assert interface.code("controller", "method", "lqr") == 5
     assert controller.METHODS == (*controller.PAPER_METHODS, "lqr")
     assert len(controller.PAPER_METHODS) == 4
-    with pytest.raises(ValueError, match=r"q_x=0.0 is not allowed: it must be > 0"):
+    with pytest.raises(ValueError, match=r"q_x=0.0 is not allowed: it must lie in \[1e-06, 1e\+06\] m"):
         controller.preset("lqr", q_x=0.0)
 
 

@@ -151,7 +151,8 @@ PROPERTY = settings(max_examples=15, deadline=None, derandomize=True, database=N
 @given(data=st.data())
 def test_every_controller_value_is_recorded_and_used(sim, name, data):
     value = data.draw(CONTROLLER_VALUES[name], label=name)
-    method = data.draw(CASE_VALUES["method"], label="method")
+    # a method whose law reads it (another's is refused: tests/cli/test_unused_parameters.py)
+    method = data.draw(st.sampled_from(controller.methods_using(name)), label="method")
     if name == "kappa1" and method == "adtsmc":
         value = min(value, 1.0 / controller.preset(method).gamma1)
     case = _case(method=method, gains={name: value})

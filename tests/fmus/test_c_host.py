@@ -20,7 +20,7 @@ BARE_ENV = {"PATH": "/usr/local/bin:/usr/bin:/bin"}
 @pytest.fixture(scope="module")
 def host(tmp_path_factory):
     cc = shutil.which("gcc") or shutil.which("cc")
-    assert cc, "the C-host tests need gcc (listed in the README's requirements)"
+    assert cc, "the C-host tests need gcc (listed in the quick start's requirements)"
     out = tmp_path_factory.mktemp("chost") / "host"
     subprocess.run([cc, "-O1", "-Wall", "-Werror", "-o", str(out), str(HOST_C), "-ldl"],
                    check=True)
@@ -133,3 +133,60 @@ def test_libcosim_c_api_runs_the_ssp_without_python(fmus, tmp_path):
     theta, x = (float(v) for v in proc.stdout.split())
     ref = run_libcosim(Case("astdtsmc", "nominal", stop_time=2.0), ssp=ssp)
     assert (theta, x) == (ref["theta"][-1], ref["x"][-1])
+
+
+# ---- FMI 2.0's state machine from a plain C host (c_host/state_machine.c) -----------------
+
+_STATES_SPEC = __import__("importlib.util").util.spec_from_file_location(
+    "_fmi_states_c", Path(__file__).resolve().parents[2] / "fmu_src" / "fmi_states.py")
+STATES = __import__("importlib.util").util.module_from_spec(_STATES_SPEC)
+_STATES_SPEC.loader.exec_module(STATES)
+MACHINE = STATES.FMI2_COSIMULATION
+# pythonfmu 0.7.0 supports none of these: where the table allows them they fail with its
+# own message, never the table's.
+UNSUPPORTED = {"fmi2GetDirectionalDerivative", "fmi2SetRealInputDerivatives",
+               "fmi2GetRealOutputDerivatives", "fmi2CancelStep", "fmi2GetStatus",
+               "fmi2GetIntegerStatus", "fmi2GetStringStatus", "fmi2DeSerializeFMUstate"}
+
+
+@pytest.fixture(scope="module")
+def state_host(tmp_path_factory):
+    cc = shutil.which("gcc") or shutil.which("cc")
+    assert cc, "the C-host tests need gcc (listed in the README's requirements)"
+    out = tmp_path_factory.mktemp("chost_states") / "state_machine"
+    subprocess.run([cc, "-O1", "-Wall", "-Werror", "-o", str(out),
+                    str(HOST_C.parent / "state_machine.c"), "-ldl", "-lm"], check=True)
+    return out
+
+
+@pytest.mark.parametrize("which", [0, 1])
+def test_c_host_every_function_in_every_state_follows_the_table(state_host, extracted, fmus,
+                                                                which):
+    """The same matrix as tests/fmus/test_fmi_states.py, from C without Python: the shim's
+    refusals are the table's, in the same words; a wrong GUID makes no instance; a step off
+    the last communication point is refused and the instance steps on."""
+    model = read_model_description(str(fmus[which]))
+    vrs = {v.name: v.valueReference for v in model.modelVariables}
+    ident = model.coSimulation.modelIdentifier
+    io = ("theta", "u", "Ts") if which == 0 else ("u", "theta", "m_c")
+    proc = subprocess.run([str(state_host), str(extracted[which]), ident,
+                           *(str(vrs[n]) for n in io)], env=BARE_ENV, capture_output=True,
+                          text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    rows = [line.split(" ", 3) for line in proc.stdout.splitlines()]
+    matrix = [r for r in rows if r[0] in MACHINE.states and r[1] != "fmi2Instantiate"]
+    assert len(matrix) == 6 * 30
+    for state, call, status, message in matrix:
+        if MACHINE.allows(call, state):
+            assert "is not allowed in state" not in message, (state, call, message)
+            if call not in UNSUPPORTED:
+                assert status in ("0", "2"), (state, call, status, message)
+        else:
+            assert (status, message) == ("3", MACHINE.refusal(call, state)), (state, call)
+    guid = next(r for r in rows if r[1] == "fmi2Instantiate")
+    assert guid[2] == "3" and guid[3].startswith('fmi2Instantiate: GUID "{wrong}" is not this '
+                                                 f"FMU's: its modelDescription.xml says "
+                                                 f"{model.guid}")
+    steps = [r[2] for r in rows if r[0] in ("step0", "step1", "step2", "step3")]
+    assert steps == ["0", "0", "3", "0"]
+    assert "currentCommunicationPoint must be 0.002" in rows[-2][3]

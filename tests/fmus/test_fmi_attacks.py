@@ -18,7 +18,7 @@ CASES = {
     "plant-doStep-h-zero": ("plant", "fmu.fmu.doStep(0.0, 0.0)", "h=0.0) is not allowed"),
     "plant-doStep-h-negative": ("plant", "fmu.fmu.doStep(0.0, -1e-3)", "is not allowed"),
     "plant-doStep-nan-time": ("plant", "fmu.fmu.doStep(float('nan'), 1e-3)", "t=nan"),
-    "plant-huge-force": ("plant", "set_u(fmu, 1e300); fmu.fmu.doStep(0.0, 1e-3)", "do_step"),
+    # (a huge finite force is fmi2Discard with the state kept: tests/fmus/test_extremes.py)
     "controller-doStep-nan-time": ("controller", "fmu.fmu.doStep(float('nan'), 1e-3)",
                                    "t=nan"),
     "controller-doStep-huge-h": ("controller", "fmu.fmu.doStep(0.0, 1e9)",
@@ -192,10 +192,14 @@ for name, (cls, support) in slaves.items():
     slave = Boom(instance_name="guard", resources=None)
     calls = {}
     for n in support.CALLBACKS:
+        # in a state that allows the call: the guard's state check lets it through
+        call = support.FMI_CALLS[n]
+        slave._fmi_state.value = support.MACHINE.index(
+            support.MACHINE.allowed_states(call)[0])
         before = len(slave.log_queue)
         result = getattr(slave, n)(*ARGS.get(n, ()))
         errors = [m.msg for m in list(slave.log_queue)[before:] if m.status == Fmi2Status.error]
-        calls[n] = [repr(result), errors]
+        calls[n] = [repr(result), errors, call, slave.fmi_state]
     out[name] = {"callbacks": list(support.CALLBACKS), "calls": calls,
                  "unguarded": [n for n in support.CALLBACKS
                                if not hasattr(getattr(cls, n), "__wrapped__")]}
@@ -229,6 +233,10 @@ def test_every_callback_of_both_slaves_turns_an_exception_into_a_logged_error(fm
         # every method pythonfmu calls is guarded
         assert set(slave["callbacks"]) == set(got["pythonfmu_methods"]) - NOT_CALLBACKS
         assert slave["unguarded"] == []
-        for call, (result, errors) in slave["calls"].items():
-            assert errors == [f"{call}: RuntimeError: boom in {call}"], (name, call, errors)
+        for call, (result, errors, fmi_call, after) in slave["calls"].items():
+            # the FMI call and its values, the exception's text, never its class
+            assert len(errors) == 1 and errors[0].startswith(f"{fmi_call}("), (name, errors)
+            assert f"failed inside the FMU: boom in {call}; the instance is now in state " \
+                "error" in errors[0] and "RuntimeError" not in errors[0], (name, errors)
+            assert after == "error"
             assert result == NEUTRAL.get(call, "None"), (name, call, result)

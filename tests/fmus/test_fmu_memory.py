@@ -113,7 +113,7 @@ def test_5000_refused_calls_hold_memory_flat(fmus, which):
 
 
 if __name__ == "__main__":
-    # The README's figures: python tests/fmus/test_fmu_memory.py [DIR with both FMUs, default dist]
+    # docs/explanation/fmu-internals.md's figures: python tests/fmus/test_fmu_memory.py [DIR with both FMUs, default dist]
     folder = Path(sys.argv[1] if len(sys.argv) > 1 else ROOT / "dist")
     for name in ("CartPoleController", "CartPolePlant"):
         fmu = folder / f"{name}.fmu"

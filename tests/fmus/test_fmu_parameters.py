@@ -24,8 +24,9 @@ CONTROLLER_BAD = {
     "L2": (-1.0, POSITIVE), "Gamma": (-10.0, POSITIVE),
     "discretization": (3, "use 1 (explicit), 2 (implicit)"),
     "u_max": (-5.0, "it must be >= 0 (0: no limit)"),
-    "q_theta": (-0.1, POSITIVE), "q_omega": (0.0, POSITIVE), "q_x": (-1.0, POSITIVE),
-    "q_v": (-0.5, POSITIVE), "r_u": (0.0, POSITIVE),
+    **{n: (v, f"it must lie in [1e-06, 1e+06] {u}") for n, v, u in (
+        ("q_theta", -0.1, "rad"), ("q_omega", 0.0, "rad/s"), ("q_x", -1.0, "m"),
+        ("q_v", -0.5, "m/s"), ("r_u", 0.0, "N"))},
     "estimator": (3, "use 0 (inputs), 1 (difference), 2 (kalman)"),
     "zdot_cutoff": (-1.0, "it must be >= 0 (0: unfiltered)"),
     "phi_st": (-0.1, "it must be >= 0 (0: the paper's law)"),
@@ -108,6 +109,9 @@ def test_the_declared_range_is_the_accepted_range(fmus, which):
                 values = {"gains": 0, **values}
             elif name in plant.SCENARIO_PARAMETERS:
                 values = {"scenario": 3, **values}
+            if which == "controller" and name != "method":   # a law that reads it
+                values["method"] = values.get("method", controller.METHODS.index(
+                    controller.methods_using(name)[0]) + 1)
             fmu.fmu.reset()
             fmu.errors_logged = 0
             fmu.log.clear()

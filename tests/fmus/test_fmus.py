@@ -101,7 +101,9 @@ def test_the_bundled_laws_use_the_bundled_model(fmus):
     for module in laws:
         lib = module.__name__.split(".")[0]
         assert module.drift_and_gain.__module__ == f"{lib}.plant.model"
-        assert module.interface.__name__ == f"{lib}.plant.interface"
+        # the measurement's names come from the bundled interface too
+        measurement = sys.modules[f"{lib}.controller.measurement"]
+        assert measurement.interface.__name__ == f"{lib}.plant.interface"
 
 
 def run_controller_with(path, values):
@@ -164,7 +166,8 @@ def test_a_bad_parameter_is_fmi2error_at_init_and_at_every_step(fmus):
             fmu.fmu.doStep(0.0, 1e-3)
         assert step.value.status == 3
         assert any("[error] parameter K=-1.0 is not allowed: it must be > 0" in m for m in fmu.log)
-        assert any("cannot step: parameter K=-1.0" in m for m in fmu.log)
+        # FMI 2.0: the failed initialization left the instance in state error
+        assert any("fmi2DoStep is not allowed in state error" in m for m in fmu.log)
     finally:
         fmu.close()
 
@@ -192,11 +195,18 @@ def test_non_finite_measurement_gives_safe_force_fault_and_discard(fmus, bad):
         assert f.getReal(u) == [0.0] and f.getBoolean(fault) == [True]
         assert any(m.startswith("[discard]") and "not allowed: every measurement must be "
                    "a finite number; u set to 0" in m for m in fmu.log)
-        f.setReal(list(fmu.in_vr), [0.1, 0.0, 0.0, 0.0])  # latched until reset
-        with pytest.raises(FMICallException):
+        # FMI 2.0: a discarded step leaves the slave in stepFailed, latched until reset:
+        # no input set, no step, u stays 0
+        with pytest.raises(FMICallException) as exc:
+            f.setReal(list(fmu.in_vr), [0.1, 0.0, 0.0, 0.0])
+        assert exc.value.status == 3
+        with pytest.raises(FMICallException) as exc:
             f.doStep(2e-3, 1e-3)
+        assert exc.value.status == 3
+        assert any("fmi2DoStep is not allowed in state stepFailed" in m for m in fmu.log)
         assert f.getReal(u) == [0.0]
         f.reset()
+        fmu.errors_logged = 0
         fmu.initialize({"method": 4}, 0.0, 1.0)
         assert f.getBoolean(fault) == [False]
     finally:
@@ -208,13 +218,19 @@ def test_plant_refuses_a_non_finite_force_and_keeps_its_state(fmus):
     try:
         fmu.initialize({"scenario": 1}, 0.0, 1.0)
         before = list(fmu.get_outputs())
+        saved = fmu.fmu.getFMUstate()
         fmu.fmu.setReal(list(fmu.in_vr), [math.nan])
         with pytest.raises(FMICallException) as exc:
             fmu.fmu.doStep(0.0, 1e-3)
         assert exc.value.status == 2
         assert list(fmu.get_outputs()) == before
         assert any("input u=nan is not allowed" in m for m in fmu.log)
-        fmu.fmu.setReal(list(fmu.in_vr), [1.0])            # not latched: a finite force steps
+        # FMI 2.0: the slave is in stepFailed; the state taken before steps on
+        with pytest.raises(FMICallException):
+            fmu.fmu.doStep(0.0, 1e-3)
+        fmu.fmu.setFMUstate(saved)
+        fmu.fmu.freeFMUstate(saved)
+        fmu.fmu.setReal(list(fmu.in_vr), [1.0])
         fmu.fmu.doStep(0.0, 1e-3)
         assert list(fmu.get_outputs()) != before
     finally:

@@ -1,8 +1,11 @@
 """The FMUs are self-contained: a fresh venv with only fmpy (and what fmpy pulls in)
-co-simulates them with a master written here, and gets our trajectories."""
+co-simulates them with a master written here, and gets our trajectories; and a
+non-editable install into a fresh venv ships them, built at wheel build."""
+import shutil
 import subprocess
 import sys
 import textwrap
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -88,3 +91,54 @@ def test_fresh_venv_cosimulates_the_fmus_like_the_dev_environment(fresh_python, 
     ref = cosimulate(Case("adtsmc", "robust", stop_time=2.0), *fmus)[:2000]
     expected = np.column_stack([ref[n] for n in ("t", "theta", "omega", "x", "v", "u")])
     np.testing.assert_array_equal(got, expected)
+
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+@pytest.fixture(scope="module")
+def installed_cartpole(tmp_path_factory):
+    """``pip install .`` (not editable) of a copy of the checkout without ``dist/`` into a
+    fresh venv: the wheel's build runs build.py and ships the FMUs."""
+    base = tmp_path_factory.mktemp("installed")
+    source = base / "source"
+    files = subprocess.run(["git", "ls-files", "-co", "--exclude-standard"], cwd=ROOT,
+                           capture_output=True, text=True, check=True).stdout.split("\n")
+    for name in filter(None, files):
+        if (ROOT / name).is_file() and not name.startswith("dist/"):
+            (source / name).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(ROOT / name, source / name)
+    assert not (source / "dist").exists()
+    venv = base / "venv"
+    subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True)
+    subprocess.run([str(venv / "bin" / "python"), "-m", "pip", "install", "-q", str(source)],
+                   check=True, timeout=900, cwd=base)
+    return venv
+
+
+def test_a_wheel_install_writes_its_fmus_where_asked_and_they_validate(installed_cartpole,
+                                                                       tmp_path):
+    from fmpy.validation import validate_fmu
+
+    python = installed_cartpole / "bin" / "python"
+    where = subprocess.run([str(python), "-c", "import cartpole, cartpole.cosim.paths as p; "
+                            "print(cartpole.__file__); print(p.installed())"], cwd=tmp_path,
+                           capture_output=True, text=True, check=True).stdout.split()
+    assert where[0].startswith(str(installed_cartpole)) and where[1] == "True"
+    out = tmp_path / "for the tool"
+    proc = subprocess.run([str(installed_cartpole / "bin" / "cartpole"), "fmus", "--out",
+                           str(out)], cwd=tmp_path, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    written = sorted(p.name for p in out.iterdir())
+    assert written == ["CartPole.ssp", "CartPoleController.fmu", "CartPolePlant.fmu",
+                       "CartPolePlantNative.fmu"]
+    assert proc.stdout.split("\n")[:4] == [str(out / n) for n in (
+        "CartPoleController.fmu", "CartPolePlant.fmu", "CartPole.ssp", "CartPolePlantNative.fmu")]
+    for name in ("CartPoleController.fmu", "CartPolePlant.fmu", "CartPolePlantNative.fmu"):
+        assert validate_fmu(str(out / name)) == []
+    # and the installed FMUs are the default: a run in a folder without dist/
+    proc = subprocess.run([str(installed_cartpole / "bin" / "cartpole"), "simulate",
+                           "--stop-time", "0.05", "--out", str(tmp_path / "run.csv")],
+                          cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    assert len((tmp_path / "run.csv").read_text().splitlines()) > 40

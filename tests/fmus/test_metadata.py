@@ -10,6 +10,7 @@ from pathlib import Path
 
 import pytest
 from fmpy.fmi1 import FMICallException
+from toolbox_check import toolbox_errors
 from fmpy.validation import validate_fmu
 
 import build
@@ -17,7 +18,7 @@ from cartpole.cosim.master import FmuInstance
 from plant import interface
 
 ROOT = Path(build.ROOT)
-README = (ROOT / "README.md").read_text()
+FMU_PAGE = ROOT / "docs" / "reference" / "fmus.md"
 METADATA = build._load(build.METADATA)
 LABELS = {"CartPoleController.fmu": "controller", "CartPolePlant.fmu": "plant"}
 
@@ -182,47 +183,32 @@ def _flat(text):
     return " ".join(text.split())
 
 
-def test_readme_says_the_fmus_documentation(fmus):
-    """The README carries the parameter rule, the refusals, the win64 note and the note of the
-    batched step word for word."""
-    readme = _flat(README)
+def test_the_docs_say_the_fmus_documentation(fmus):
+    """The docs' FMU page carries the parameter rule, the refusals, the win64 note, the note of
+    the batched step and the licences word for word (generated from fmu_metadata at build)."""
+    import docs_hooks
+
+    page = docs_hooks.expand(FMU_PAGE.read_text())
+    readme = _flat(page)
     gains = next(s for s in METADATA.PARAMETER_RULE if "Table 1 gains" in s)
     assert re.findall(r"`(\w+)`", gains.split("come from")[0]) == ["gains",
                                                                   *interface.PRESET_GAINS]
     for sentence in METADATA.PARAMETER_RULE:
         assert _flat(sentence) in readme, sentence
-    assert METADATA.refusals_markdown() in README
+    assert METADATA.refusals_markdown() in page
     for line in METADATA.WIN64_NOTE:
-        assert _flat(line) in readme, line
+        assert _flat(line) in _flat(page), line
     assert _flat(METADATA.STEP_IO_NOTE) in readme
+    for what, where, spdx, text in METADATA.BUNDLED:
+        assert f"| {spdx} | `documentation/licenses/{text}` |" in page
 
 
 def test_validation_finds_no_problem(fmus):
     """fmpy validate and FMU Manipulation Toolbox's checkers (XSD and FMI semantics), offline."""
-    from fmu_manipulation_toolbox.checker import get_checkers
-    from fmu_manipulation_toolbox.operations import FMU
-
-    class Errors(logging.Handler):
-        def __init__(self):
-            super().__init__(logging.ERROR)
-            self.messages = []
-
-        def emit(self, record):
-            self.messages.append(record.getMessage())
-
-    logger = logging.getLogger("fmu_manipulation_toolbox")
     for path in fmus:
         assert validate_fmu(str(path)) == []
-        errors = Errors()
-        logger.addHandler(errors)
-        try:
-            with FMU(str(path)) as fmu:
-                checkers = [c() for c in get_checkers()]
-                for checker in checkers:
-                    fmu.apply_operation(checker)
-        finally:
-            logger.removeHandler(errors)
-        assert errors.messages == [], path.name
+        messages, checkers = toolbox_errors(path)
+        assert messages == [], path.name
         assert len(checkers) >= 2
         assert checkers[0].compliant_with_version == "2.0"
 
@@ -250,3 +236,118 @@ def test_validation_would_see_a_wrong_model_structure(fmus, tmp_path):
     finally:
         logging.getLogger("fmu_manipulation_toolbox").disabled = False
     assert any("Output 'theta' is not listed" in e for e in check.errors)
+
+
+def test_licence_is_one_fact_in_the_project_and_both_fmus(fmus):
+    """LICENSE is BSD-3-Clause, pyproject says so, and each FMU says who holds the copyright,
+    under which licences it ships, and carries the text of each licence of what it bundles."""
+    from importlib.metadata import distribution
+
+    licence = (ROOT / "LICENSE").read_text()
+    assert licence.startswith("BSD 3-Clause License")
+    holder = "Copyright (c) 2026, The cartpole-smc developers"
+    assert holder in licence.splitlines()
+    with open(ROOT / "pyproject.toml", "rb") as f:
+        assert tomllib.load(f)["project"]["license"] == "BSD-3-Clause"
+    pythonfmu = distribution("pythonfmu")
+    mit = next(f for f in pythonfmu.files if f.name == "LICENSE")
+    for path in fmus:
+        md = _md(path)
+        assert md.get("copyright") == holder
+        assert md.get("license").split(" (")[0].split(" AND ") == [
+            "BSD-3-Clause", "MIT", "MPL-2.0", "BSD-2-Clause"]
+        with zipfile.ZipFile(path) as z:
+            names = z.namelist()
+            texts = {n.split("/")[-1]: z.read(n).decode() for n in names
+                     if n.startswith("documentation/licenses/")}
+            page = z.read("documentation/index.html").decode()
+        assert texts["cartpole-smc.txt"] == licence
+        assert texts["pythonfmu.txt"] == pythonfmu.locate_file(mit).read_text()
+        assert texts["pythonfmu.txt"].startswith("MIT License")
+        assert "Mozilla Public License Version 2.0" in texts["MPL-2.0.txt"]
+        assert "Modelica Association" in texts["BSD-2-Clause-FMI.txt"]
+        assert sorted(texts) == sorted(row[3] for row in METADATA.BUNDLED)
+        # every place a licence row names is in this FMU, and pythonfmu's code is among them
+        model = md.get("modelName")
+        for what, where, spdx, text in METADATA.BUNDLED:
+            for place in where.replace("MODEL", model).split(", "):
+                assert any(n == place or n.startswith(place) for n in names), (place, what)
+            assert f'href="licenses/{text}"' in page and spdx in page
+        assert any(n.startswith("resources/pythonfmu/") for n in names)
+        assert holder in page
+
+
+def test_version_is_one_fact(fmus):
+    """pyproject's version is `cartpole --version`, the package's, each FMU's version,
+    generationTool and documentation page; the generation time is the sources' real one."""
+    import datetime
+    import subprocess
+    import sys
+
+    import cartpole
+
+    with open(ROOT / "pyproject.toml", "rb") as f:
+        version = tomllib.load(f)["project"]["version"]
+    out = subprocess.run([sys.executable, "-m", "cartpole", "--version"], capture_output=True,
+                         text=True, check=True).stdout
+    assert out.strip() == f"cartpole {version}"
+    assert cartpole.__version__ == version
+    for path in fmus:
+        md = _md(path)
+        assert md.get("version") == version
+        assert md.get("generationTool").startswith(f"cartpole-smc {version} build.py (pythonfmu ")
+        when = datetime.datetime.fromisoformat(md.get("generationDateAndTime"))
+        assert when.tzinfo is not None
+        assert datetime.datetime(2026, 1, 1, tzinfo=datetime.timezone.utc) < when <= \
+            datetime.datetime.now(datetime.timezone.utc)
+        slave, packages = build.FMUS[md.get("modelName")]
+        assert md.get("generationDateAndTime") == build.generation_time(
+            build._sources(slave, packages))
+        page, _ = _doc(path)
+        assert f"Version {version} of cartpole-smc" in page
+        assert md.get("generationTool") in page and md.get("generationDateAndTime") in page
+
+
+def test_generation_time_follows_source_date_epoch(monkeypatch, tmp_path):
+    source = tmp_path / "a.py"
+    source.write_text("")
+    import os
+    os.utime(source, (0, 86400))
+    monkeypatch.delenv("SOURCE_DATE_EPOCH", raising=False)
+    assert build.generation_time([source]) == "1970-01-02T00:00:00Z"
+    monkeypatch.setenv("SOURCE_DATE_EPOCH", "1700000000")
+    assert build.generation_time([source]) == "2023-11-14T22:13:20Z"
+    monkeypatch.setenv("SOURCE_DATE_EPOCH", "yesterday")
+    with pytest.raises(SystemExit, match="SOURCE_DATE_EPOCH='yesterday' is not allowed"):
+        build.generation_time([source])
+
+
+def test_a_checkout_never_installed_reads_the_version_from_pyproject(monkeypatch):
+    from importlib.metadata import PackageNotFoundError
+
+    import cartpole
+
+    def not_installed(name):
+        raise PackageNotFoundError(name)
+
+    monkeypatch.setattr(cartpole, "_version", not_installed)
+    with open(ROOT / "pyproject.toml", "rb") as f:
+        assert cartpole._project_version() == tomllib.load(f)["project"]["version"]
+
+
+def test_every_declared_start_value_is_the_interfaces(fmus):
+    """The modelDescriptions declare the start values of plant/interface.py (pythonfmu reads
+    them through the getters while it writes the file: a getter the state machine refused
+    there once made every parameter's declared start 0)."""
+    for path, variables in ((fmus[0], interface.CONTROLLER), (fmus[1], interface.PLANT)):
+        declared = {sv.get("name"): next(iter(sv)).get("start")
+                    for sv in _md(path).find("ModelVariables")}
+        checked = 0
+        for v in variables:
+            if v.start is None or v.causality not in ("parameter", "input"):
+                continue
+            got = declared[v.name]
+            assert got is not None, (path, v.name)
+            assert float(got) == float(v.start), (path.name, v.name, got, v.start)
+            checked += 1
+        assert checked >= 5, path

@@ -149,9 +149,10 @@ def test_reset_makes_the_slave_anew_on_the_same_memory(fmus):
         first = inst.step(0.0, 1e-3)[:]
         assert any(first)
         assert inst.fmu.dll.fmi2Reset(inst.component) == 0
+        inst.fmu.setupExperiment(startTime=0.0)        # FMI 2.0: no fmi2GetReal before
+        inst.fmu.enterInitializationMode()
         assert inst.get_outputs()[:] == [0.0] * inst.n_out
-        inst.errors_logged = 0
-        inst.initialize({}, 0.0, 1.0)
+        inst.fmu.exitInitializationMode()
         assert inst.step(0.0, 1e-3)[:] == first
     finally:
         inst.close()
@@ -167,7 +168,13 @@ def test_the_direct_step_keeps_pythonfmus_statuses_and_last_successful_time(fmus
         seen = []
         try:
             plant.initialize({}, 0.0, 1.0)
+            saved = None
             for t, u in ((0.0, 1.0), (1e-3, float("nan")), (1e-3, 2.0)):
+                if saved is None:
+                    saved = plant.fmu.getFMUstate() if t else None
+                else:                 # FMI 2.0: a discarded step leaves the slave failed
+                    plant.fmu.setFMUstate(saved)
+                    plant.fmu.freeFMUstate(saved)
                 plant.in_values[0] = u
                 status = plant.set_real(plant.component, plant.in_vr, 1, plant.in_values)
                 status = max(status, plant.do_step(plant.component, t, 1e-3, 1))

@@ -121,6 +121,8 @@ def test_parameters_may_be_set_again_after_reset(fmus, open_instances):
     assert inst.fmu.dll.fmi2Reset(inst.component) == 0
     assert inst.fmu.dll.fmi2SetReal(inst.component, refs(vr(inst, "Ts")), 1,
                                     (fmi2Real * 1)(0.002)) == 0
+    inst.fmu.setupExperiment(startTime=0.0)      # FMI 2.0: no fmi2GetReal before
+    inst.fmu.enterInitializationMode()
     assert get_real(inst, "Ts") == 0.002
 
 
@@ -157,14 +159,14 @@ def test_a_value_reference_of_another_type_is_an_error(fmus, open_instances):
 
 
 @pytest.mark.parametrize("which", ["controller", "plant"])
-def test_a_step_before_initialization_says_what_to_call(fmus, open_instances, which):
+def test_a_step_before_initialization_says_the_state_and_where_it_is_allowed(
+        fmus, open_instances, which):
     inst = instance(fmus, which, initialize=False)
     open_instances.append(inst)
     assert inst.do_step(inst.component, 0.0, 1e-3, 1) == ERROR
     message = last_error(inst)
-    assert "fmi2DoStep(t=0, h=0.001): this instance is instantiated, not initialized" in message
-    assert "call fmi2SetupExperiment, fmi2EnterInitializationMode and " \
-           "fmi2ExitInitializationMode first" in message
+    assert "fmi2DoStep is not allowed in state instantiated: FMI 2.0 co-simulation allows it " \
+           "only in stepComplete; the instance stays in instantiated" in message
     assert "None" not in message
     inst.errors_logged = 0                               # the master counts them: not ours
     inst.initialize({}, 0.0, 10.0)                       # and it still runs
@@ -194,8 +196,8 @@ def test_c_host_gets_fmi2error_and_the_messages(fmus, tmp_path):
     assert statuses == {"step_before_init": "3", "set_output": "3", "set_fixed": "3",
                         "negative_step": "3", "good_step": "0"}, proc.stdout
     err = proc.stderr
-    assert "[3] CartPoleController logStatusError: fmi2DoStep(t=0, h=0.001): this instance is " \
-           "instantiated, not initialized" in err
+    assert "[3] CartPoleController logStatusError: fmi2DoStep is not allowed in state " \
+           "instantiated: FMI 2.0 co-simulation allows it only in stepComplete" in err
     assert "fmi2SetReal: u (value reference 4) is an output" in err
     assert "fmi2SetReal: Ts (value reference 15) is a fixed parameter" in err
     assert "fmi2DoStep(t=0, h=-0.001) is not allowed" in err

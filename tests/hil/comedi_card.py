@@ -41,7 +41,7 @@ class Callbacks(ctypes.Structure):
 def build(out_dir: Path) -> Path:
     """Compile the simulated libcomedi into ``out_dir``; its path."""
     cc = shutil.which("gcc") or shutil.which("cc")
-    assert cc, "the comedi tests need gcc (listed in the README's requirements)"
+    assert cc, "the comedi tests need gcc (listed in the quick start's requirements)"
     out = out_dir / "libcomedi_sim.so"
     subprocess.run([cc, "-shared", "-fPIC", "-O1", "-Wall", "-Werror", "-o", str(out),
                     str(SOURCE), "-lm"], check=True)

@@ -237,7 +237,7 @@ def test_a_rig_file_the_card_cannot_serve_is_refused_closed(bench, edit, message
 
 @pytest.mark.parametrize("url, message", [
     ("comedi:", "write comedi:RIGFILE"),
-    ("comedi:/no/such.toml", "cannot be read"),
+    ("comedi:/no/such.toml", "not found"),
 ])
 def test_bad_urls_are_refused_before_anything_opens(url, message):
     with pytest.raises(InvalidValueError, match=message):

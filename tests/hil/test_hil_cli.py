@@ -1,8 +1,10 @@
 """`cartpole hil` and `cartpole rig-emulator` as a user meets them: errors, help, outputs, figures."""
+import io
 import json
 import math
 import os
 import stat
+import time
 
 from pathlib import Path
 
@@ -66,7 +68,7 @@ def test_bad_emulator_options_are_one_line_exit_2(capsys, tmp_path, monkeypatch,
     assert list(tmp_path.iterdir()) == []           # no key file made for a refused command
 
 
-RULE = "a key file holds 16 to 64 random bytes as hex digits (32 to 128) and is readable by its owner only (mode 0600)"
+RULE = "a key file holds 16 to 64 random bytes as hex digits (32 to 128) and is owned and readable by the user who runs the command only (mode 0600)"
 
 
 def key_file(tmp_path, text, mode=0o600):
@@ -114,6 +116,35 @@ def test_a_key_path_that_is_no_file_is_refused_in_one_line(capsys, tmp_path, kin
     assert code == 2 and err.count("\n") == 1, err
     assert err.startswith(f"cartpole {command}: error: key file '{path}' is not a regular "
                           f"file: {RULE}"), err
+
+
+OTHER_UID = 65534                   # nobody
+
+
+def other_users_key(tmp_path):
+    """A well-formed 0600 key file owned by another user (needs root to make; skipped
+    otherwise, naming why)."""
+    path = key_file(tmp_path, "ab" * 32)
+    try:
+        os.chown(path, OTHER_UID, -1)
+    except PermissionError:
+        pytest.skip(f"making a file owned by uid {OTHER_UID} needs root (this runs as uid "
+                    f"{os.geteuid()})")
+    return path
+
+
+@pytest.mark.parametrize("command", ["hil", "rig-emulator"])
+def test_a_key_file_of_another_user_is_refused_in_one_line(capsys, tmp_path, command):
+    # As ssh: a key another user owns is theirs, whatever its mode (here a good 0600 one).
+    path = other_users_key(tmp_path)
+    args = (["--rig", "udp://127.0.0.1:9", "--log", str(tmp_path / "new" / "h.csv")]
+            if command == "hil" else ["--port", "0"])
+    code, out, err = cli(capsys, command, *args, "--key-file", str(path))
+    assert code == 2 and out == "" and err.count("\n") == 1, err
+    assert err.startswith(f"cartpole {command}: error: key file '{path}' is owned by uid "
+                          f"{OTHER_UID}, not by the user running this (uid {os.geteuid()}): "
+                          f"{RULE}; copy it to a file of your own"), err
+    assert not (tmp_path / "new").exists()
 
 
 @pytest.mark.parametrize("text, mode, message", BAD_KEYS[1:])
@@ -327,8 +358,70 @@ def test_an_unwritable_log_is_one_line(fmus, capsys):
     assert code == 2 and out == "" and err.count("\n") == 1, err
     assert err.startswith("cartpole hil: error: --log '/proc/no/such/h.csv' cannot be "
                           "written: folder '/proc' is not writable"), err
-    # The Python API refuses it too, when the run starts.
-    with pytest.raises(ValueError, match=r"log='/proc/no/such/h.csv' is not allowed: its "
-                                         r"folder cannot be created"):
+    # The Python API refuses it too, before the run starts (the output policy's check).
+    with pytest.raises(ValueError, match=r"log '/proc/no/such/h.csv' cannot be written: "
+                                         r"folder '/proc' is not writable"):
         run_hil(HilConfig(clock="virtual", controller=str(fmus[0]), log="/proc/no/such/h.csv",
                           duration=0.01, plots=False))
+
+
+def test_the_emulator_says_why_it_stopped_and_how_many_datagrams_it_got(capsys, tmp_path):
+    import socket
+    import threading
+
+    from cartpole.hil.node import RigNode
+
+    key = key_file(tmp_path, "ab" * 32)
+    code, out, err = cli(capsys, "rig-emulator", "--port", "0", "--duration", "0.05",
+                         "--priority", "normal", "--key-file", str(key))
+    assert code == 0, err
+    assert "rig-emulator: stopped (its duration of 0.05 s ended) after 0 datagrams " \
+           "received" in err, err
+    node = RigNode(port=0, priority="normal", key=bytes.fromhex("ab" * 32))
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        log = io.StringIO()
+        serving = threading.Thread(target=node.serve, kwargs={"log": log})
+        serving.start()
+        for _ in range(3):
+            s.sendto(b"junk", ("127.0.0.1", node.port))
+        deadline = time.monotonic() + 10
+        while node.datagrams < 3 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        node.stop()
+        serving.join(10)
+    assert "rig-emulator: stopped (asked to stop) after 3 datagrams received" in log.getvalue()
+
+
+def test_the_swing_up_angle_plot_breaks_at_the_wrap_instead_of_a_vertical_line(tmp_path):
+    """A pole that turns over (a swing-up's spins): theta wraps at +-180 deg in the log; the
+    figure's line breaks there and every stroke it draws is shorter than half a turn."""
+    import csv
+
+    import numpy as np
+    from matplotlib import pyplot as plt
+
+    from cartpole.hil.loop import LOG_FIELDS
+    from cartpole.hil.master import LatenessHistogram
+
+    t = np.arange(0, 6.0, 1e-3)
+    theta = (np.pi + 3.0 * t + np.pi) % (2 * np.pi) - np.pi       # 3 rad/s, wrapped
+    log = tmp_path / "h.csv"
+    with open(log, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(LOG_FIELDS)
+        for k, (tk, th) in enumerate(zip(t, theta)):
+            row = dict.fromkeys(LOG_FIELDS, 0.0)
+            row.update(k=k, t=tk, t_sample=tk, mode="swingup", theta=th)
+            w.writerow([row[c] for c in LOG_FIELDS])
+    wraps = int(np.sum(np.abs(np.diff(np.degrees(theta))) > 180))
+    assert wraps >= 2
+    figures = dict(log_figures(log, LatenessHistogram(), HilConfig()))
+    (ax,) = figures["angle"].axes
+    line = ax.get_lines()[0]
+    y = np.asarray(line.get_ydata(), dtype=float)
+    assert np.sum(np.isnan(y)) == wraps                       # one break per wrap
+    strokes = np.abs(np.diff(y))
+    assert np.nanmax(strokes) < 180.0                          # no vertical line across
+    assert np.nanmax(y) > 170 and np.nanmin(y) < -170          # still within +-180 deg
+    for fig in figures.values():
+        plt.close(fig)

@@ -10,14 +10,14 @@ from cartpole.hil.master import HilConfig
 from cartpole.hil.presets import RIG_METHOD_GAINS
 from cartpole.studies.estimation import hil_rows, hil_table
 
-README = (Path(__file__).resolve().parents[2] / "README.md").read_text()
+PAGE = (Path(__file__).resolve().parents[2] / "docs" / "explanation" / "lqr-estimation.md").read_text()
 
 
 def test_lqr_with_the_kalman_estimator_meets_the_rig_targets(fmus, tmp_path):
     """Issue 14's targets, nominal rig, 1 kHz, catch 30 s: no sample at the force limit, sign
     changes at <= 5 % of the samples, RMS of u above its 20 ms average <= 0.5 N, |theta| <=
     1 deg over the last 10 s, |x| <= 0.25 m; with today's filtered differences the same
-    loop misses the force targets. The README's rows are these runs."""
+    loop misses the force targets. docs/explanation/lqr-estimation.md's rows are these runs."""
     kalman, difference = hil_rows(fmus[0], methods=("lqr",), estimators=("kalman", "difference"),
                                   runs=(("catch", 30.0),), rates=(1000.0,), folder=tmp_path)
     assert kalman["balanced"] and kalman["at_limit"] == 0 and kalman["sign_changes"] <= 0.05
@@ -29,7 +29,7 @@ def test_lqr_with_the_kalman_estimator_meets_the_rig_targets(fmus, tmp_path):
     ran = meta["notes"][-1]["controller parameters that ran"]
     assert ran["method"] == 5 and ran["q_x"] == RIG_METHOD_GAINS["lqr"]["q_x"] == 0.25
     for line in hil_table([kalman, difference]).splitlines()[2:]:
-        assert line in README
+        assert line in PAGE
 
 
 def test_hil_config_refuses_an_unknown_estimator():

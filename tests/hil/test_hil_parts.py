@@ -179,7 +179,7 @@ def test_lateness_is_the_time_lost_between_reads_not_a_steady_delay():
         pacer.read_at(0.4539)                   # 11 ms more within 200 ms
 
 
-@pytest.mark.parametrize("name", ["kalman", "difference"])
+@pytest.mark.parametrize("name", ["kalman", "difference", "model"])
 def test_the_laws_get_the_estimators_angle_and_position_on_the_samples_scale(name):
     # Counts from hanging: upright is 2048 counts, theta = counts * res - pi, wrapped; a
     # Kalman filter smooths 2 counts of noise off both, the difference passes them on.
@@ -193,6 +193,7 @@ def test_the_laws_get_the_estimators_angle_and_position_on_the_samples_scale(nam
         theta = math.remainder(pole * p.pole_rad_per_count - math.pi, 2 * math.pi)
         x = cart * p.cart_m_per_count
         got = est.update(RigSample(k * 1e-3, pole, cart, theta, x, False, False, False, True))
+        est.applied(0.0)
         true = ((k // 1000 - 1) * p.pole_rad_per_count, 1000 * p.cart_m_per_count)
         if k % 1000 > 500:
             errors.append((got[0] - true[0], got[2] - true[1]))
@@ -200,7 +201,7 @@ def test_the_laws_get_the_estimators_angle_and_position_on_the_samples_scale(nam
     rms = [math.sqrt(sum(e[i] ** 2 for e in errors) / len(errors)) for i in (0, 1)]
     rms_raw = [math.sqrt(sum(e[i] ** 2 for e in raw) / len(raw)) for i in (0, 1)]
     assert all(abs(e[0]) < 0.01 for e in errors)        # on the sample's scale: no 2 pi off
-    if name == "kalman":
+    if name != "difference":
         assert rms[0] < 0.5 * rms_raw[0] and rms[1] < 0.5 * rms_raw[1]
     else:
         assert errors == raw
@@ -225,6 +226,25 @@ def test_the_sim_rig_holds_a_command_back_extra_delay_samples_beyond_the_daqs_on
         rig.clock.sleep_until(k * 1e-3)
         rig.read()
         assert rig._active == zero
+
+
+def test_the_model_filter_takes_the_force_as_late_as_the_rigs_dac_does():
+    # A card's DAC acts at once, the sim rig's and the UDP node's at the next sample.
+    from cartpole.hil.rigs.udp import UdpRig
+    from cartpole.hil.rig import Rig
+
+    assert (Rig.write_delay_samples, SimRig.write_delay_samples,
+            UdpRig.write_delay_samples) == (0, 1, 1)
+    p = RigParams()
+    for delay in (0, 1):
+        est = loop.Estimator(HilConfig(estimator="model"), p, delay)
+        assert est.model.delay == delay
+        # the part on the cart: the back-EMF and viscous compensation taken off
+        est.v = 0.5
+        est.applied(3.0)
+        assert est.model.forces[-1] == pytest.approx(
+            3.0 - 0.5 * (p.motor.back_emf_damping + p.B_eq))
+    assert loop.Estimator(HilConfig(estimator="kalman"), p, 1).model is None
 
 
 @pytest.mark.parametrize("bad", [-1, 1.0, True, 101, "1"])
@@ -430,11 +450,21 @@ def instances(monkeypatch):
 
 
 @pytest.mark.skipif(not os.path.exists("/dev/full"), reason="needs /dev/full (Linux)")
-def test_a_log_that_fails_at_its_header_leaks_neither_fmu_nor_handlers(fmus, instances):
-    """/dev/full opens, then its first flush fails (ENOSPC): after the FMU is instantiated,
-    before the loop's try; the instance is freed and the signal handlers stay as they were."""
+def test_a_log_that_fails_at_its_header_leaks_neither_fmu_nor_handlers(fmus, instances,
+                                                                       tmp_path, monkeypatch):
+    """A log whose first flush fails (ENOSPC: /dev/full behind the log's open): after the FMU
+    is instantiated, before the loop's try; the instance is freed and the signal handlers
+    stay as they were. (/dev/full as the log itself is a device: refused before, below.)"""
+    import cartpole.hil.master as master
+
+    with pytest.raises(ValueError, match="log '/dev/full' is a character device"):
+        run_hil(HilConfig(controller=str(fmus[0]), clock="virtual", plots=False,
+                          log="/dev/full"))
+    assert instances == []               # refused before any FMU is instantiated
+    monkeypatch.setattr(master, "open_file", lambda *a, **kw: open("/dev/full", "w"))
     handlers = signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)
-    cfg = HilConfig(controller=str(fmus[0]), clock="virtual", plots=False, log="/dev/full")
+    cfg = HilConfig(controller=str(fmus[0]), clock="virtual", plots=False,
+                    log=str(tmp_path / "log.csv"))
     with pytest.raises(OSError):
         run_hil(cfg)
     assert len(instances) == 1 and instances[0].closed
@@ -443,11 +473,11 @@ def test_a_log_that_fails_at_its_header_leaks_neither_fmu_nor_handlers(fmus, ins
 
 def test_an_unwritable_log_leaks_no_fmu(fmus, tmp_path, instances):
     (tmp_path / "file").write_text("")
-    cfg = HilConfig(controller=str(fmus[0]), clock="virtual", plots=False,
-                    log=str(tmp_path / "file" / "log.csv"))
-    with pytest.raises(ValueError, match="log=.* is not allowed: its folder cannot be created"):
-        run_hil(cfg)
-    assert len(instances) == 1 and instances[0].closed
+    with pytest.raises(ValueError, match="log '.*' cannot be created: '.*file' is a file, "
+                                         "not a folder"):
+        run_hil(HilConfig(controller=str(fmus[0]), clock="virtual", plots=False,
+                          log=str(tmp_path / "file" / "log.csv")))
+    assert instances == []               # refused before any FMU is instantiated
 
 
 class BrokenRig(SimRig):
@@ -455,16 +485,19 @@ class BrokenRig(SimRig):
         raise OSError("no such card")
 
 
-def test_a_rig_that_fails_to_open_ends_the_run_cleanly(fmus, tmp_path, instances):
+def test_a_rig_that_fails_to_open_is_a_startup_failure_that_writes_nothing(
+        fmus, tmp_path, instances):
+    from cartpole.errors import StartupError
+
     handlers = signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)
     rig = BrokenRig(VirtualClock())
-    s = run_hil(HilConfig(controller=str(fmus[0]), clock="virtual", plots=False,
-                          log=str(tmp_path / "log.csv")), rig=rig)
-    assert s["stop_reason"] == "exception: OSError: no such card"
+    with pytest.raises(StartupError, match="the rig sim did not start: no such card; "
+                                           "nothing was written"):
+        run_hil(HilConfig(controller=str(fmus[0]), clock="virtual", plots=False,
+                          log=str(tmp_path / "out" / "log.csv")), rig=rig)
     assert instances[0].closed
     assert (signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)) == handlers
-    assert (tmp_path / "log.csv").read_text().splitlines()[-1] == (
-        "#,stop: exception: OSError: no such card")
+    assert list(tmp_path.iterdir()) == []        # no log, no folder
 
 
 def test_a_step_the_controller_fmu_refuses_stops_the_run_safely_naming_the_call(

@@ -172,7 +172,7 @@ def test_seal_unseal_roundtrip_and_rejections():
 
 
 def test_the_link_cost_is_that_of_the_three_datagrams_of_a_period(monkeypatch):
-    # What it costs is the README's figure, from `python -m cartpole.hil.protocol`, not a
+    # What it costs is docs/reference/protocol.md's figure, from `python -m cartpole.hil.protocol`, not a
     # timed test: the bound of 50 us this test held failed at 55 us beside six other test
     # sessions on this 2-core machine (7.6 us quiet).
     kinds = []
@@ -671,7 +671,7 @@ def attacked_catch(fmus, tmp_path):
 @pytest.mark.realtime
 def test_a_third_party_changes_nothing_the_rig_does_during_a_udp_catch(fmus, tmp_path):
     # What the attacker does is checked on every attempt. That the catch balances as well
-    # depends on the host's timing too (a flood or a stalled process, which the README's
+    # depends on the host's timing too (a flood or a stalled process, which the docs'
     # threat model leaves out: once in about 50 runs beside two CPU hogs here, the master
     # stalled 100 ms), so a catch that did not balance gets one more attempt, and the first
     # one's summary is in the failure message.

@@ -204,9 +204,12 @@ def test_without_the_driver_the_backend_says_to_install_ni_daqmx(fmus, tmp_path)
             pass
     cfg = HilConfig(rig=url, controller=str(fmus[0]), duration=1.0, plots=False,
                     log=str(tmp_path / "log.csv"), summary=None, priority="normal")
-    s = run_hil(cfg)
-    assert s["stop_reason"] == f"exception: RunError: {ni.DRIVER_MISSING}"
-    assert s["samples"] == 0
+    # a rig that never opened: a start-up failure, and nothing written
+    from cartpole.errors import StartupError
+
+    with pytest.raises(StartupError, match="install NI-DAQmx from ni.com"):
+        run_hil(cfg)
+    assert not (tmp_path / "log.csv").exists()
 
 
 def test_without_the_package_the_backend_says_how_to_get_it(monkeypatch):

@@ -37,13 +37,14 @@ class Hand:
         self.move, self.at, self.estop = move, at, estop
         self.answers = answers or {}
         self.distance, self.turn = distance, turn
-        self.said, self.steps = [], []
+        self.said, self.steps, self.prompts = [], [], {}
 
     def say(self, text):
         self.said.append(text)
 
     def ask(self, step, text):
         self.steps.append(step)
+        self.prompts[step] = text
         act = self.answers.get(step)
         if isinstance(act, BaseException):
             raise act
@@ -89,7 +90,7 @@ def test_the_sim_rig_passes_and_measures_its_force_per_volt():
     assert got["pole_counts_per_turn"] == 4096
     assert got["cart_counts"] == pytest.approx(0.10 / 22.75e-6, abs=1)
     assert got["force_per_volt"] == pytest.approx(TRUE_K, rel=0.05)
-    # the README's figures (Bring-up: cartpole rig-check)
+    # docs/how-to/daq-cards.md's figures (Bring-up: cartpole rig-check)
     assert (round(got["force_per_volt"], 2), round(TRUE_K, 2)) == (1.09, 1.07)
     assert got["updates"] == {} and not got["written"]
     assert hand.steps == ["pole_rest", "pole_turn", "cart_start", "cart_move",
@@ -360,3 +361,52 @@ def test_the_pulse_fit_finds_the_force_whenever_it_started(onset):
     x = f0 / c * (s - tau * (1.0 - np.exp(-s / tau)))
     got_f0, got_c = fit_pulse(t, x, m_eff)
     assert got_f0 == pytest.approx(f0, rel=0.01) and got_c == pytest.approx(c, rel=0.02)
+
+
+def test_each_switch_has_its_own_prompt():
+    """One prompt per switch, naming it and what to do, not "for a limit switch: ..."."""
+    rig = SimRig(VirtualClock())
+    hand = sim_hand(rig)
+    rig_check(CheckConfig(rig="sim"), hand, rig=rig)
+    p = hand.prompts
+    assert p["press_limit_left"] == ("left limit switch: push the cart onto it and hold it; "
+                                     "press Enter.")
+    assert p["press_limit_right"].startswith("right limit switch: push the cart onto it")
+    assert p["press_estop"] == "emergency stop: press its button and hold it; press Enter."
+    assert p["release_limit_left"] == ("left limit switch: move the cart back to the centre; "
+                                       "press Enter.")
+    assert p["release_estop"] == "emergency stop: release its button; press Enter."
+    assert not any("for a limit switch" in t for t in p.values())
+
+
+def _key(tmp_path):
+    path = tmp_path / "rig.key"
+    path.write_text("ab" * 32 + "\n")
+    path.chmod(0o600)
+    return path
+
+
+def test_rig_check_takes_the_key_file_of_a_udp_rig_as_hil_does(capsys, tmp_path):
+    import socket
+
+    from cartpole.cli import build_parser
+
+    sub = build_parser()._subparsers._group_actions[0].choices
+    # the same flag: one definition, the same help and default in both subcommands
+    hil_key, check_key = ([a for a in sub[c]._actions if "--key-file" in a.option_strings][0]
+                          for c in ("hil", "rig-check"))
+    assert (hil_key.help, hil_key.default, hil_key.metavar) == \
+        (check_key.help, check_key.default, check_key.metavar)
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as quiet:    # no node answers
+        quiet.bind(("127.0.0.1", 0))
+        port = quiet.getsockname()[1]
+        code = main(["rig-check", "--rig", f"udp://127.0.0.1:{port}", "--key-file",
+                     str(_key(tmp_path)), "--no-write"])
+    err = capsys.readouterr().err
+    # the key was read and the handshake tried with it: a start-up failure
+    assert code == 4 and "did not answer the session handshake" in err, err
+    assert f"the rig udp://127.0.0.1:{port} did not start" in err
+    missing = tmp_path / "none.key"
+    assert main(["rig-check", "--rig", "udp://127.0.0.1:9", "--key-file", str(missing)]) == 2
+    err = capsys.readouterr().err
+    assert f"key file '{missing}' does not exist: start cartpole rig-emulator" in err, err

@@ -93,9 +93,9 @@ def key(tmp_path):
     ({"rig": "sim", "rig_file": "x.toml"}, "rig_file='x.toml' is not allowed with rig='sim': "
                                            "it is for udp rigs"),
     ({"rig": "sim:"}, "rig='sim:' is not allowed: the in-process backend is 'sim'"),
-    ({"rig": "sim:none.toml"}, "rig file 'none.toml' cannot be read"),
+    ({"rig": "sim:none.toml"}, "rig file 'none.toml' not found"),
     ({"rig": "udp://127.0.0.1:9000", "rig_file": "none.toml"},
-     "rig file 'none.toml' cannot be read"),
+     "rig file 'none.toml' not found"),
 ])
 def test_a_bad_rig_file_or_a_misplaced_one_is_refused(tmp_path, kw, message):
     with pytest.raises(ValueError, match=message.replace("(", r"\(").replace(")", r"\)")):

@@ -2,20 +2,17 @@
 
 The catch (30 s) with each method's rig gains (``cartpole.hil.presets.RIG_METHOD_GAINS``)
 and the swing-up (60 s) with its swing-up gains (``SWINGUP_METHOD_GAINS``), through the very
-controller FMU and with the presets' estimator. Over the balanced stretch (from 2 s after
-the FMU took over), of the force that reached the rig:
+controller FMU and with the presets' estimator (``model``). Over the balanced stretch (from
+2 s after the FMU took over), of the force that reached the rig:
 
-- every method, LQR included (:data:`EVERY_METHOD`): RMS above 2 Hz at most 0.6 N (the
-  8-10 Hz limit cycle of the paper's equivalent control on quantized encoders was 0.9 to
-  4 N), no sample at the force limit, sign changes at no more than 5 % of the samples, RMS
-  above its 20 ms moving average at most 0.5 N; |theta| at most 1 deg over the last 10 s;
-  |x| at most 0.25 m throughout;
-- ASTDTSMC, the default preset (:data:`ASTDTSMC`): every one of
-  ``cartpole.studies.rig_study.TARGETS`` (peak-to-peak at most 4 N too) and tighter: RMS
-  above 2 Hz at most 0.5 N, theta's standard deviation at most 0.25 deg.
-
-The other methods' peak-to-peak (4.2 to 6 N: the cart's slow Coulomb-friction cycle) misses
-the rig study's 4 N target; the study's rows report it (docs/chattering.md).
+- every method, LQR included (:data:`EVERY_METHOD`): every one of
+  ``cartpole.studies.rig_study.TARGETS``: RMS above 2 Hz at most 0.6 N (the 8-10 Hz limit
+  cycle of the paper's equivalent control on quantized encoders was 0.9 to 4 N),
+  peak-to-peak at most 4 N, no sample at the force limit, sign changes at no more than 5 %
+  of the samples, RMS above its 20 ms moving average at most 0.5 N; |theta| at most 1 deg
+  over the last 10 s; |x| at most 0.25 m throughout;
+- ASTDTSMC, the default preset (:data:`ASTDTSMC`): tighter: RMS above 2 Hz at most 0.5 N,
+  theta's standard deviation at most 0.25 deg.
 """
 import math
 import types
@@ -29,7 +26,7 @@ from cartpole.studies.rig_study import (TARGETS, RigStudy, balance_quality, meet
                                         run_case)
 from plant.rig import RigParams
 
-EVERY_METHOD = {k: bound for k, bound in TARGETS.items() if k != "u_peak_to_peak_n"}
+EVERY_METHOD = dict(TARGETS)
 ASTDTSMC = {**TARGETS, "u_rms_above_2hz_n": 0.5, "theta_std_deg": 0.25}
 
 
@@ -55,15 +52,15 @@ def test_the_rig_gains_meet_the_rig_targets_on_the_calibrated_rig(fmus, tmp_path
     row, summary = run(fmus, tmp_path, method, "catch", 30.0)
     assert row["balanced"], summary["stop_reason"]
     assert not missed(row, method)
-    assert meets_targets(row) == (method == "astdtsmc" or row["u_peak_to_peak_n"] <= 4.0)
+    assert meets_targets(row)
 
 
 # The swing-up: every method, with its swing-up gains (cartpole.hil.presets.SWINGUP_METHOD_GAINS),
-# the preset's settings and handover window and its estimator (kalman). 60 s from hanging.
+# the preset's settings and handover window and its estimator (model). 60 s from hanging.
 @pytest.mark.parametrize("method", controller.METHODS)
 def test_the_swingup_gains_meet_the_rig_targets_on_the_calibrated_rig(fmus, tmp_path, method):
     row, summary = run(fmus, tmp_path, method, "swingup", 60.0)
-    assert summary["estimator"] == "kalman"
+    assert summary["estimator"] == "model"
     assert row["balanced"], summary["stop_reason"]
     assert row["balance_start_s"] < 50.0         # the last 10 s are balancing
     assert not missed(row, method)
@@ -109,3 +106,21 @@ def test_astdtsmc_and_lqr_swing_up_the_rig_studys_hard_variants(fmus, method):
         row = run_case(run, asdict(study), worker)
         assert row["balanced"], (run["variant"], row["stop_reason"])
         assert row["max_abs_x_m"] <= TARGETS["max_abs_x_m"]
+
+
+# Encoders that add 2 counts of noise to every reading (the most of the rig study's variants):
+# with the kinematic filter the 8-9 Hz cycle came back at 0.6 to 1.2 N RMS above 2 Hz; the
+# presets' model filter keeps every method under the bound, and ASTDTSMC meets every target.
+# (The laws with no integral term hold the pole up to 1.1 deg off on this rig, noise included.)
+@pytest.mark.parametrize("method", controller.METHODS)
+def test_the_force_stays_smooth_on_encoders_with_two_counts_of_noise(fmus, method):
+    from cartpole.studies.rig_study import NOMINAL
+
+    study = RigStudy(methods=[method], presets=["catch"], variants=0)
+    run = {**study.runs()[0], **NOMINAL, "noise_counts": 2}
+    worker = types.SimpleNamespace(paths=lambda: (str(fmus[0]),))
+    row = run_case(run, asdict(study), worker)
+    assert row["balanced"], row["stop_reason"]
+    assert row["u_rms_above_2hz_n"] <= EVERY_METHOD["u_rms_above_2hz_n"], row
+    if method == "astdtsmc":
+        assert meets_targets(row), {k: row[k] for k in TARGETS}

@@ -90,7 +90,7 @@ def test_a_missing_section_is_named(section):
 
 
 def test_a_missing_or_broken_file_is_named(tmp_path):
-    with pytest.raises(ValueError, match="cannot be read"):
+    with pytest.raises(ValueError, match="none.toml' not found"):
         load_rig_file(tmp_path / "none.toml")
     bad = tmp_path / "bad.toml"
     bad.write_text("[actuator\nkind = 'analog'\n")

@@ -6,7 +6,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from cartpole.cosim import paths
+from cartpole.cosim import describe, paths
 from cartpole.errors import CartpoleError, FmuFileError, FmuNotFoundError, UsageError
 from cartpole.results import csvio
 from cartpole.results.plotting import figure
@@ -87,11 +87,11 @@ def test_default_fmu_paths_are_under_dist_of_the_working_directory(tmp_path):
 
 
 def test_the_fmu_check_says_what_is_wrong(fmus, tmp_path):
-    assert paths.check_fmu(fmus[0], "controller") == fmus[0]
+    assert describe.check_fmu(fmus[0], "controller") == fmus[0]
     with pytest.raises(FmuNotFoundError, match=r"plant FMU '.*nope.fmu' not found: build it"):
-        paths.check_fmu(tmp_path / "nope.fmu", "plant")
+        describe.check_fmu(tmp_path / "nope.fmu", "plant")
     with pytest.raises(FmuFileError, match="is not a plant FMU"):
-        paths.check_fmu(fmus[0], "plant")
+        describe.check_fmu(fmus[0], "plant")
 
 
 def test_errors_share_one_base_and_keep_the_bases_callers_catch():

@@ -12,8 +12,10 @@ pytestmark = pytest.mark.libcosim            # one of the engines bench compares
 
 def test_bench_writes_every_row_and_ratio(fmus, tmp_path):
     out = tmp_path / "bench.json"
+    page = tmp_path / "docs" / "bench.md"
     p = subprocess.run([sys.executable, "-m", "cartpole", "bench", "--stop-time", "0.2",
                         "--repeat", "1", "--rss-stop-time", "1", "--json", str(out),
+                        "--page", str(page),
                         "--controller-fmu", str(fmus[0]), "--plant-fmu", str(fmus[1])],
                        capture_output=True, text=True, cwd=ROOT, timeout=300)
     assert p.returncode == 0, p.stderr
@@ -23,6 +25,11 @@ def test_bench_writes_every_row_and_ratio(fmus, tmp_path):
     assert set(fig["ratios"]) >= {"b_over_a", "b_standard_over_a", "c_over_b", "d_over_b"}
     assert all(v > 0 for v in fig["us_per_step"].values())
     us, r = fig["us_per_step"], fig["ratios"]
+    # The results page names the command and the machine, and holds the JSON's figures.
+    text = page.read_text()
+    assert text.startswith("<!-- written by: cartpole bench --stop-time 0.2 --repeat 1 "
+                           "--rss-stop-time 1, on ")
+    assert f"| {us['fmpy']:.2f} |" in text and f"b/a = {r['b_over_a']:.2f} " in text
     # Two FMUs behind FMI cost more per step than the same loop in-process, and the stepping
     # alone less than the whole run (which extracts and instantiates both FMUs), on each path.
     assert r["b_over_a"] > 1 and us["fmpy_stepping"] < us["fmpy"]
@@ -83,3 +90,44 @@ def test_bench_writes_every_row_and_ratio(fmus, tmp_path):
         assert (f"both: {loop['python']:.2f} us in Python ({loop['python_fraction']:.0%}), "
                 f"{loop['fmi']:.2f} us in the FMI layer ({loop['fmi_fraction']:.0%}"
                 ) in p.stdout, way
+
+
+def test_bench_puts_the_native_plant_beside_the_python_plant(tmp_path):
+    """`bench --plants-only`: every figure for both plants from one run, the page and the JSON
+    agreeing, the closed loops equal bit for bit (no timing asserted but that a step of the
+    plant alone in C costs less than in Python, by any load)."""
+    dist = ROOT / "dist"
+    fmus = [dist / n for n in ("CartPoleController.fmu", "CartPolePlant.fmu",
+                               "CartPolePlantNative.fmu")]
+    if not all(f.is_file() for f in fmus):
+        pytest.fail("build the FMUs first: python build.py")
+    out, page = tmp_path / "bench.json", tmp_path / "docs" / "bench.md"
+    p = subprocess.run([sys.executable, "-m", "cartpole", "bench", "--plants-only",
+                        "--stop-time", "2.5", "--repeat", "1", "--study-runs", "2",
+                        "--json", str(out), "--page", str(page),
+                        "--controller-fmu", str(fmus[0]), "--plant-fmu", str(fmus[1]),
+                        "--native-plant-fmu", str(fmus[2])],
+                       capture_output=True, text=True, cwd=ROOT, timeout=300)
+    assert p.returncode == 0, p.stderr
+    fig = json.loads(out.read_text())["plants"]
+    assert fig["bit_for_bit"] is True
+    keys = {"us_per_step", "cpu_us_per_step", "stepping_us_per_step", "plant_alone_us_per_step",
+            "wall_s_10s_astdtsmc", "study_runs_per_s"}
+    for label in ("python", "native"):
+        assert set(fig["plants"][label]) == keys
+        assert all(v > 0 for v in fig["plants"][label].values())
+    assert fig["plants"]["native"]["plant_alone_us_per_step"] < \
+        fig["plants"]["python"]["plant_alone_us_per_step"]
+    text = page.read_text()
+    py, nat = fig["plants"]["python"], fig["plants"]["native"]
+    assert (f"| co-simulation step through both FMUs, whole run | {py['us_per_step']:.2f} us | "
+            f"{nat['us_per_step']:.2f} us | {fig['speedup']['us_per_step']:.2f}x |") in text
+    assert f"{fig['speedup']['study_runs_per_s']:.2f}x" in p.stdout
+
+
+def test_bench_plants_only_refuses_a_missing_native_plant(tmp_path):
+    p = subprocess.run([sys.executable, "-m", "cartpole", "bench", "--plants-only",
+                        "--native-plant-fmu", str(tmp_path / "nope.fmu")],
+                       capture_output=True, text=True, cwd=ROOT, timeout=120)
+    assert p.returncode != 0
+    assert "--native-plant-fmu" in p.stderr and "nope.fmu" in p.stderr

@@ -81,10 +81,10 @@ def _prose_holds_for_a_short_run(text, out):
     assert not any(tail(r)["at_rest"] for r in runs.values())
     for claim in ("at rest near", "runs at rest", "Every run is at rest", "off the origin",
                   "perturbed equilibrium", "do not converge", "balances", "in the first swing",
-                  "limit cycle of two samples", "leaves a limit cycle", "quote these lines",
+                  "limit cycle of two samples", "leaves a limit cycle", "beside this report is",
                   "(the first swing)"):
         assert claim not in text, claim
-    assert "(The README quotes the 10 s run; this one lasts 1 s.)" in text
+    assert "(The docs' results page is the 10 s run; this one lasts 1 s.)" in text
     # A ranking sentence never names a method as both better and not.
     for line in text.splitlines():
         if "The ranking differs too:" in line and ", not " in line:

@@ -1,6 +1,7 @@
 """The rig study: its variants, its scoring of a HIL log, and a small study on Dask."""
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -154,13 +155,14 @@ def test_targets_need_balance_and_every_bound():
 
 
 def test_the_verdict_names_the_force_bounds_and_each_methods_force():
-    entry = {"preset": "catch", "balanced_share": 1.0, "targets_share": 0.0,
+    entry = {"preset": "catch", "runs": 17, "balanced_share": 1.0, "targets_share": 0.0,
              "u_rms_above_2hz_n": 4.1, "u_dominant_hz": 8.5, "u_tv_per_s": 900.0}
     lines = R.verdict([{**entry, "method": "astdtsmc"},
                        {**entry, "method": "lqr", "u_rms_above_2hz_n": 0.2,
                         "u_dominant_hz": 3.25}])
     assert "RMS above 2 Hz <= 0.6 N, its peak-to-peak <= 4.0 N" in lines[0]
-    assert "does not hold" in lines[0] and "median force above 2 Hz 4.1 N RMS at 8.5 Hz" in lines[0]
+    assert "does not hold over this study's 17 rigs" in lines[0]
+    assert "median force above 2 Hz 4.1 N RMS at 8.5 Hz" in lines[0]
     assert lines[1].startswith("  - lqr:")
     assert "median force above 2 Hz 0.2 N RMS at 3.25 Hz against ASTDTSMC's 4.1 N RMS at 8.5 Hz" \
         in lines[1]
@@ -183,7 +185,27 @@ def test_variants_are_shared_seeded_and_inside_the_ranges():
     assert R.RigStudy(variants=40, seed=4).variant_points() != points
 
 
+def test_a_fixed_rate_and_the_edge_rigs_keep_the_drawn_rigs():
+    # --rate runs the same drawn rigs at one loop rate; --edge-rigs appends the calibrated rig
+    # with twice and half the friction and at 500 Hz: the robustness set of the rig targets.
+    drawn = R.RigStudy(variants=16).variant_points()
+    fixed = R.RigStudy(variants=16, rate=1000.0, edge_rigs=True)
+    points = fixed.variant_points()
+    assert len(points) == 17 + 3 and points[0] == R.NOMINAL
+    for a, b in zip(drawn[1:], points[1:17]):
+        assert b == {**a, "rate_hz": 1000.0}
+    assert points[17:] == [{**R.NOMINAL, "friction_scale": 2.0},
+                           {**R.NOMINAL, "friction_scale": 0.5}, {**R.NOMINAL, "rate_hz": 500.0}]
+    text = R.describe_rigs(fixed)
+    assert "16 variants drawn (seed 0; each at 1000 Hz)" in text and "half" in text
+    assert "virtual clock" in text
+
+
 @pytest.mark.parametrize("fields, message", [
+    ({"rate": 50.0}, r"rate=50.0 is not allowed: a loop rate in \[100, 5000\] Hz"),
+    ({"rate": True}, "rate=True is not allowed"),
+    ({"edge_rigs": 1}, "edge_rigs=1 is not allowed"),
+    ({"clock": "wall"}, "clock='wall' is not allowed: choose virtual or real"),
     ({"methods": ["pid"]}, "methods=.*not allowed"),
     ({"presets": ["catch", "catch"]}, "presets=.*at most once"),
     ({"variants": -1}, "variants=-1 is not allowed"),
@@ -252,6 +274,8 @@ def test_a_small_study_on_dask_writes_what_its_rows_say(fmus, tmp_path):
         np.median([r["sign_change_share"] for r in rows if r["balanced"]]))
     report = (out / "rig_study.md").read_text()
     assert R.markdown([entry]) in report and result["verdict"][0] in report
+    assert report.startswith("<!-- written by: cartpole rig-study --methods astdtsmc ")
+    assert " CPUs, Python " in report.splitlines()[0]
     assert f"ASTDTSMC balanced {entry['balanced_share']:.0%}" in result["verdict"][0]
     assert (out / "rig_study.png").stat().st_size > 10_000
     assert (out / "csv-metadata.json").is_file()
@@ -277,6 +301,24 @@ def test_the_command_refuses_a_bad_option_in_one_line(argv, message, capsys, tmp
     assert not (tmp_path / "o").exists()
 
 
+@pytest.mark.realtime
+def test_a_real_clock_study_runs_on_the_wall_clock_and_reports_the_hosts_lateness(fmus, tmp_path):
+    import time
+
+    study = R.RigStudy(methods=["astdtsmc"], presets=["catch"], variants=0, duration_catch=3.5,
+                       clock="real")
+    out = tmp_path / "real"
+    t0 = time.monotonic()
+    result = R.run_rig_study(study, out, workers=1, controller_fmu=fmus[0], progress=False)
+    assert time.monotonic() - t0 >= 3.5                 # the wall clock paced it
+    (row,) = R.read_results(out / "results.csv")
+    assert row["lateness_p99_us"] > 0 and row["overruns"] >= 0
+    (entry,) = result["table"]
+    assert entry["lateness_p99_us"] == row["lateness_p99_us"]
+    report = (out / "rig_study.md").read_text()
+    assert "lateness_p99_us" in report and "on the real clock" in report
+
+
 def test_a_tuning_study_runs_each_candidate_on_every_variant_and_picks_the_best(fmus, tmp_path):
     """DSMC's rig gains against the same with a relay's boundary layer; on the calibrated rig
     both outlast SETTLE_S (the relay not its 4 s), so both have a balanced stretch."""
@@ -298,7 +340,7 @@ def test_a_tuning_study_runs_each_candidate_on_every_variant_and_picks_the_best(
     best = R.best_candidates(result["table"])
     assert [e["gains"] for e in best["dsmc"]] == [smooth_gains]
     assert R.markdown(best["dsmc"]) in (out / "tuning.md").read_text()
-    assert all(r["estimator"] == "kalman" for r in rows)      # the study's
+    assert all(r["estimator"] == "model" for r in rows)      # the study's
 
 
 def candidate(gains, preset="catch", **kw):
@@ -379,14 +421,14 @@ def test_swingup_candidates_are_checked_and_run(fmus):
     assert still["max_abs_x_m"] < 1e-4 < 0.05 < pumping["max_abs_x_m"]    # no kick: no swing
 
 
-def test_the_readme_quotes_the_rig_gains_that_run():
-    """README "Rig gains" quotes the tuning study's winners: each is what the catch runs."""
+def test_the_docs_quote_the_rig_gains_that_run():
+    """docs/explanation/rig-presets.md "Rig gains" quotes the tuning study's winners: each is what the catch runs."""
     import json
     from pathlib import Path
 
     from cartpole.hil.presets import RIG_METHOD_GAINS, RIG_MODEL
 
-    readme = (Path(__file__).resolve().parents[2] / "README.md").read_text()
+    readme = (Path(__file__).resolve().parents[2] / "docs" / "explanation" / "rig-presets.md").read_text()
     section = readme.split("**Rig gains.**", 1)[1].split("**The rig study.**", 1)[0]
     quoted = {cells[1]: json.loads(cells[2]) for cells in
               (line.split(" | ") for line in section.splitlines() if line.startswith("| catch |"))}
@@ -396,8 +438,8 @@ def test_the_readme_quotes_the_rig_gains_that_run():
         assert gains == runs, method
 
 
-def test_the_readme_quotes_the_swingup_gains_that_run_and_the_stage_tried_them():
-    """README "Presets" quotes stage swingup's winners: each is what the swing-up runs, and a
+def test_the_docs_quote_the_swingup_gains_that_run_and_the_stage_tried_them():
+    """docs/explanation/rig-presets.md "Presets" quotes stage swingup's winners: each is what the swing-up runs, and a
     candidate of the stage's grid (cartpole rig-tune --stage swingup)."""
     import json
     from pathlib import Path
@@ -405,7 +447,7 @@ def test_the_readme_quotes_the_swingup_gains_that_run_and_the_stage_tried_them()
     from cartpole.hil.presets import PRESETS, RIG_MODEL, SWINGUP_METHOD_GAINS
     from cartpole.studies import tune
 
-    readme = (Path(__file__).resolve().parents[2] / "README.md").read_text()
+    readme = (Path(__file__).resolve().parents[2] / "docs" / "explanation" / "rig-presets.md").read_text()
     section = readme.split("**Presets.**", 1)[1].split("**Rig gains.**", 1)[0]
     quoted = {cells[1]: json.loads(cells[2]) for cells in
               (line.split(" | ") for line in section.splitlines()
@@ -420,17 +462,17 @@ def test_the_readme_quotes_the_swingup_gains_that_run_and_the_stage_tried_them()
         assert gains in study.candidates[method], method
 
 
-def test_the_readme_quotes_the_pump_that_runs_and_the_stage_tried_it():
-    """README "Presets" has stage pump's table: one row per candidate of its grid, the
+def test_the_docs_quote_the_pump_that_runs_and_the_stage_tried_it():
+    """docs/explanation/rig-presets.md "Presets" has stage pump's table: one row per candidate of its grid, the
     swing-up's settings among them and within one rig of the best balanced (cartpole
-    rig-tune --stage pump; the README says why not the best), chosen on other variants than
+    rig-tune --stage pump; the page says why not the best), chosen on other variants than
     the rig study's."""
     from pathlib import Path
 
     from cartpole.hil.presets import SWINGUP
     from cartpole.studies import tune
 
-    readme = (Path(__file__).resolve().parents[2] / "README.md").read_text()
+    readme = (Path(__file__).resolve().parents[2] / "docs" / "explanation" / "rig-presets.md").read_text()
     section = readme.split("**Presets.**", 1)[1].split("**Rig gains.**", 1)[0]
     rows = [[c.strip() for c in line.strip("|").split("|")] for line in section.splitlines()
             if line.startswith("| 0.")]
@@ -444,3 +486,33 @@ def test_the_readme_quotes_the_pump_that_runs_and_the_stage_tried_it():
     assert chosen >= max(quoted.values()) - 100.0 / rigs - 1.0     # one rig, the % rounded
     assert study.seed != R.RigStudy().seed and study.variants == tune.PUMP_VARIANTS
     assert f"{tune.PUMP_VARIANTS} variants drawn" in section
+
+
+@pytest.mark.parametrize("name", ["rig_study.md", "rig_study_real.md"])
+def test_the_results_page_says_what_its_table_gives(name):
+    """docs/results/rig_study.md (and the real clock's) is a copy of what cartpole rig-study
+    wrote: its table, read back, gives its verdict word for word and is the table the code
+    writes."""
+    page = (Path(__file__).resolve().parents[2] / "docs" / "results" / name).read_text()
+    assert page.startswith("<!-- written by: cartpole rig-study --methods ")
+    assert ("--clock real" in page.split("\n", 1)[0]) == (name == "rig_study_real.md")
+
+    def value(cell):
+        cell = cell.strip()
+        if cell in ("True", "False"):
+            return cell == "True"
+        for kind in (int, float):
+            try:
+                return kind(cell)
+            except ValueError:
+                pass
+        return cell
+
+    rows = [line for line in page.splitlines() if line.startswith("|")]
+    names = [c.strip() for c in rows[0].strip("|").split("|")]
+    entries = [{"gains": "{}", **dict(zip(names, map(value, row.strip("|").split("|"))))}
+               for row in rows[2:]]
+    assert {e["method"] for e in entries} == set(R.RigStudy().methods)
+    assert R.markdown(entries) in page
+    verdict = R.verdict(entries)
+    assert verdict and all(line in page for line in verdict)

@@ -1,4 +1,4 @@
-"""The report and the README say what a fresh ``cartpole reproduce`` says."""
+"""The report and the docs' results page say what a fresh ``cartpole reproduce`` says."""
 import csv
 import fcntl
 import json
@@ -9,12 +9,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cartpole.results.columns import tables
+from cartpole import tables
 from cartpole.studies.reproduce import METHODS, STUDY_TS, reproduce
 from cartpole.results.records import FIELDS, read_csv
 
 ROOT = Path(__file__).resolve().parents[2]
 README = (ROOT / "README.md").read_text()
+PAGE = (ROOT / "docs" / "results" / "paper_study.md").read_text()   # written by reproduce
 INDEX_KEYS = ("iae_x1", "iae_x3", "itae_x1", "itae_x3")
 
 
@@ -78,23 +79,26 @@ def test_table2_cells_are_the_1ms_rows_of_indices_csv(study):
 
 def _summary_blocks(report):
     part = report.split("## Summary\n", 1)[1].split("\n## ", 1)[0]
-    part = part.split("quote these lines.)\n\n", 1)[1]
+    part = part.split("that of the default run.)\n\n", 1)[1]
     study, chat = part.split("\nPast t = ", 1)
     return study.strip("\n") + "\n", ("Past t = " + chat).strip("\n") + "\n"
 
 
-def test_readme_study_sections_are_the_fresh_run(study):
+def test_the_results_page_is_the_fresh_runs(study):
     report = (study / "report.md").read_text()
     for block in _summary_blocks(report):
-        assert block in README, f"README is stale; copy from the report's Summary:\n{block}"
+        assert block in PAGE, f"docs/results/paper_study.md is stale: copy the run's:\n{block}"
+    page = (study / "paper_study.md").read_text()
+    assert page.startswith("<!-- written by: cartpole reproduce --stop-time 10, on ")
+    assert page.split("\n", 1)[1] == PAGE.split("\n", 1)[1], "copy paper_study.md of a fresh run"
 
 
-def test_readme_study_tables_match_indices_csv(study):
-    """Each cell of the README's two study tables, against the row it names."""
+def test_the_results_page_tables_match_indices_csv(study):
+    """Each cell of the results page's two study tables, against the row it names."""
     import cartpole.studies.paper as paper
 
     rows = _rows(study)
-    body = _table(README, "| nominal | IAE x1")
+    body = _table(PAGE, "| nominal | IAE x1")
     assert [b[0] for b in body] == [m.upper() for m in METHODS]
     for cells in body:
         m = cells[0].lower()
@@ -103,7 +107,7 @@ def test_readme_study_tables_match_indices_csv(study):
         beta = (f"{r['beta_hat_end']:.4g} ({paper.BETA_HAT_END[m]})"
                 if m in paper.BETA_HAT_END else "-")
         assert cells[5:] == [beta, f"{r['u_total_variation']:.4g}", f"{r['x3_peak']:.3g}"]
-    body = _table(README, "| Ts | TV of u, explicit")
+    body = _table(PAGE, "| Ts | TV of u, explicit")
     assert [b[0] for b in body] == ["1 ms", "5 ms", "10 ms"]
     for cells, ts in zip(body, (1e-3, 5e-3, 1e-2)):
         e, i = _row(rows, "nominal", "astdtsmc", ts), _row(rows, "nominal", "astdtsmc-implicit", ts)
@@ -112,15 +116,15 @@ def test_readme_study_tables_match_indices_csv(study):
                              f"{e['iae_x1']:.2f}", f"{i['iae_x1']:.2f}"]
 
 
-def test_readme_quotes_the_numbers_the_rows_give(study):
-    """Numbers in the README's prose that name a row: the TV ratio and the reversals."""
+def test_the_results_page_quotes_the_numbers_the_rows_give(study):
+    """Numbers in the page's prose that name a row: the TV ratio and the reversals."""
     rows = _rows(study)
     a, d = _row(rows, "nominal", "astdtsmc"), _row(rows, "nominal", "dsmc")
     assert (f"its total variation over the run is "
-            f"{a['u_total_variation'] / d['u_total_variation']:.0f} times DSMC's") in README
-    assert f"change direction at {a['u_reversals']:.0%} of the samples" in README
+            f"{a['u_total_variation'] / d['u_total_variation']:.0f} times DSMC's") in PAGE
+    assert f"change direction at {a['u_reversals']:.0%} of the samples" in PAGE
     rig_e, rig_i = _row(rows, "rig-catch", "astdtsmc"), _row(rows, "rig-catch", "astdtsmc-implicit")
-    assert f"TV {rig_i['u_tv_per_s']:.4g} against {rig_e['u_tv_per_s']:.4g} N/s" in README
+    assert f"TV {rig_i['u_tv_per_s']:.4g} against {rig_e['u_tv_per_s']:.4g} N/s" in PAGE
 
 
 def test_csv_files_read_with_common_readers_and_carry_units(study):
@@ -155,16 +159,25 @@ def test_csv_files_read_with_common_readers_and_carry_units(study):
     assert tables()["run"].columns[5].unit == "N"
 
 
-def test_readme_and_report_reference_only_files_in_the_repo(study):
+def test_docs_and_report_reference_only_files_in_the_repo(study):
+    """Every link and every path in backticks names a file that exists: a docs page's links
+    relative to the page (the site's generated pages count, by docs_hooks.PAGES)."""
+    import docs_hooks
+
     report = (study / "report.md").read_text()
-    for name, text in (("README.md", README), ("report.md", report)):
+    docs = [(p.relative_to(ROOT), p.read_text()) for p in sorted((ROOT / "docs").rglob("*.md"))]
+    generated = {ROOT / "docs" / uri for uri in docs_hooks.PAGES}
+    for name, text in ((Path("README.md"), README), (Path("report.md"), report), *docs):
         links = re.findall(r"\]\(([^)#\s]+)\)", text)
         spans = re.findall(r"`((?:docs|shared|cartpole|tests|studies|examples)/[^`\s]*)`", text)
         for ref in links + spans:
             if ref.startswith(("http://", "https://")) or any(c in ref for c in "<*") or \
-                    name == "report.md" and \
+                    str(name) == "report.md" and \
                     (study / ref).exists():
                 continue
             assert not ref.startswith("shared/"), f"{name} sends the reader to {ref}"
-            assert (ROOT / ref).exists(), f"{name} references {ref}, not in the repository"
+            base = ROOT / name.parent if ref in links and name.parts[0] == "docs" else ROOT
+            target = (base / ref).resolve()
+            assert target.exists() or target in generated, \
+                f"{name} references {ref}, not in the repository"
         assert "READING.md" not in text and "shared/" not in text, name

@@ -192,7 +192,7 @@ def test_the_command_exits_3_while_runs_are_left_to_resume(fmus, tmp_path, priva
 
 
 def test_the_dead_worker_reason_counts_the_deaths_dask_allows_by_default():
-    # The README quotes "the worker running it died 4 times" for Dask's default setting.
+    # docs/how-to/studies.md quotes "the worker running it died 4 times" for Dask's default setting.
     from distributed.scheduler import KilledWorker
 
     from cartpole.studies.sweep import _dead_worker_reason

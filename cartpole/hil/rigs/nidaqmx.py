@@ -17,7 +17,7 @@ Only the channel layer is here (:class:`NidaqmxIO`); the direction, homing, acti
 enable and the safe output are :class:`cartpole.hil.daq.DaqRig`'s, shared with every card.
 
 Nothing here has run on an NI card: the tests drive it through a simulated device with the
-``nidaqmx`` API's shape (README, "DAQ cards").
+``nidaqmx`` API's shape (docs/how-to/daq-cards.md).
 """
 from __future__ import annotations
 

@@ -62,6 +62,8 @@ class SimRig(Rig):
         driver would). Checked by :func:`cartpole.hil.faults.check_faults`.
     """
 
+    write_delay_samples = 1     # the code of the previous period reaches the DAC
+
     def __init__(self, clock, params: RigParams = RigParams(), placed=None, seed: int = 0,
                  faults: dict | None = None, physics_params: RigParams | None = None,
                  noise_counts: int = 0, extra_delay_samples: int = 0):

@@ -48,6 +48,8 @@ class UdpRig(Rig):
         The node's rejections in this session, as its latest SAMPLE or ACK said.
     """
 
+    write_delay_samples = 1     # the node applies a WRITE at its next sample
+
     def __init__(self, host: str, port: int, key: bytes, timeout: float = 6e-4, clock=None,
                  params: RigParams = RigParams()):
         P.check_key(key)

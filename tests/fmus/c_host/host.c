@@ -12,14 +12,7 @@
 #include <stdlib.h>
 #include <string.h>
 
-typedef void *Comp;
-typedef struct {
-    void (*logger)(void *, const char *, int, const char *, const char *, ...);
-    void *(*allocateMemory)(size_t, size_t);
-    void (*freeMemory)(void *);
-    void (*stepFinished)(void *, int);
-    void *componentEnvironment;
-} Callbacks;
+#include "fmi_host.h"
 
 typedef struct {
     Comp (*instantiate)(const char *, int, const char *, const char *, const Callbacks *, int, int);
@@ -54,7 +47,8 @@ static void *sym(void *h, const char *name) {
     return f;
 }
 
-static Fmu load(const char *dir, const char *id, const char *guid_unused, Callbacks *cb) {
+
+static Fmu load(const char *dir, const char *id, Callbacks *cb) {
     char path[4096], uri[4200];
     snprintf(path, sizeof path, "%s/binaries/linux64/%s.so", dir, id);
     void *h = dlopen(path, RTLD_NOW | RTLD_LOCAL);
@@ -74,7 +68,7 @@ static Fmu load(const char *dir, const char *id, const char *guid_unused, Callba
     f.set_integer = sym(h, "fmi2SetInteger");
     f.do_step = sym(h, "fmi2DoStep");
     snprintf(uri, sizeof uri, "file://%s/resources", dir);
-    f.c = f.instantiate(id, 1, guid_unused, uri, cb, 0, 0);
+    f.c = f.instantiate(id, 1, read_guid(dir), uri, cb, 0, 0);
     if (!f.c) {
         fprintf(stderr, "fmi2Instantiate of %s returned NULL\n", id);
         exit(3);
@@ -102,8 +96,8 @@ int main(int argc, char **argv) {
     unsigned vr[11];
     for (int i = 0; i < 11; i++) vr[i] = (unsigned)strtoul(argv[7 + i], NULL, 10);
     Callbacks cb = {logger, calloc, free, NULL, NULL};
-    Fmu ctrl = load(argv[1], "CartPoleController", "", &cb);
-    Fmu plant = load(argv[2], "CartPolePlant", "", &cb);
+    Fmu ctrl = load(argv[1], "CartPoleController", &cb);
+    Fmu plant = load(argv[2], "CartPolePlant", &cb);
     const unsigned *c_in = vr + 1, *c_u = vr + 5, *p_u = vr + 6, *p_out = vr + 7;
     CHECK(ctrl.setup(ctrl.c, 0, 0.0, 0.0, 1, n * h));
     CHECK(plant.setup(plant.c, 0, 0.0, 0.0, 1, n * h));

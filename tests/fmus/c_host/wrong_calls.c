@@ -9,15 +9,9 @@
 #include <stdarg.h>
 #include <stdio.h>
 #include <stdlib.h>
+#include <string.h>
 
-typedef void *Comp;
-typedef struct {
-    void (*logger)(void *, const char *, int, const char *, const char *, ...);
-    void *(*allocateMemory)(size_t, size_t);
-    void (*freeMemory)(void *);
-    void (*stepFinished)(void *, int);
-    void *componentEnvironment;
-} Callbacks;
+#include "fmi_host.h"
 
 static void logger(void *env, const char *name, int status, const char *category,
                    const char *message, ...) {
@@ -28,6 +22,7 @@ static void logger(void *env, const char *name, int status, const char *category
     fputc('\n', stderr);
     va_end(ap);
 }
+
 
 static void *sym(void *h, const char *name) {
     void *f = dlsym(h, name);
@@ -56,7 +51,7 @@ int main(int argc, char **argv) {
     int (*terminate)(Comp) = sym(h, "fmi2Terminate");
     void (*free_instance)(Comp) = sym(h, "fmi2FreeInstance");
     Callbacks cb = {logger, calloc, free, NULL, NULL};
-    Comp c = instantiate("CartPoleController", 1, "", uri, &cb, 0, 0);
+    Comp c = instantiate("CartPoleController", 1, read_guid(argv[1]), uri, &cb, 0, 0);
     if (!c) return 3;
     unsigned u = (unsigned)atoi(argv[2]), ts = (unsigned)atoi(argv[3]);
     double value = 0.002, back = 0.0;
