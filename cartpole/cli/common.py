@@ -24,7 +24,7 @@ from cartpole.signals import deferred_signals
 
 __all__ = ["RESULTS", "ExitStatus", "USAGE_STATUS", "INCOMPLETE_STATUS", "STARTUP_STATUS",
            "INTERRUPTED_STATUS",
-           "UsageError", "Parser", "HelpFormatter", "one_line", "positive", "non_negative",
+           "UsageError", "Parser", "HelpFormatter", "one_line", "finite", "whole", "positive", "non_negative",
            "count", "non_negative_count", "method_argument", "scenario_argument",
            "discretization_argument", "methods_argument", "check_output_file", "run_rig_runs",
            "check_output_folder", "check_fmu", "check_fmus", "make_parents",
@@ -120,6 +120,8 @@ def _number(low: float | None = None, strict: bool = False, integer: bool = Fals
     return parse
 
 
+finite = _number()
+whole = _number(integer=True)
 positive = _number(0, strict=True)
 non_negative = _number(0)
 count = _number(1, integer=True)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 
-from cartpole.cli.common import ExitStatus, UsageError, add_fmu_options, check_fmu, positive
+from cartpole.cli.common import whole, ExitStatus, UsageError, add_fmu_options, check_fmu, positive
 
 __all__ = ["add_parser", "run"]
 
@@ -16,7 +16,7 @@ def add_parser(sub, **fmt) -> None:
                        **fmt)
     p.add_argument("--stop-time", type=positive, default=10.0, metavar="S",
                    help="length of each rate's trajectory [s]")
-    p.add_argument("--seed", type=int, default=0, metavar="N",
+    p.add_argument("--seed", type=whole, default=0, metavar="N",
                    help="seed of the sampling jitter (default: %(default)s)")
     p.add_argument("--hil", action="store_true", help="the closed-loop table instead: HIL "
                    "runs of LQR and ASTDTSMC with each estimator (virtual clock)")

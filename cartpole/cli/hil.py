@@ -7,7 +7,7 @@ import sys
 from plant import interface
 
 from cartpole.cli.view import add_live_options, start_live
-from cartpole.cli.common import (INCOMPLETE_STATUS, UsageError,
+from cartpole.cli.common import (finite, whole, INCOMPLETE_STATUS, UsageError,
                                  add_key_file_option, add_method_option, add_super_twisting_options, check_fmu,
                                  check_output_file, ExitStatus)
 from cartpole.cosim import paths
@@ -56,35 +56,36 @@ def add_parser(sub, **fmt) -> None:
                    help="; ".join(f"{k}: {v.description}" for k, v in sorted(PRESETS.items()))
                    + " (default %(default)s)")
     add_method_option(p, None, "the preset's, astdtsmc")
-    p.add_argument("--rate", type=float, default=1000.0, help="loop rate [Hz] "
+    p.add_argument("--rate", type=finite, default=1000.0, help="loop rate [Hz] "
                    "(default %(default)s)")
-    p.add_argument("--stop-time", type=float, default=10.0, dest="duration", metavar="S",
+    p.add_argument("--stop-time", type=finite, default=10.0, dest="duration", metavar="S",
                    help="run time [s] (default %(default)s)")
     p.add_argument("--duration", dest="old_duration", help=argparse.SUPPRESS)
-    p.add_argument("--log", default=str(RESULTS_DIR / "hil.csv"),
-                   help="streamed per-period log (CSV); the PNGs go beside it, "
-                   "<log>_angle.png etc. (default %(default)s)")
+    p.add_argument("--log", metavar="FILE",
+                   help="streamed per-period log (CSV), replaced if it exists; the PNGs go "
+                   "beside it, <log>_angle.png etc. (default: a new name each run, "
+                   f"{RESULTS_DIR}/hil-YYYYmmdd-HHMMSS.csv, local time)")
     p.add_argument("--summary", help="summary JSON file (default: beside the log, "
                    "<log>_summary.json)")
     p.add_argument("--clock", choices=("real", "virtual"), default="real",
                    help="virtual: as fast as it computes (sim rig only) (default %(default)s)")
     bounds = HilConfig().timing()        # the defaults, derived from the pole's time constant
     tau_ms = bounds.tau_s * 1e3
-    p.add_argument("--max-silence", type=float, metavar="S",
+    p.add_argument("--max-silence", type=finite, metavar="S",
                    help="sensor silence [s]: no fresh sample for this long stops the run "
                    f"(default {bounds.max_silence_s:.4f}, {SILENCE_SHARE:g} of the pole's "
                    f"time constant of {tau_ms:.0f} ms)")
-    p.add_argument("--max-lateness", type=float, metavar="S",
+    p.add_argument("--max-lateness", type=finite, metavar="S",
                    help="accumulated lateness [s]: this much time lost beyond the schedule "
                    "(stalls, skipped deadlines) over the last time constant stops the run (default "
                    f"{bounds.max_lateness_s:.4f}, {LATENESS_SHARE:g} of {tau_ms:.0f} ms)")
-    p.add_argument("--max-late-periods", type=int, metavar="N",
+    p.add_argument("--max-late-periods", type=whole, metavar="N",
                    help="consecutive late periods (overruns) that stop the run (default: as "
                    f"many as fill {LATE_RUN_SHARE:g} of the time constant, "
                    f"{bounds.max_late_periods} at 1000 Hz)")
     for old in ("--max-overruns", "--watchdog-periods"):
         p.add_argument(old, dest=old[2:].replace("-", "_"), help=argparse.SUPPRESS)
-    p.add_argument("--seed", type=int, default=0,
+    p.add_argument("--seed", type=whole, default=0,
                    help="seed of the sim rig's jitter (default %(default)s)")
     add_super_twisting_options(p)
     p.add_argument("--estimator", choices=MASTER_ESTIMATORS, default=None,
@@ -123,13 +124,16 @@ def run(args) -> int:
                          "(consecutive overruns, the same count)")
     method_code = None if args.method is None else interface.code("controller", "method",
                                                                    args.method)
-    check_output_file(args.log, "--log")
+    from cartpole.hil.master import new_log_path
+
+    log = str(new_log_path()) if args.log is None else args.log
+    check_output_file(log, "--log")
     if args.summary is not None:
         check_output_file(args.summary, "--summary")
     # Every value is checked here, before anything is created on disk.
     cfg = HilConfig(rig=args.rig, controller=args.controller_fmu, preset=args.preset,
-                    method=method_code, rate=args.rate, duration=args.duration, log=args.log,
-                    summary=args.summary or summary_beside(args.log), clock=args.clock,
+                    method=method_code, rate=args.rate, duration=args.duration, log=log,
+                    summary=args.summary or summary_beside(log), clock=args.clock,
                     plots=not args.no_plots,
                     max_silence=args.max_silence, max_lateness=args.max_lateness,
                     max_late_periods=args.max_late_periods,

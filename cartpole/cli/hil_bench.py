@@ -1,7 +1,7 @@
 """``cartpole hil-bench``: the HIL loop's real-time figures beside a bare paced loop."""
 from __future__ import annotations
 
-from cartpole.cli.common import add_fmu_options, check_fmu, check_output_file, make_parents, positive
+from cartpole.cli.common import whole, add_fmu_options, check_fmu, check_output_file, make_parents, positive
 
 __all__ = ["add_parser", "run"]
 
@@ -23,7 +23,7 @@ def add_parser(sub, **fmt) -> None:
     p.add_argument("--live", action="store_true",
                    help="measure the live view's cost instead: a --stop-time sim-rig catch "
                    "with its page closed, then open in headless Chromium")
-    p.add_argument("--tabs", type=int, default=1, metavar="N",
+    p.add_argument("--tabs", type=whole, default=1, metavar="N",
                    help="with --live: the page open in N tabs (default %(default)s)")
     add_fmu_options(p, plant=False)
     p.add_argument("--json", metavar="FILE", help="also write the figures to this JSON file "

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import sys
 
-from cartpole.cli.common import ExitStatus, UsageError
+from cartpole.cli.common import finite, whole, ExitStatus, UsageError
 
 __all__ = ["add_parser", "run"]
 
@@ -15,17 +15,17 @@ def add_parser(sub, **fmt) -> None:
 
     p = sub.add_parser("rig-emulator", help="the rig physics behind a UDP DAQ node, real time; "
                        "serves one master after another", **fmt)
-    p.add_argument("--port", type=int, default=9000,
+    p.add_argument("--port", type=whole, default=9000,
                    help="UDP port, 0: any free one (default %(default)s)")
     p.add_argument("--host", default="127.0.0.1", help="address to bind (default %(default)s)")
     p.add_argument("--rig-file", metavar="RIGFILE",
                    help="the rig the node emulates: its encoders, output, motor, track, pole "
                    "and friction (give the master the same file: cartpole hil --rig-file) "
                    "(default: the calibrated IP02, examples/rigs/ip02_sim.toml)")
-    p.add_argument("--place-deg", type=float, metavar="DEG",
+    p.add_argument("--place-deg", type=finite, metavar="DEG",
                    help="the operator holds the pole this far from upright after homing and "
                         "lets go at arming, a catch (default: it stays hanging)")
-    p.add_argument("--duration", type=float, metavar="S",
+    p.add_argument("--duration", type=finite, metavar="S",
                    help="stop after this many seconds (default: run until Ctrl-C)")
     for name, help_ in (("silent-after", "stop answering S s after a session's first read "
                          "(default: never)"),
@@ -35,7 +35,7 @@ def add_parser(sub, **fmt) -> None:
                         ("duplicate-every", "send every N-th reply twice (default: never)"),
                         ("glitch-at", "make the pole counter jump at S s (default: never)"),
                         ("estop-at", "press the emergency stop at S s (default: never)")):
-        p.add_argument(f"--{name}", type=float, help=help_, metavar={
+        p.add_argument(f"--{name}", type=finite, help=help_, metavar={
             "delay-ms": "MS", "duplicate-every": "N"}.get(name, "S"))
     p.add_argument("--priority", choices=PRIORITIES, default="realtime",
                    help="realtime: serve under SCHED_FIFO when the system permits it "
@@ -55,6 +55,7 @@ def run(args) -> int:
     from cartpole.hil import protocol as P
     from cartpole.hil.node import RigNode, check_node_options
     from cartpole.hil.rigfile import load_rig_file
+    from cartpole.signals import deferred_signals
     from plant.rig import RigParams
 
     faults = {k: v for k, v in (("silent_after", args.silent_after),
@@ -93,7 +94,9 @@ def run(args) -> int:
               "loopback: anyone who can reach that address can try to talk to the node (it "
               f"obeys only datagrams authenticated with the key in {key_file}); keep it on a "
               "lab-only interface behind a firewall", file=sys.stderr, flush=True)
-    print(f"rig-emulator listening on udp://{args.host}:{node.port}", flush=True)
-    node.serve(args.duration)
+    # SIGTERM and Ctrl-C end it, saying which; caught from before it says it listens.
+    with deferred_signals() as signalled:
+        print(f"rig-emulator listening on udp://{args.host}:{node.port}", flush=True)
+        node.serve(args.duration, signalled=signalled)
     return ExitStatus.OK
 

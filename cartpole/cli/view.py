@@ -6,7 +6,7 @@ import argparse
 import sys
 import time
 
-from cartpole.cli.common import UsageError
+from cartpole.cli.common import finite, UsageError
 from cartpole.errors import ExitStatus
 
 __all__ = ["add_parser", "run", "add_live_options", "start_live"]
@@ -62,7 +62,7 @@ def add_parser(sub, **fmt) -> None:
     p.add_argument("--allow-remote", action="store_true",
                    help="serve the page on every interface, not only loopback "
                    "(default: loopback only)")
-    p.add_argument("--for", dest="serve_s", type=float, default=None, metavar="S",
+    p.add_argument("--for", dest="serve_s", type=finite, default=None, metavar="S",
                    help="stop serving after S seconds (default: until Ctrl-C)")
     p.set_defaults(func=run)
 

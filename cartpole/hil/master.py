@@ -65,7 +65,7 @@ class HilConfig:
     method: int | None = None          # default: the preset's
     rate: float = 1000.0
     duration: float = 10.0
-    log: str = str(RESULTS_DIR / "hil.csv")
+    log: str = field(default_factory=lambda: str(new_log_path()))   # a new name each run
     summary: str | None = None         # None: not written
     clock: str = "real"
     plots: bool = True
@@ -230,6 +230,19 @@ def attack_note(packets: dict | None) -> str:
             note += (f"; the {side} rejected {foreign + forged} datagrams: {foreign} from other "
                      f"sources and {forged} that failed authentication")
     return note
+
+
+def new_log_path(folder=RESULTS_DIR, now=None) -> Path:
+    """A log name no earlier run took: ``folder/hil-YYYYmmdd-HHMMSS.csv`` in local time, with
+    ``-2``, ``-3`` ... added when that name, its summary or its metadata exists already, so
+    that a second run never replaces the first one's log (``--log FILE`` does, as named)."""
+    stem = "hil-" + time.strftime("%Y%m%d-%H%M%S", time.localtime(now))
+    folder = Path(folder)
+    for n in range(1, 10_000):
+        log = folder / (stem + ("" if n == 1 else f"-{n}") + ".csv")
+        if not any(p.exists() for p in (log, Path(summary_beside(log)), metadata_path(log))):
+            return log
+    raise ValueError(f"no free log name {stem}-N.csv left in folder {str(folder)!r}: give --log")
 
 
 def summary_beside(log) -> str:
@@ -723,4 +736,4 @@ def log_figures(path, hist: LatenessHistogram, cfg: HilConfig | None = None,
 __all__ = ["HilConfig", "run_hil", "controller_params", "SafeStop", "attack_note", "read_log",
            "plot_log", "break_wraps", "balanced_force", "force_line",
            "log_figures", "envelope", "progress_line", "handover_time", "LatenessHistogram",
-           "RESULTS_DIR", "LOG_FIELDS", "summary_beside", "MAX_RATE_HZ", "GIL_SWITCH_S"]
+           "RESULTS_DIR", "LOG_FIELDS", "summary_beside", "new_log_path", "MAX_RATE_HZ", "GIL_SWITCH_S"]

@@ -326,10 +326,11 @@ class RigNode:
         """Make :meth:`serve`, running in another thread, return within a millisecond."""
         self._stopped = True
 
-    def serve(self, duration: float | None = None, log=None) -> None:
+    def serve(self, duration: float | None = None, log=None, signalled=None) -> None:
         """Run until ``duration`` seconds have passed (default: the node's ``duration``,
-        None: forever) or Ctrl-C, saying what happens on ``log`` (default: the
-        ``sys.stderr`` of the moment).
+        None: forever), Ctrl-C or, when given, ``signalled()`` names a signal (the yield of
+        :func:`cartpole.signals.deferred_signals`), saying what happens on ``log`` (default:
+        the ``sys.stderr`` of the moment).
 
         Waits for datagrams in ``select`` (measured here: busy polling instead
         made the reply latency's tail worse on a shared 2-core machine) and keeps
@@ -346,12 +347,15 @@ class RigNode:
         gc.disable()      # no collector pauses; the loop makes no reference cycles
         with scheduling(self.priority) as got:
             print(f"rig-emulator: scheduling {got}", file=self.log, flush=True)
-            self._serve(end, self.log)
+            self._serve(end, self.log, signalled or (lambda: None))
 
-    def _serve(self, end, log) -> None:
+    def _serve(self, end, log, signalled) -> None:
         why = "asked to stop"            # by stop(), from another thread
         try:
             while (end is None or self.now() < end) and not self._stopped:
+                if signalled():
+                    why = f"by {signalled()}"
+                    break
                 ready, _, _ = select.select([self.sock], [], [], 0.001)
                 if ready:
                     try:
@@ -363,7 +367,7 @@ class RigNode:
                 elif self.now() - self.physics.t > 0.002:
                     self._advance()
                 self.watchdog()
-            if not self._stopped:
+            if not self._stopped and not signalled():
                 why = f"its duration of {self._serving_s:g} s ended"
         except KeyboardInterrupt:
             why = "interrupted"

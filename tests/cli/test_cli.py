@@ -288,6 +288,8 @@ def test_every_default_output_is_git_ignored():
         for action in p._actions:
             if action.dest in ("out", "log") and action.default:
                 outputs[(name, action.dest)] = Path(action.default)
+    from cartpole.hil.master import new_log_path
+    outputs[("hil", "log")] = new_log_path()             # a new name each run
     assert {k for k in outputs} >= {("simulate", "out"), ("reproduce", "out"),
                                      ("sweep", "out"), ("hil", "log")}
     for key, path in outputs.items():

@@ -104,3 +104,37 @@ def test_a_rig_file_that_is_a_fifo_says_so(capsys, tmp_path):
     assert main(["hil", "--rig", f"sim:{path}", "--log", str(tmp_path / "o" / "h.csv")]) == 2
     assert f"rig file '{path}' is not allowed: it is not a regular file but a FIFO" in \
         capsys.readouterr().err
+
+
+def _subcommand_actions():
+    import argparse
+
+    from cartpole.cli import build_parser
+    top = build_parser()
+    for action in top._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for name, sub in action.choices.items():
+                for a in sub._actions:
+                    yield name, a
+
+
+def test_no_option_parses_its_number_with_a_bare_float_or_int():
+    """A bare ``type=float`` says "invalid float value: 'abc'" (argparse's text); every
+    number goes through one of the CLI's types, which name the value and what is allowed."""
+    bare = [f"{name} {'/'.join(a.option_strings)}" for name, a in _subcommand_actions()
+            if a.type in (float, int)]
+    assert not bare, bare
+
+
+@pytest.mark.parametrize("argv, option", [
+    (["hil", "--rate", "abc"], "--rate"),
+    (["hil", "--max-late-periods", "2.5"], "--max-late-periods"),
+    (["rig-emulator", "--port", "x"], "--port"),
+    (["rig-check", "--volts", "nan"], "--volts"),
+])
+def test_a_number_that_is_none_is_refused_naming_it(capsys, argv, option):
+    assert main(argv) == ExitStatus.USAGE
+    err = capsys.readouterr().err
+    value = argv[-1]
+    assert f"argument {option}: {value!r} is not a" in err
+    assert f"see cartpole {argv[0]} --help" in err

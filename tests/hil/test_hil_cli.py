@@ -3,6 +3,7 @@ import io
 import json
 import math
 import os
+import re
 import stat
 import time
 
@@ -32,7 +33,7 @@ def cli(capsys, *argv):
     (["--fault", "estop_at"], "argument --fault: 'estop_at' is not allowed: write NAME=SECONDS"),
     (["--fault", "estop_at=soon"], "argument --fault: 'estop_at=soon' is not allowed: the value"),
     (["--rate", "0"], "rate=0.0 is not allowed: it must be a finite number > 0"),
-    (["--rate", "fast"], "argument --rate: invalid float value: 'fast'"),
+    (["--rate", "fast"], "argument --rate: 'fast' is not a finite number"),
     (["--stop-time", "-1"], "duration=-1.0 is not allowed"),
     (["--duration", "3"], "--duration is now --stop-time"),
     (["--rate", "1e-3", "--stop-time", "3"], "duration=3.0 at rate=0.001 is not allowed: the run"),
@@ -58,7 +59,7 @@ def test_bad_hil_options_are_one_line_exit_2_and_create_nothing(capsys, tmp_path
     (["--port", "70000"], "port=70000 is not allowed: an integer 0-65535"),
     (["--place-deg", "400"], "place_deg=400.0 is not allowed"),
     (["--duplicate-every", "0"], "duplicate_every=0.0 is not allowed: it must be an integer"),
-    (["--port", "x"], "argument --port: invalid int value: 'x'"),
+    (["--port", "x"], "argument --port: 'x' is not a whole number"),
 ])
 def test_bad_emulator_options_are_one_line_exit_2(capsys, tmp_path, monkeypatch, argv, message):
     monkeypatch.chdir(tmp_path)
@@ -233,22 +234,58 @@ def test_default_outputs_under_results_hil_and_progress_lines(fmus, capsys, tmp_
                          "--controller-fmu", str(fmus[0]))
     assert code == 0, err
     folder = tmp_path / "results" / "hil"
-    names = {"hil.csv", "hil.csv-metadata.json", "hil_summary.json", "hil_angle.png", "hil_position.png",
-             "hil_control.png", "hil_lateness.png"}
+    (log,) = folder.glob("*.csv")
+    stem = log.stem
+    assert re.fullmatch(r"hil-\d{8}-\d{6}", stem), stem
+    names = {f"{stem}.csv", f"{stem}.csv-metadata.json", f"{stem}_summary.json",
+             f"{stem}_angle.png", f"{stem}_position.png", f"{stem}_control.png",
+             f"{stem}_lateness.png"}
     assert {p.name for p in folder.iterdir()} == names
     assert {p.name for p in tmp_path.iterdir()} == {"results"}     # nothing in the cwd
-    summary = json.loads((folder / "hil_summary.json").read_text())
+    summary = json.loads((folder / f"{stem}_summary.json").read_text())
     assert json.loads(out) == summary and summary["balanced"]
     progress = [line for line in err.splitlines() if line.startswith("hil ")]
     assert [line.split()[1] for line in progress] == ["1.0", "2.0"]
-    cols = read_log(folder / "hil.csv")
+    cols = read_log(log)
     theta = math.degrees(cols["theta"][999])
     assert f"theta {theta:+7.2f} deg" in progress[0] and "overruns 0" in progress[0]
     # 2.5 s of balancing: under SETTLE_S + 1 s, so no force figures, and the line says why
     assert summary["force"] == dict.fromkeys(FORCE_METRICS)
     assert err.splitlines()[-1].startswith("hil: stop: duration reached; force not judged: "
                                            "balanced under 3 s (2 s to settle, 1 s to measure); "
-                                           "wrote results/hil/")
+                                           f"wrote results/hil/{stem}.csv, ")
+
+
+def test_a_second_run_without_log_keeps_the_first_runs_files(fmus, capsys, tmp_path,
+                                                             monkeypatch):
+    """Two runs in the same second, no --log: two logs and two summaries, none replaced;
+    --log names a file to replace, as every --out does."""
+    monkeypatch.chdir(tmp_path)
+    argv = ("hil", "--clock", "virtual", "--stop-time", "0.2", "--no-plots",
+            "--controller-fmu", str(fmus[0]))
+    for _ in range(3):
+        assert cli(capsys, *argv)[0] == 0
+    folder = tmp_path / "results" / "hil"
+    logs = sorted(folder.glob("*.csv"), key=lambda p: p.stat().st_mtime_ns)
+    assert len(logs) == 3 and len({p.name for p in logs}) == 3
+    for log in logs:
+        assert (folder / f"{log.stem}_summary.json").is_file()
+    assert cli(capsys, *argv, "--log", str(logs[0]))[0] == 0
+    assert len(list(folder.glob("*.csv"))) == 3            # replaced, as named
+    assert logs[0].stat().st_mtime_ns > max(p.stat().st_mtime_ns for p in logs[1:])
+
+
+def test_a_new_log_name_steps_past_every_file_a_run_left(tmp_path):
+    from cartpole.hil.master import new_log_path
+
+    now = 1_800_000_000.0
+    first = new_log_path(tmp_path, now)
+    assert first.parent == tmp_path and first.suffix == ".csv"
+    (tmp_path / (first.stem + "_summary.json")).write_text("{}")     # only its summary left
+    second = new_log_path(tmp_path, now)
+    assert second.name == first.stem + "-2.csv"
+    second.write_text("")
+    assert new_log_path(tmp_path, now).name == first.stem + "-3.csv"
 
 
 def test_the_closing_line_and_the_summary_carry_the_balanced_force(fmus, capsys, tmp_path):
@@ -391,6 +428,29 @@ def test_the_emulator_says_why_it_stopped_and_how_many_datagrams_it_got(capsys, 
         serving.join(10)
     assert "rig-emulator: stopped (asked to stop) after 3 datagrams received" in log.getvalue()
 
+
+
+@pytest.mark.parametrize("signame", ["SIGTERM", "SIGINT"])
+def test_the_emulator_stopped_by_a_signal_says_so_on_stderr(tmp_path, signame):
+    """``kill`` (SIGTERM) or Ctrl-C (SIGINT): the emulator says which stopped it and how many
+    datagrams it had, and exits 0 (a service's normal end)."""
+    import signal
+    import subprocess
+    import sys
+
+    key = key_file(tmp_path, "ab" * 32)
+    node = subprocess.Popen([sys.executable, "-m", "cartpole", "rig-emulator", "--port", "0",
+                             "--priority", "normal", "--key-file", str(key)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert node.stdout.readline().startswith("rig-emulator listening on udp://127.0.0.1:")
+        node.send_signal(getattr(signal, signame))
+        _, err = node.communicate(timeout=30)
+    finally:
+        node.kill()
+    assert node.returncode == 0, err
+    assert f"rig-emulator: stopped (by {signame}) after 0 datagrams received" in err, err
+    assert "Traceback" not in err, err
 
 def test_the_swing_up_angle_plot_breaks_at_the_wrap_instead_of_a_vertical_line(tmp_path):
     """A pole that turns over (a swing-up's spins): theta wraps at +-180 deg in the log; the
