@@ -11,7 +11,7 @@ from __future__ import annotations
 from pathlib import Path
 from cartpole.errors import InvalidValueError
 
-__all__ = ["DIST", "INSTALLED", "FILES", "FMI3_DIR", "installed", "default", "resolve",
+__all__ = ["DIST", "INSTALLED", "FILES", "FMI3_DIR", "FMI3_FILES", "installed", "default", "resolve",
            "beside", "CONTROLLER_FMU", "PLANT_FMU", "NATIVE_PLANT_FMU", "SSP", "default_help"]
 
 DIST = Path("dist")             # relative: resolved against the working directory when used
@@ -22,6 +22,9 @@ FILES = {"controller": "CartPoleController.fmu", "plant": "CartPolePlant.fmu",
          "native_plant": "CartPolePlantNative.fmu"}
 # The folder under dist/ of the FMI 3.0 builds (build.py's FMI3_DIR; a test holds them equal).
 FMI3_DIR = "fmi3"
+# The FMI 3.0 builds, relative to the folder of FILES (the SSP there bundles the FMI 3.0 pair).
+FMI3_FILES = {"controller": f"{FMI3_DIR}/CartPoleController.fmu", "ssp": f"{FMI3_DIR}/CartPole.ssp",
+              "native_plant": "CartPolePlantNative3.fmu"}
 
 
 def installed() -> bool:

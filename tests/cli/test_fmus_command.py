@@ -6,7 +6,13 @@ import pytest
 from cartpole import cli
 from cartpole.cosim import paths
 
-NAMES = sorted(paths.FILES.values())     # the controller, the plants and the SSP
+FMI2 = list(paths.FILES.values())          # the controller, the plants and the SSP
+FMI3 = list(paths.FMI3_FILES.values())     # the same in FMI 3.0 (two of them under fmi3/)
+NAMES = sorted(FMI2 + FMI3)
+
+
+def written(out: Path) -> list[str]:
+    return sorted(str(p.relative_to(out)) for p in out.rglob("*") if p.is_file())
 
 
 @pytest.fixture
@@ -21,10 +27,10 @@ def test_writes_the_installed_files_byte_for_byte(installed_here, tmp_path, caps
     out = tmp_path / "a" / "b"
     (tmp_path / "a").mkdir()
     assert cli.main(["fmus", "--out", str(out)]) == 0
-    assert sorted(p.name for p in out.iterdir()) == NAMES
+    assert written(out) == NAMES
     for name in NAMES:
         assert (out / name).read_bytes() == (installed_here / name).read_bytes()
-    assert capsys.readouterr().out.split() == [str(out / n) for n in paths.FILES.values()]
+    assert capsys.readouterr().out.split() == [str(out / n) for n in FMI2 + FMI3]
     assert paths.default("controller") == installed_here / "CartPoleController.fmu"
     assert "installed with cartpole" in paths.default_help("plant")
 
@@ -44,3 +50,14 @@ def test_out_must_be_a_folder(installed_here, tmp_path, capsys):
     (tmp_path / "f").write_text("")
     assert cli.main(["fmus", "--out", str(tmp_path / "f")]) == 2
     assert "--out" in capsys.readouterr().err and (tmp_path / "f").read_text() == ""
+
+
+@pytest.mark.parametrize("version, names", [("2", FMI2), ("3", FMI3)])
+def test_one_standards_files_only(installed_here, tmp_path, capsys, version, names):
+    out = tmp_path / "out"
+    assert cli.main(["fmus", "--out", str(out), "--fmi-version", version]) == 0
+    assert written(out) == sorted(names)
+    from fmpy import read_model_description
+    for name in names:
+        if name.endswith(".fmu"):
+            assert read_model_description(str(out / name)).fmiVersion == f"{version}.0"
