@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import math
 
-from cartpole.cli.common import whole, ExitStatus, UsageError, add_fmu_options, check_fmu, positive
+from cartpole.cli.common import (whole, ExitStatus, UsageError, add_fmu_options, check_fmu,
+                                 check_output_file, make_parents, positive)
 
 __all__ = ["add_parser", "run"]
 
@@ -20,23 +21,36 @@ def add_parser(sub, **fmt) -> None:
                    help="seed of the sampling jitter (default: %(default)s)")
     p.add_argument("--hil", action="store_true", help="the closed-loop table instead: HIL "
                    "runs of LQR and ASTDTSMC with each estimator (virtual clock)")
+    p.add_argument("--page", metavar="FILE", help="also write the table as a Markdown results "
+                   "page naming the command and the machine, e.g. docs/results/estimation.md "
+                   "(default: none)")
     add_fmu_options(p, plant=False)
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
     """Print :func:`cartpole.studies.estimation.table` of a fresh study, or with ``--hil``
-    :func:`~cartpole.studies.estimation.hil_table`."""
+    :func:`~cartpole.studies.estimation.hil_table`; with ``--page`` also as a results page
+    (:func:`~cartpole.studies.estimation.page`)."""
     from cartpole.studies import estimation
 
+    if args.page:
+        make_parents(check_output_file(args.page, "--page"))
     if args.hil:
         check_fmu(args.controller_fmu, "controller")
-        print(estimation.hil_table(estimation.hil_rows(args.controller_fmu)))
-        return ExitStatus.OK
-    shortest = estimation.SKIP_S + estimation.MAX_LAG_S
-    if not (math.isfinite(args.stop_time) and args.stop_time > shortest):
-        raise UsageError(f"--stop-time {args.stop_time!r} is not allowed: it must be > "
-                         f"{shortest:g} s (the first {estimation.SKIP_S:g} s is skipped, lags "
-                         f"up to {estimation.MAX_LAG_S * 1e3:g} ms are fitted)")
-    print(estimation.table(estimation.study(stop_time=args.stop_time, seed=args.seed)))
+        text = estimation.hil_table(estimation.hil_rows(args.controller_fmu))
+        command = "cartpole estimation --hil"
+    else:
+        shortest = estimation.SKIP_S + estimation.MAX_LAG_S
+        if not (math.isfinite(args.stop_time) and args.stop_time > shortest):
+            raise UsageError(f"--stop-time {args.stop_time!r} is not allowed: it must be > "
+                             f"{shortest:g} s (the first {estimation.SKIP_S:g} s is skipped, "
+                             f"lags up to {estimation.MAX_LAG_S * 1e3:g} ms are fitted)")
+        text = estimation.table(estimation.study(stop_time=args.stop_time, seed=args.seed))
+        command = f"cartpole estimation --stop-time {args.stop_time:g} --seed {args.seed}"
+    print(text)
+    if args.page:
+        from cartpole.results.outputs import write_text
+
+        write_text(args.page, estimation.page(text, command, args.page, args.hil), "--page")
     return ExitStatus.OK

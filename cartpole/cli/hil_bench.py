@@ -25,10 +25,31 @@ def add_parser(sub, **fmt) -> None:
                    "with its page closed, then open in headless Chromium")
     p.add_argument("--tabs", type=whole, default=1, metavar="N",
                    help="with --live: the page open in N tabs (default %(default)s)")
+    p.add_argument("--page", metavar="FILE", help="the real-time page instead, written to "
+                   "FILE (e.g. docs/results/realtime.md): for each --hogs count, the bare loop, "
+                   "a catch and a swing-up over UDP and a swing-up on the sim rig, each "
+                   "--stop-time s on the real clock (default: none)")
+    p.add_argument("--hogs", type=_hog_counts, default=(0, 2), metavar="N[,N...]",
+                   help="with --page: the counts of CPU-bound processes to run it beside "
+                   "(default 0,2)")
     add_fmu_options(p, plant=False)
     p.add_argument("--json", metavar="FILE", help="also write the figures to this JSON file "
                    "(default: none)")
     p.set_defaults(func=run)
+
+
+def _hog_counts(text: str) -> tuple:
+    """``N[,N...]``: counts of CPU-bound processes, each 0 to 8."""
+    import argparse
+
+    try:
+        counts = tuple(int(part) for part in text.split(","))
+    except ValueError:
+        counts = ()
+    if not counts or any(not 0 <= n <= 8 for n in counts):
+        raise argparse.ArgumentTypeError(f"{text!r} is not allowed: give counts 0 to 8, "
+                                         "comma-separated, e.g. 0,2")
+    return counts
 
 
 def run(args) -> int:
@@ -36,10 +57,19 @@ def run(args) -> int:
     from cartpole.studies.hil_bench import report
 
     check_fmu(args.controller_fmu, "controller")
-    if args.json:
-        make_parents(check_output_file(args.json, "--json"))
+    for option in ("json", "page"):
+        if getattr(args, option):
+            make_parents(check_output_file(getattr(args, option), f"--{option}"))
+    if args.page and (args.plots or args.live):
+        from cartpole.cli.common import UsageError
+        raise UsageError("--page is not allowed with --plots or --live: it is a measurement "
+                         "of its own")
     if not 1 <= args.tabs <= 10:
         from cartpole.cli.common import UsageError
         raise UsageError(f"--tabs {args.tabs} is not allowed: 1 to 10")
     return report(args.stop_time, args.rate, args.priority, args.plots, args.controller_fmu,
-                  args.json, live=args.live, tabs=args.tabs)
+                  args.json, live=args.live, tabs=args.tabs, page=args.page,
+                  hog_counts=args.hogs,
+                  command=f"cartpole hil-bench --page FILE --stop-time {args.stop_time:g} "
+                  f"--rate {args.rate:g} --priority {args.priority} --hogs "
+                  + ",".join(map(str, args.hogs)))

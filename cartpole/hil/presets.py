@@ -123,18 +123,18 @@ RIG_GAINS = {**RIG_MODEL, "lambda1": 4.0, "lambda2": 0.3, "z_U": 0.15, "phi_z": 
 # them; docs/explanation/rig-presets.md quotes the study). A preset runs its own method with its own gains; asked
 # for another method (cartpole hil --method), it runs that method with these.
 RIG_METHOD_GAINS = {
-    "dsmc": {**RIG_MODEL, "lambda1": 6.0, "lambda2": 0.5, "z_U": 0.15, "phi_z": 1.0,
-             "K": 150.0, "phi1": 10.0, **CURE},
-    # A softer cart surface (lambda2 = 0.5) damps the slow cycle the cart's Coulomb friction
-    # drives (with 1, DTSMC's pole swung +-1 deg); ADTSMC's fixed gain K/phi2 = 10, not 20,
-    # which the Kalman filter's lag turned into a cycle at the force limit.
-    "dtsmc": {**RIG_MODEL, "lambda1": 4.0, "lambda2": 0.5, "z_U": 0.15, "phi_z": 1.0,
+    # The winners of `cartpole rig-tune --stage gains` with the presets' force-model filter
+    # (docs/results/rig_tune_gains.md): its smooth force left room for stiffer surfaces and
+    # switching gains than the Kalman filter's lag allowed. A soft cart surface (lambda2 0.3
+    # to 0.5) still damps the slow cycle the cart's Coulomb friction drives.
+    "dsmc": {**RIG_MODEL, "lambda1": 8.0, "lambda2": 0.5, "z_U": 0.15, "phi_z": 1.0,
+             "K": 250.0, "phi1": 10.0, **CURE},
+    "dtsmc": {**RIG_MODEL, "lambda1": 6.0, "lambda2": 0.5, "z_U": 0.15, "phi_z": 1.0,
               "K": 150.0, "phi1": 10.0, **CURE},
-    # With the cure, ADTSMC's cart surface 0.3 holds the pole within 1 deg (0.5: 1.1 deg).
-    "adtsmc": {**RIG_MODEL, "lambda1": 5.0, "lambda2": 0.3, "z_U": 0.15, "phi_z": 1.0,
-               "K": 50.0, "phi1": 10.0, "kappa1": 0.05, **CURE},
+    "adtsmc": {**RIG_MODEL, "lambda1": 7.0, "lambda2": 0.3, "z_U": 0.15, "phi_z": 1.0,
+               "K": 100.0, "phi1": 10.0, "kappa1": 0.05, **CURE},
     "astdtsmc": RIG_GAINS,
-    "lqr": {**RIG_MODEL, "q_theta": 0.2, "q_x": 0.25, "r_u": 3.0},
+    "lqr": {**RIG_MODEL, "q_theta": 0.1, "q_x": 0.25, "r_u": 3.0},
 }
 
 
@@ -169,15 +169,15 @@ SWINGUP = {"v_pump": 0.45, "q_band": 0.1, "k_vel": 30.0, "a_max": 5.0, "k_x": 8.
 # still but the cart swings slowly against its Coulomb friction: a softer cart loop (phi_z
 # above 1: z_U / phi_z is the pole tilt asked per m/s of S2) chatters less, a stiffer pole
 # surface (lambda1) holds the angle closer.
-SWINGUP_METHOD_GAINS = {
-    "dsmc": {**RIG_MODEL, "lambda1": 6.0, "lambda2": 1.0, "z_U": 0.15, "phi_z": 1.0,
+SWINGUP_METHOD_GAINS = {     # `cartpole rig-tune --stage swingup` (docs/results/rig_tune_swingup.md)
+    "dsmc": {**RIG_MODEL, "lambda1": 8.0, "lambda2": 1.0, "z_U": 0.15, "phi_z": 1.0,
              "K": 150.0, "phi1": 10.0, **CURE},
-    "dtsmc": {**RIG_MODEL, "lambda1": 5.5, "lambda2": 1.0, "z_U": 0.15, "phi_z": 1.5,
+    "dtsmc": {**RIG_MODEL, "lambda1": 6.0, "lambda2": 1.0, "z_U": 0.15, "phi_z": 1.5,
               "K": 150.0, "phi1": 10.0, **CURE},
-    "adtsmc": {**RIG_MODEL, "lambda1": 5.0, "lambda2": 1.0, "z_U": 0.15, "phi_z": 1.5,
+    "adtsmc": {**RIG_MODEL, "lambda1": 7.0, "lambda2": 1.0, "z_U": 0.15, "phi_z": 1.5,
                "K": 100.0, "phi1": 10.0, "kappa1": 0.05, **CURE},
     "astdtsmc": {**RIG_GAINS, "phi_z": 1.5},
-    "lqr": {**RIG_MODEL, "q_theta": 0.2, "q_x": 0.25, "r_u": 3.0},
+    "lqr": {**RIG_MODEL, "q_theta": 0.1, "q_x": 0.25, "r_u": 3.0},
 }
 
 PRESETS = {

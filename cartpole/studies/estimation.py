@@ -8,7 +8,7 @@ drivers, two regimes a law puts an estimator in: ``lqr``, the LQR baseline on
 the true state plus a force of three sines (1.3, 3.7 and 7.9 Hz, 1.5 N each)
 that keeps the pole and the cart moving; ``astdtsmc``, the rig preset of
 ASTDTSMC on the true state, whose sampled super-twisting force flips at almost
-every sample (the chattering of issue 14): a pole acceleration no smooth model
+every sample (its chattering): a pole acceleration no smooth model
 expects.
 
 For each estimator and rate: the lag [ms] is the delay ``d`` that best explains the
@@ -23,8 +23,8 @@ computed from the angle, position and velocities each estimator gives the law;
 :func:`study` returns its rows and :func:`table` formats them. ``--hil`` prints
 instead what each estimator does in the closed loop: :func:`hil_rows` runs the HIL
 master (virtual clock, the controller FMU) for LQR and ASTDTSMC with each estimator,
-catch 30 s and swing-up 60 s, at 1 kHz and 200 Hz, and :func:`force_measures` takes
-issue 14's measures from each log.
+catch 30 s and swing-up 60 s, at 1 kHz and 200 Hz, each log scored as the rig study
+scores it (the force above 2 Hz over the balanced stretch, ...).
 """
 from __future__ import annotations
 
@@ -41,7 +41,9 @@ from plant.rig import Encoders, RigParams, RigPhysics, dac_code, dac_volts, jitt
 
 from cartpole.hil.presets import RIG_MODEL, SWINGUP_GAINS
 
-__all__ = ["RATES", "DRIVERS", "CANDIDATES", "force_measures", "hil_rows", "hil_table", "trajectory", "lag_and_noise", "study", "table"]
+__all__ = ["RATES", "DRIVERS", "CANDIDATES", "hil_rows", "hil_table", "trajectory",
+           "lag_and_noise", "study", "table", "page"]
+
 
 RATES = (1000.0, 200.0)
 SKIP_S = 1.0                    # the first second: the estimators start from rest
@@ -70,7 +72,7 @@ CANDIDATES = (
      _kalman(JERK_POLE / 4, JERK_CART / 4)),
     (f"kalman, jerk {JERK_POLE:g} / {JERK_CART:g}, quantization only", None,
      _kalman(JERK_POLE, JERK_CART, 0)),
-    (f"kalman, jerk {JERK_POLE:g} / {JERK_CART:g} (default)", "kalman",
+    (f"kalman, jerk {JERK_POLE:g} / {JERK_CART:g} (as `kalman`)", "kalman",
      _kalman(JERK_POLE, JERK_CART)),
     (f"kalman, jerk {JERK_POLE * 4:g} / {JERK_CART * 4:g}", None,
      _kalman(JERK_POLE * 4, JERK_CART * 4)),
@@ -179,43 +181,20 @@ def table(rows) -> str:
     return "\n".join(lines)
 
 
-def force_measures(log, rate: float, balance_start: float = 0.0) -> dict:
-    """Issue 14's measures of a HIL log after the first 0.5 s of balancing.
-
-    ``sign_changes`` (share of samples where the FMU's force ``u`` changes sign),
-    ``rms_above_average`` [N] (RMS of ``u`` minus its 20 ms moving average centred on
-    each sample), ``at_limit`` (samples whose applied force is at the amplifier's limit),
-    ``max_theta_last_10s`` [deg] and ``max_x`` [m] (the whole run).
-    """
-    from cartpole.hil.master import read_log
-
-    c = read_log(log, ("t_sample", "theta", "x", "u", "u_applied"))
-    t, u = np.array(c["t_sample"]), np.array(c["u"])
-    keep = t >= balance_start + 0.5
-    uu = u[keep]
-    n = max(1, int(round(0.02 * rate)))
-    average = np.convolve(uu, np.ones(n) / n, mode="valid")
-    above = uu[n // 2:n // 2 + len(average)] - average
-    last = t >= t[-1] - 10.0
-    return {"sign_changes": float(np.mean(np.sign(uu[1:]) != np.sign(uu[:-1]))),
-            "rms_above_average": float(np.sqrt(np.mean(above ** 2))),
-            "at_limit": int(np.sum(np.abs(np.array(c["u_applied"])[keep])
-                                   >= RigParams().max_force - 1e-9)),
-            "max_theta_last_10s": float(np.degrees(np.abs(np.array(c["theta"])[last]).max())),
-            "max_x": float(np.abs(c["x"]).max())}
-
-
 HIL_RUNS = (("catch", 30.0), ("swingup", 60.0))
 
 
 def hil_rows(controller_fmu, methods=("lqr", "astdtsmc"), estimators=MASTER_ESTIMATORS,
              runs=HIL_RUNS, rates=RATES, folder=None) -> list:
     """One HIL run (sim rig, virtual clock) per method, estimator, preset and rate: the
-    summary's ``balanced`` and ``iae_theta_deg_s`` with :func:`force_measures`."""
+    summary's ``balanced`` and the rig study's scoring of its log
+    (:func:`cartpole.results.balance.balance_quality`: the force above 2 Hz, its dominant
+    frequency and peak-to-peak, theta's std over the balanced stretch, ...)."""
     import tempfile
     from pathlib import Path
 
-    from cartpole.hil.master import HilConfig, handover_time, read_log, run_hil
+    from cartpole.hil.master import HilConfig, read_log, run_hil
+    from cartpole.results.balance import balance_quality
     from plant import interface
 
     rows = []
@@ -227,23 +206,53 @@ def hil_rows(controller_fmu, methods=("lqr", "astdtsmc"), estimators=MASTER_ESTI
                                   method=interface.code("controller", "method", method),
                                   duration=duration, clock="virtual", plots=False,
                                   estimator=est, log=str(log)))
-            start = handover_time(read_log(log, ("t_sample", "mode"))) or 0.0
+            cols = read_log(log, ("t_sample", "mode", "theta", "x", "u_applied"))
             rows.append({"method": method, "estimator": est, "preset": preset,
                          "rate_hz": rate, "balanced": s["balanced"],
-                         "iae_theta_deg_s": s["iae_theta_deg_s"],
-                         **force_measures(log, rate, start)})
+                         **balance_quality(cols, RigParams().max_force)})
     return rows
 
 
 def hil_table(rows) -> str:
     """The rows of :func:`hil_rows` as a Markdown table."""
-    lines = ["| run | rate | method | estimator | balanced | sign changes | RMS of u above "
-             "its 20 ms average [N] | samples at the limit | max \\|theta\\|, last 10 s "
-             "[deg] | max \\|x\\| [m] |",
-             "|---|---:|---|---|---|---:|---:|---:|---:|---:|"]
+    lines = ["| run | rate | method | estimator | balanced | force RMS above 2 Hz [N] | "
+             "dominant [Hz] | force peak-to-peak [N] | theta std [deg] | max \\|theta\\|, "
+             "last 10 s [deg] | max \\|x\\| [m] |",
+             "|---|---:|---|---|---|---:|---:|---:|---:|---:|---:|"]
     for r in rows:
         lines.append(f"| {r['preset']} | {r['rate_hz']:g} Hz | {r['method']} | "
                      f"{r['estimator']} | {'yes' if r['balanced'] else 'no'} | "
-                     f"{r['sign_changes']:.1%} | {r['rms_above_average']:.3f} | "
-                     f"{r['at_limit']} | {r['max_theta_last_10s']:.2f} | {r['max_x']:.3f} |")
+                     f"{r['u_rms_above_2hz_n']:.3f} | {r['u_dominant_hz']:.1f} | "
+                     f"{r['u_peak_to_peak_n']:.2f} | {r['theta_std_deg']:.3f} | "
+                     f"{r['max_abs_theta_last10_deg']:.2f} | {r['max_abs_x_m']:.3f} |")
     return "\n".join(lines)
+
+
+
+def page(table_text: str, command: str, written_to: str, hil: bool) -> str:
+    """A results page of :func:`table` (or, ``hil``, :func:`hil_table`): the command and the
+    machine, what was measured, the table."""
+    from cartpole.results.outputs import page_header
+
+    if hil:
+        title = "# Velocity estimators in the closed loop"
+        what = ("HIL runs on the sim rig (calibrated IP02, virtual clock, the controller "
+                "FMU): LQR and ASTDTSMC with their rig gains and each estimator of "
+                "`cartpole hil --estimator`, the catch (30 s) and the swing-up (60 s), at "
+                "1 kHz and 200 Hz. Each log is scored as the rig study scores it, over the "
+                "balanced stretch from 2 s after the catch or the handover: the force's RMS "
+                "above 2 Hz, its dominant frequency and peak-to-peak, theta's std; "
+                "|theta| over the last 10 s, |x| over the run.")
+    else:
+        title = "# Velocity estimators on the rig's encoders"
+        what = ("One sampled trajectory per loop rate and driver on the sim rig's physics "
+                "(quantized encoders, sampling jitter, the 12-bit DAC); every estimator runs "
+                "on the same counts and none acts on the loop. Lag: the delay that best "
+                "explains the estimate as the true signal late by it; noise: the RMS left at "
+                "that delay; S1: ASTDTSMC's pole surface from each estimator's state, its "
+                "RMS error against the true S1. The force-model filter (`model`, the "
+                "presets' default) needs the force the law applies, which this open-loop "
+                "harness does not feed it: its figures are in the closed-loop page "
+                "(`cartpole estimation --hil`).")
+    return (page_header(command, written_to) + "\n" + title + "\n\n" + what + "\n\n"
+            + table_text + "\n")

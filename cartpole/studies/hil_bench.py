@@ -15,11 +15,15 @@ time ``plot_log`` takes for the log of a ``--stop-time`` s swing-up (virtual
 clock; matplotlib's import counted when this process had not imported it).
 ``--live``: instead, what the live view costs the loop: two sim-rig real-clock catches
 of ``--stop-time`` s one after the other, the page closed, then open in ``--tabs``
-tabs of a headless Chromium (:func:`live_cost`).
+tabs of a headless Chromium (:func:`live_cost`). ``--page FILE``: instead, the real-time
+page (:func:`realtime_runs`, :func:`realtime_page`): for each count of ``--hogs``
+(CPU-bound processes started beside it), the bare loop, then a catch and a swing-up over
+UDP against the emulator and a swing-up on the sim rig on the real clock.
 Nothing is asserted: these are figures of this machine.
 """
 from __future__ import annotations
 
+import contextlib
 import json
 import subprocess
 import sys
@@ -108,11 +112,126 @@ def live_cost(duration: float, rate: float, priority: str, controller: str,
     return out
 
 
+@contextlib.contextmanager
+def emulator(duration: float, priority: str, place_deg: float | None = 6.0):
+    """A ``cartpole rig-emulator`` process on a free loopback port for ``duration`` s
+    (and some to spare); yields its ``udp://`` URL and stops it on the way out."""
+    argv = [sys.executable, "-m", "cartpole", "rig-emulator", "--port", "0",
+            "--duration", str(duration + 15), "--priority", priority]
+    if place_deg is not None:
+        argv += ["--place-deg", str(place_deg)]
+    node = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    try:
+        yield "udp://127.0.0.1:" + node.stdout.readline().rsplit(":", 1)[1].strip()
+    finally:
+        node.terminate()
+        node.wait(timeout=10)
+
+
+@contextlib.contextmanager
+def hogs(n: int):
+    """``n`` CPU-bound processes (``while 1: pass``) for the time of the block."""
+    procs = [subprocess.Popen([sys.executable, "-c", "while 1: pass"]) for _ in range(n)]
+    try:
+        time.sleep(0.5 if n else 0.0)         # running before the measurement starts
+        yield
+    finally:
+        for proc in procs:
+            proc.kill()
+            proc.wait(timeout=10)
+
+
+# The real-time page's runs: label, rig ("udp": the emulator), preset.
+REALTIME_RUNS = (("catch over UDP", "udp", "catch"), ("swing-up over UDP", "udp", "swingup"),
+                 ("swing-up, sim rig, real clock", "sim", "swingup"))
+
+
+def realtime_runs(duration: float, rate: float, priority: str, controller: str,
+                  hog_counts=(0, 2)) -> list[dict]:
+    """For each count of hogs (:func:`hogs`): the bare loop, then each of
+    :data:`REALTIME_RUNS` for ``duration`` s at ``rate``; one dict per run: ``hogs``,
+    ``run``, and the run's summary (``bare``: :func:`bare_loop`'s figures)."""
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for n in hog_counts:
+            with hogs(n):
+                with scheduling(priority) as got:
+                    bare = bare_loop(duration, rate)
+                rows.append({"hogs": n, "run": "bare paced loop", "scheduling": got,
+                             "bare": bare})
+                for label, rig, preset in REALTIME_RUNS:
+                    log = Path(tmp) / f"{n}_{preset}_{rig}.csv"
+                    with contextlib.ExitStack() as stack:
+                        url = rig if rig == "sim" else stack.enter_context(emulator(
+                            duration, priority, 6.0 if preset == "catch" else None))
+                        s = run_hil(HilConfig(rig=url, controller=controller, rate=rate,
+                                              duration=duration, log=str(log), plots=False,
+                                              priority=priority, preset=preset,
+                                              clock="real"))
+                    rows.append({"hogs": n, "run": label, "summary": s})
+    return rows
+
+
+def realtime_page(rows: list[dict], command: str, written_to: str, duration: float,
+                  rate: float, priority: str) -> str:
+    """:func:`realtime_runs`' rows as a results page."""
+    from cartpole.results.outputs import page_header
+
+    lines = [page_header(command, written_to), "# Real-time figures of the HIL loop\n",
+             f"Each run {duration:g} s at {rate:g} Hz, `--priority {priority}`, default "
+             "settings; \"hogs\": CPU-bound processes (`python3 -c 'while 1: pass'`) beside "
+             "it. The bare paced loop does no work: what this machine's scheduler allows. "
+             "A run that stops on a timing bound stopped safely (zero, then disarm); the "
+             "stop says which bound and when.\n",
+             "| hogs | run | stop | balanced | periods | overruns | lateness p99 [us] | "
+             "max [ms] | longest silence [ms] | most time lost in `tau` [ms] | most "
+             "overruns in a row | max \\|x\\| [m] |",
+             "|---:|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    for r in rows:
+        if "bare" in r:
+            b = r["bare"]
+            lines.append(f"| {r['hogs']} | {r['run']} ({r['scheduling']}) | - | - | "
+                         f"{b['periods']} | {b['missed']} | {b['p99_us']:.0f} | "
+                         f"{b['max_us'] / 1e3:.1f} | - | - | - | - |")
+            continue
+        s = r["summary"]
+        t = s["timing"]
+        lines.append(f"| {r['hogs']} | {r['run']} | {s['stop_reason']} | "
+                     f"{'yes' if s['balanced'] else 'no'} | {s['samples']} | "
+                     f"{s['overruns']} | {s['lateness_us']['p99']:.0f} | "
+                     f"{s['lateness_us']['max'] / 1e3:.1f} | {t['silence_max_s'] * 1e3:.1f} | "
+                     f"{t['lateness_max_s'] * 1e3:.1f} | {t['late_periods_max']} | "
+                     f"{s['max_abs_x_m']:.3f} |")
+    from cartpole.results.outputs import machine
+    lines.append(f"\nMachine: {machine()}; load average "
+                 + ", ".join(f"{v:.1f}" for v in _load()) + " when it ended (other "
+                 "processes' load counts, as on a shared bench PC).")
+    return "\n".join(lines) + "\n"
+
+
+def _load() -> tuple:
+    try:
+        import os
+        return os.getloadavg()
+    except OSError:
+        return (float("nan"),) * 3
+
+
 def report(duration: float = 60.0, rate: float = 1000.0, priority: str = "realtime",
            plots: bool = False, controller_fmu: str = paths.CONTROLLER_FMU,
-           json_path: str | None = None, live: bool = False, tabs: int = 1) -> int:
+           json_path: str | None = None, live: bool = False, tabs: int = 1,
+           page: str | None = None, hog_counts=(0, 2), command: str = "cartpole hil-bench") -> int:
     """Measure and print: the bare loop beside the HIL loop over UDP, or (``plots``) the
-    cost of the log's figures; also into ``json_path``. ``cartpole hil-bench`` runs it."""
+    cost of the log's figures, or (``page``) the real-time page; also into ``json_path``.
+    ``cartpole hil-bench`` runs it."""
+    if page:
+        rows = realtime_runs(duration, rate, priority, controller_fmu, hog_counts)
+        text = realtime_page(rows, command, page, duration, rate, priority)
+        write_text(page, text, "--page")
+        print(text)
+        if json_path:
+            write_text(json_path, json.dumps(rows, indent=2, default=str), "--json")
+        return 0
     if plots:
         r = plot_time(duration, controller_fmu)
         print(f"plot_log of a {duration:g} s log ({r['rows']} rows): {r['plot_s']:.2f} s"
@@ -140,21 +259,12 @@ def report(duration: float = 60.0, rate: float = 1000.0, priority: str = "realti
     with scheduling(priority) as got:
         bare = bare_loop(duration, rate)
     bare["scheduling"] = got
-    node = subprocess.Popen([sys.executable, "-m", "cartpole", "rig-emulator", "--port", "0",
-                             "--place-deg", "6", "--duration", str(duration + 15),
-                             "--priority", priority],
-                            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
-    try:
-        url = "udp://127.0.0.1:" + node.stdout.readline().rsplit(":", 1)[1].strip()
-        with tempfile.TemporaryDirectory() as tmp:
-            t = time.perf_counter()
-            s = run_hil(HilConfig(rig=url, controller=controller_fmu, rate=rate,
-                                  duration=duration, log=str(Path(tmp) / "log.csv"),
-                                  plots=False, priority=priority))
-            wall = time.perf_counter() - t
-    finally:
-        node.terminate()
-        node.wait(timeout=10)
+    with emulator(duration, priority) as url, tempfile.TemporaryDirectory() as tmp:
+        t = time.perf_counter()
+        s = run_hil(HilConfig(rig=url, controller=controller_fmu, rate=rate,
+                              duration=duration, log=str(Path(tmp) / "log.csv"),
+                              plots=False, priority=priority))
+        wall = time.perf_counter() - t
     hil = {"periods_run": s["samples"], "overruns": s["overruns"], "stale": s["stale_samples"],
            **{f"{k}_us": v for k, v in s["lateness_us"].items()}, "stop_reason": s["stop_reason"],
            "wall_s": wall, "scheduling": s["scheduling"]}
@@ -170,4 +280,5 @@ def report(duration: float = 60.0, rate: float = 1000.0, priority: str = "realti
     return 0
 
 
-__all__ = ["bare_loop", "plot_time", "live_cost", "report"]
+__all__ = ["bare_loop", "plot_time", "live_cost", "report", "emulator", "hogs",
+           "REALTIME_RUNS", "realtime_runs", "realtime_page"]

@@ -403,9 +403,11 @@ TASK = ("cartpole.studies.rig_study", "run_case")
 
 def run_rig_study(study: RigStudy, out, workers: int | None = None,
                   scheduler: str | None = None, resume: bool = False,
-                  controller_fmu=paths.CONTROLLER_FMU, progress=True) -> dict:
+                  controller_fmu=paths.CONTROLLER_FMU, progress=True,
+                  command: str | None = None) -> dict:
     """Run ``study`` into ``out`` on Dask (:func:`cartpole.studies.sweep.run_on_cluster`);
-    returns :func:`summarize`'s table."""
+    returns :func:`summarize`'s table. ``command``: what its pages say made them (default:
+    the ``cartpole rig-study`` of its fields)."""
     from cartpole.cosim.describe import check_fmu
     from cartpole.studies import sweep
 
@@ -419,7 +421,7 @@ def run_rig_study(study: RigStudy, out, workers: int | None = None,
                              scheduler=scheduler, resume=resume, progress=progress,
                              desc="rig-study", task=TASK, failed=_failed,
                              names=IDENTITY, numbers=VARIANT_AXES)
-        return summarize(out, study)
+        return summarize(out, study, command)
 
 
 _TYPES = {"run": int, "variant": int, "balanced": lambda c: c == "True",
@@ -576,21 +578,18 @@ def describe_rigs(study: RigStudy) -> str:
     return "; ".join(parts) + f"; on {clock}"
 
 
-def summarize(out, study: RigStudy) -> dict:
-    """Writes ``table.md``, ``rig_study.md`` and ``rig_study.png`` from ``results.csv``;
-    returns ``{"table": entries, "verdict": lines}``."""
+def summarize(out, study: RigStudy, command: str | None = None) -> dict:
+    """Writes ``table.md``, ``rig_study.md`` and ``rig_study.png`` from ``results.csv``, and
+    for a tuning study ``tuning.md`` (each method's best candidate, then every candidate);
+    returns ``{"table": entries, "verdict": lines}``. ``command``: what the pages say made
+    them (default: the ``cartpole rig-study`` of the study's fields)."""
     out = Path(out)
     rows = read_results(out / "results.csv")
     entries = table(rows, study)
     lines = verdict(entries)
     write_metadata(out, {"results.csv": RIG_STUDY})    # the columns' units, CSVW
     write_text(out / "table.md", markdown(entries))
-    if study.candidates:                 # a tuning study: the winners, no verdict
-        best = best_candidates(entries)
-        write_text(out / "tuning.md",
-            "# Rig gains: the best candidate of each method\n\n"
-            + markdown([e for group in best.values() for e in group]))
-    command = (f"cartpole rig-study --methods {','.join(study.methods)} --presets "
+    command = command or (f"cartpole rig-study --methods {','.join(study.methods)} --presets "
                f"{','.join(study.presets)} --variants {study.variants} --seed {study.seed}"
                + (" --edge-rigs" if study.edge_rigs else "")
                + (f" --rate {study.rate:g}" if study.rate is not None else "")
@@ -600,6 +599,19 @@ def summarize(out, study: RigStudy) -> dict:
         + f"{_count(len(rows), 'run')}: {', '.join(study.methods)} on "
         f"{', '.join(study.presets)}, over {_count(len(study.variant_points()), 'rig')}: "
         + describe_rigs(study) + ".\n\n" + markdown(entries) + "\n" + "\n".join(lines) + "\n")
+    if study.candidates:                 # a tuning study: the winners, no verdict
+        best = best_candidates(entries)
+        write_text(out / "tuning.md",
+            page_header(command, "DIR/tuning.md") + "\n# Tuning: the best candidate of each "
+            f"method\n\n{_count(len(rows), 'run')}: {', '.join(study.methods)} on "
+            f"{', '.join(study.presets)}, each candidate over "
+            f"{_count(len(study.variant_points()), 'rig')}: " + describe_rigs(study)
+            + ". The best (`cartpole.studies.rig_study.best_candidates`): the most "
+            "targets met on the calibrated rig, then the most rigs balanced, then the most "
+            "meeting every target, then the smallest median IAE of theta; the figures are "
+            "medians over the rigs.\n\n"
+            + markdown([e for group in best.values() for e in group])
+            + "\n## Every candidate\n\n" + markdown(entries))
     plot(rows, study, out / "rig_study.png")
     return {"table": entries, "verdict": lines}
 

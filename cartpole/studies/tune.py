@@ -59,16 +59,21 @@ RATES = (200.0, 250.0, 300.0, 400.0, 500.0, 600.0, 800.0, 1000.0, 1250.0)
 # integral gain L2 (1 before) takes up the uncompensated friction: with L2 = 1 the cart ran
 # into its soft limit on the variants with friction x1.5 to x1.8.
 _CURE = {"zdot_cutoff": [1.0]}     # every sliding-mode candidate: zdot through a 1 Hz low pass
+# With the force-model Kalman filter (the presets' estimator) every candidate of the first
+# grids met every target on every rig, the force above 2 Hz at 0.09-0.14 N of the 0.6 N
+# allowed: room to stiffen. So each grid also tries a steeper pole surface (lambda1) and a
+# harder switching or super-twisting term (K, L1), and LQR a heavier angle weight, against
+# the same objective: the least IAE of theta within the force bounds.
 GAIN_GRIDS = {
-    "dsmc": {"lambda1": [6.0], "lambda2": [0.5, 1.0], "z_U": [0.15], "phi_z": [1.0],
-             "K": [150.0], "phi1": [10.0], **_CURE},
-    "dtsmc": {"lambda1": [4.0], "lambda2": [0.5, 1.0], "z_U": [0.15], "phi_z": [1.0],
-              "K": [150.0], "phi1": [10.0], **_CURE},
-    "adtsmc": {"lambda1": [5.0], "lambda2": [0.3, 0.5], "z_U": [0.15], "phi_z": [1.0],
-               "K": [50.0], "phi1": [10.0], "kappa1": [0.05], **_CURE},
-    "astdtsmc": {"lambda1": [4.0], "lambda2": [0.3, 0.5], "z_U": [0.15], "phi_z": [1.0],
-                 "L1": [6.0, 8.0], "L2": [20.0], "phi_st": [0.15, 0.2], **_CURE},
-    "lqr": {"q_x": [0.25], "q_theta": [0.1, 0.2], "r_u": [3.0]},
+    "dsmc": {"lambda1": [6.0, 8.0], "lambda2": [0.5, 1.0], "z_U": [0.15], "phi_z": [1.0],
+             "K": [150.0, 250.0], "phi1": [10.0], **_CURE},
+    "dtsmc": {"lambda1": [4.0, 6.0], "lambda2": [0.5, 1.0], "z_U": [0.15], "phi_z": [1.0],
+              "K": [150.0, 250.0], "phi1": [10.0], **_CURE},
+    "adtsmc": {"lambda1": [5.0, 7.0], "lambda2": [0.3, 0.5], "z_U": [0.15], "phi_z": [1.0],
+               "K": [50.0, 100.0], "phi1": [10.0], "kappa1": [0.05], **_CURE},
+    "astdtsmc": {"lambda1": [4.0, 6.0], "lambda2": [0.3, 0.5], "z_U": [0.15], "phi_z": [1.0],
+                 "L1": [8.0, 12.0], "L2": [20.0], "phi_st": [0.1, 0.15], **_CURE},
+    "lqr": {"q_x": [0.25], "q_theta": [0.1, 0.2, 0.5], "r_u": [1.0, 3.0]},
 }
 # The catch as long as the targets' (their |theta| bound is over the last 10 s of 30 s). The
 # swing-up is not in the study: with the Kalman filter's velocities every candidate of the
@@ -96,7 +101,8 @@ def tune_gains(out, workers=None, controller_fmu=paths.CONTROLLER_FMU, methods=N
 
     study = gain_study(methods)
     result = rig_study.run_rig_study(study, out, workers=workers,
-                                     controller_fmu=controller_fmu)
+                                     controller_fmu=controller_fmu,
+                                     command=_command("gains", methods))
     best = rig_study.best_candidates(result["table"])
     print(rig_study.markdown([e for group in best.values() for e in group]))
     return best
@@ -110,13 +116,13 @@ def tune_gains(out, workers=None, controller_fmu=paths.CONTROLLER_FMU, methods=N
 # cart loop (phi_z) chatters less and a stiffer pole surface (lambda1) holds the angle closer.
 _SWING_SMC = {"lambda2": [1.0], "z_U": [0.15], "K": [150.0], "phi1": [10.0], **_CURE}
 SWINGUP_GAIN_GRIDS = {
-    "dsmc": {**_SWING_SMC, "lambda1": [6.0], "phi_z": [1.0, 1.5]},
-    "dtsmc": {**_SWING_SMC, "lambda1": [5.0, 5.5], "phi_z": [1.5, 1.75]},
-    "adtsmc": {**_SWING_SMC, "K": [100.0], "kappa1": [0.05], "lambda1": [5.0],
+    "dsmc": {**_SWING_SMC, "lambda1": [6.0, 8.0], "phi_z": [1.0, 1.5]},
+    "dtsmc": {**_SWING_SMC, "lambda1": [5.5, 6.0], "phi_z": [1.5, 1.75]},
+    "adtsmc": {**_SWING_SMC, "K": [100.0], "kappa1": [0.05], "lambda1": [5.0, 7.0],
                "phi_z": [1.5, 2.0]},
     "astdtsmc": {"lambda1": [4.0], "lambda2": [0.3], "z_U": [0.15], "phi_z": [1.0, 1.5],
                  "L1": [8.0], "L2": [20.0], "phi_st": [0.15], **_CURE},
-    "lqr": {"q_x": [0.25], "q_theta": [0.2], "r_u": [3.0, 5.0]},
+    "lqr": {"q_x": [0.25], "q_theta": [0.1, 0.2], "r_u": [3.0, 5.0]},
 }
 SWINGUP_VARIANTS, SWINGUP_DURATION = 2, 60.0
 
@@ -162,7 +168,7 @@ def tune_pump(out, workers=None, controller_fmu=paths.CONTROLLER_FMU) -> dict:
     from cartpole.studies import rig_study
 
     result = rig_study.run_rig_study(pump_study(), out, workers=workers,
-                                     controller_fmu=controller_fmu)
+                                     controller_fmu=controller_fmu, command=_command("pump"))
     print(rig_study.markdown(result["table"]))
     best = rig_study.best_candidates(result["table"])
     print(rig_study.markdown([e for group in best.values() for e in group]))
@@ -176,10 +182,17 @@ def tune_swingup_gains(out, workers=None, controller_fmu=paths.CONTROLLER_FMU,
     from cartpole.studies import rig_study
 
     result = rig_study.run_rig_study(swingup_gain_study(methods), out, workers=workers,
-                                     controller_fmu=controller_fmu)
+                                     controller_fmu=controller_fmu,
+                                     command=_command("swingup", methods))
     best = rig_study.best_candidates(result["table"])
     print(rig_study.markdown([e for group in best.values() for e in group]))
     return best
+
+
+def _command(stage: str, methods=None) -> str:
+    """The command of a stage, as its pages say (the API's ``methods`` has no flag)."""
+    return (f"cartpole rig-tune --stage {stage} --out DIR"
+            + (f" (methods {', '.join(methods)})" if methods else ""))
 
 
 def _grid(grid):

@@ -342,6 +342,9 @@ def test_an_interrupted_sweep_says_what_it_left(fmus, tmp_path, capsys, monkeypa
     (["hil-bench", "--rate", "0"], "argument --rate: '0' is not allowed: give a finite number > 0"),
     (["hil-bench", "--controller-fmu", "nope.fmu"], "--controller-fmu: "),
     (["hil-bench", "--priority", "max"], "argument --priority: invalid choice: 'max'"),
+    (["hil-bench", "--hogs", "0,x"], "argument --hogs: '0,x' is not allowed: give counts 0 to 8"),
+    (["hil-bench", "--hogs", "9"], "argument --hogs: '9' is not allowed: give counts 0 to 8"),
+    (["hil-bench", "--page", "p.md", "--plots"], "--page is not allowed with --plots or --live"),
     (["rig-tune", "--workers", "0"], "argument --workers: '0' is not allowed"),
     (["rig-tune", "--workers", "1000"], "--workers 1000 is not allowed: give 1 to"),
     (["rig-tune", "--stage", "2"], "argument --stage: invalid choice: '2'"),
@@ -360,3 +363,34 @@ def test_hil_bench_times_the_figures_of_a_log(fmus, tmp_path, capsys):
     got = json.loads(out.read_text())
     assert got["rows"] == 2000 and got["plot_s"] > 0
     assert f"({got['rows']} rows): {got['plot_s']:.2f} s" in capsys.readouterr().out
+
+
+@pytest.mark.realtime
+def test_hil_bench_writes_the_realtime_page_from_its_runs(fmus, tmp_path, capsys):
+    """``--page``: per hog count the bare loop and the three HIL runs; every figure on the
+    page is the run's summary (the JSON of the same runs)."""
+    from cartpole.studies.hil_bench import REALTIME_RUNS
+
+    page, out = tmp_path / "realtime.md", tmp_path / "realtime.json"
+    assert cli.main(["hil-bench", "--page", str(page), "--json", str(out), "--stop-time",
+                     "0.5", "--hogs", "0,1", "--priority", "normal", "--controller-fmu",
+                     str(fmus[0])]) == 0
+    text = page.read_text()
+    assert text.startswith("<!-- written by: cartpole hil-bench --page FILE --stop-time 0.5 "
+                           "--rate 1000 --priority normal --hogs 0,1, on ")
+    rows = json.loads(out.read_text())
+    assert [(r["hogs"], r["run"]) for r in rows] == [
+        (n, run) for n in (0, 1) for run in ("bare paced loop", *(r[0] for r in REALTIME_RUNS))]
+    table = [line for line in text.splitlines() if line.startswith("| ") and "---" not in line][1:]
+    assert len(table) == len(rows)
+    for line, r in zip(table, rows):
+        cells = [c.strip() for c in line.strip("|").split("|")]
+        assert cells[0] == str(r["hogs"]) and cells[1].startswith(r["run"])
+        if "summary" in r:
+            s = r["summary"]
+            assert cells[2] == s["stop_reason"] and cells[4] == str(s["samples"])
+            assert cells[5] == str(s["overruns"])
+            assert cells[6] == f"{s['lateness_us']['p99']:.0f}"
+            assert cells[11] == f"{s['max_abs_x_m']:.3f}"
+        else:
+            assert cells[4] == str(r["bare"]["periods"]) == "500"

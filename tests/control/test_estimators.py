@@ -180,12 +180,20 @@ def test_the_closed_loop_study_refuses_a_missing_fmu_before_it_runs(capsys, tmp_
     assert err.startswith("cartpole estimation: error: ") and str(missing) in err
 
 
-def test_the_docs_quote_the_study():
+def test_the_results_page_is_the_study_of_today(tmp_path):
+    """docs/results/estimation.md is what `cartpole estimation --page` writes today: the
+    study's table, rerun here, and the page's header."""
     from pathlib import Path
 
-    page = (Path(__file__).resolve().parents[2] / "docs" / "explanation" /
-            "lqr-estimation.md").read_text()
+    page = (Path(__file__).resolve().parents[2] / "docs" / "results" /
+            "estimation.md").read_text()
+    assert page.startswith("<!-- written by: cartpole estimation --stop-time 10 --seed 0, on ")
     assert estimation.table(estimation.study()) in page
+    fresh = tmp_path / "estimation.md"
+    assert cli.main(["estimation", "--stop-time", "1.5", "--page", str(fresh)]) == 0
+    text = fresh.read_text()
+    assert text.startswith("<!-- written by: cartpole estimation --stop-time 1.5 --seed 0, on ")
+    assert estimation.table(estimation.study(stop_time=1.5)) in text
 
 
 # The model filter (estimator "model"): the cart pole's state from its encoders and the force.

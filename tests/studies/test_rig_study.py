@@ -421,45 +421,60 @@ def test_swingup_candidates_are_checked_and_run(fmus):
     assert still["max_abs_x_m"] < 1e-4 < 0.05 < pumping["max_abs_x_m"]    # no kick: no swing
 
 
-def test_the_docs_quote_the_rig_gains_that_run():
-    """docs/explanation/rig-presets.md "Rig gains" quotes the tuning study's winners: each is what the catch runs."""
+def _key(candidate):
+    import json
+    return candidate[0], json.dumps(candidate[1], sort_keys=True)
+
+
+def _tuning_page(name: str, preset: str) -> tuple[dict, list]:
+    """docs/results/<name>.md, the copy of a rig-tune stage's DIR/tuning.md: each method's
+    winner ``{method: gains}`` and every candidate's ``(method, gains)``."""
     import json
     from pathlib import Path
 
-    from cartpole.hil.presets import RIG_METHOD_GAINS, RIG_MODEL
+    page = (Path(__file__).resolve().parents[2] / "docs" / "results" / f"{name}.md").read_text()
+    best, every = page.split("## Every candidate", 1)
 
-    readme = (Path(__file__).resolve().parents[2] / "docs" / "explanation" / "rig-presets.md").read_text()
-    section = readme.split("**Rig gains.**", 1)[1].split("**The rig study.**", 1)[0]
-    quoted = {cells[1]: json.loads(cells[2]) for cells in
-              (line.split(" | ") for line in section.splitlines() if line.startswith("| catch |"))}
-    assert set(quoted) == set(RIG_METHOD_GAINS)
-    for method, gains in quoted.items():
+    def rows(text):
+        return [(cells[1], json.loads(cells[2])) for cells in
+                (line.split(" | ") for line in text.splitlines())
+                if cells[0] == f"| {preset}"]
+    return dict(rows(best)), rows(every)
+
+
+def test_the_rig_gains_that_run_are_the_winners_of_the_tuning_page():
+    """docs/results/rig_tune_gains.md (`cartpole rig-tune --stage gains`) tried exactly the
+    stage's grid, and each method's winner there is what the catch runs."""
+    from cartpole.hil.presets import RIG_METHOD_GAINS, RIG_MODEL
+    from cartpole.studies import tune
+
+    winners, every = _tuning_page("rig_tune_gains", "catch")
+    assert set(winners) == set(RIG_METHOD_GAINS) == set(tune.GAIN_GRIDS)
+    study = tune.gain_study()
+    assert sorted(every, key=_key) == sorted(((m, g) for m, gains in study.candidates.items()
+                                              for g in gains), key=_key)
+    for method, gains in winners.items():
         runs = {k: v for k, v in RIG_METHOD_GAINS[method].items() if k not in RIG_MODEL}
         assert gains == runs, method
 
 
-def test_the_docs_quote_the_swingup_gains_that_run_and_the_stage_tried_them():
-    """docs/explanation/rig-presets.md "Presets" quotes stage swingup's winners: each is what the swing-up runs, and a
-    candidate of the stage's grid (cartpole rig-tune --stage swingup)."""
-    import json
-    from pathlib import Path
-
+def test_the_swingup_gains_that_run_are_the_winners_of_the_tuning_page():
+    """docs/results/rig_tune_swingup.md (`cartpole rig-tune --stage swingup`) tried exactly
+    the stage's grid, on other variants than the rig study's, with the swing-up preset's
+    estimator; each method's winner there is what the swing-up runs."""
     from cartpole.hil.presets import PRESETS, RIG_MODEL, SWINGUP_METHOD_GAINS
     from cartpole.studies import tune
 
-    readme = (Path(__file__).resolve().parents[2] / "docs" / "explanation" / "rig-presets.md").read_text()
-    section = readme.split("**Presets.**", 1)[1].split("**Rig gains.**", 1)[0]
-    quoted = {cells[1]: json.loads(cells[2]) for cells in
-              (line.split(" | ") for line in section.splitlines()
-               if line.startswith("| swingup |"))}
-    assert set(quoted) == set(SWINGUP_METHOD_GAINS) == set(tune.SWINGUP_GAIN_GRIDS)
+    winners, every = _tuning_page("rig_tune_swingup", "swingup")
+    assert set(winners) == set(SWINGUP_METHOD_GAINS) == set(tune.SWINGUP_GAIN_GRIDS)
     study = tune.swingup_gain_study()
     assert study.presets == ["swingup"] and study.seed != R.RigStudy().seed
     assert {r["estimator"] for r in study.runs()} == {PRESETS["swingup"].estimator}
-    for method, gains in quoted.items():
+    assert sorted(every, key=_key) == sorted(((m, g) for m, gains in study.candidates.items()
+                                              for g in gains), key=_key)
+    for method, gains in winners.items():
         runs = {k: v for k, v in SWINGUP_METHOD_GAINS[method].items() if k not in RIG_MODEL}
         assert gains == runs, method
-        assert gains in study.candidates[method], method
 
 
 def test_the_docs_quote_the_pump_that_runs_and_the_stage_tried_it():
