@@ -76,5 +76,11 @@ nav:
       - The rig study: results/rig_study.md
       - The rig study on the real clock: results/rig_study_real.md
       - The limit cycle, one factor at a time: results/limit_cycle.md
+      - Rig gains, tuned: results/rig_tune_gains.md
+      - Swing-up gains, tuned: results/rig_tune_swingup.md
+      - Swing-up pump, tuned: results/rig_tune_pump.md
+      - Estimators on the encoders: results/estimation.md
+      - Estimators in the closed loop: results/estimation_hil.md
+      - Real-time figures: results/realtime.md
       - Speed, the cost of a step: results/speed.md
       - Speed of the two plants: results/bench.md

@@ -58,7 +58,8 @@ class ExitStatus(enum.IntEnum):
     STARTUP = 4, ("a HIL run or rig check that never started: its rig did not answer or "
                   "could not be opened (no node at `udp://HOST:PORT`, no card); nothing was "
                   "written")
-    INTERRUPTED = 130, "interrupted by Ctrl-C or SIGTERM (128 + SIGINT, the shells' rule)"
+    INTERRUPTED = 130, ("interrupted by Ctrl-C or SIGTERM (128 + SIGINT, the shells' rule); "
+                        "the rig emulator, a service, ends on them with 0")
 
     def __new__(cls, value: int, meaning: str):
         member = int.__new__(cls, value)

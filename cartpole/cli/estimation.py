@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import sys
 
 from cartpole.cli.common import (whole, ExitStatus, UsageError, add_fmu_options, check_fmu,
                                  check_output_file, make_parents, positive)
@@ -15,10 +16,11 @@ def add_parser(sub, **fmt) -> None:
     p = sub.add_parser("estimation", help="the velocity estimators' study on the sim rig's "
                        "physics (noise on S1 and lag), or with --hil their closed-loop runs",
                        **fmt)
-    p.add_argument("--stop-time", type=positive, default=10.0, metavar="S",
-                   help="length of each rate's trajectory [s]")
-    p.add_argument("--seed", type=whole, default=0, metavar="N",
-                   help="seed of the sampling jitter (default: %(default)s)")
+    p.add_argument("--stop-time", type=positive, default=None, metavar="S",
+                   help="length of each rate's trajectory [s] (default: 10; not with --hil, "
+                   "whose runs are the presets' 30 s catch and 60 s swing-up)")
+    p.add_argument("--seed", type=whole, default=None, metavar="N",
+                   help="seed of the sampling jitter (default: 0; not with --hil)")
     p.add_argument("--hil", action="store_true", help="the closed-loop table instead: HIL "
                    "runs of LQR and ASTDTSMC with each estimator (virtual clock)")
     p.add_argument("--page", metavar="FILE", help="also write the table as a Markdown results "
@@ -37,10 +39,18 @@ def run(args) -> int:
     if args.page:
         make_parents(check_output_file(args.page, "--page"))
     if args.hil:
+        given = [o for o, v in (("--stop-time", args.stop_time), ("--seed", args.seed))
+                 if v is not None]
+        if given:
+            raise UsageError(f"{' and '.join(given)} is not allowed with --hil: its runs are "
+                             "the presets' 30 s catch and 60 s swing-up on the sim rig's own "
+                             "seed")
         check_fmu(args.controller_fmu, "controller")
         text = estimation.hil_table(estimation.hil_rows(args.controller_fmu))
         command = "cartpole estimation --hil"
     else:
+        args.stop_time = 10.0 if args.stop_time is None else args.stop_time
+        args.seed = 0 if args.seed is None else args.seed
         shortest = estimation.SKIP_S + estimation.MAX_LAG_S
         if not (math.isfinite(args.stop_time) and args.stop_time > shortest):
             raise UsageError(f"--stop-time {args.stop_time!r} is not allowed: it must be > "
@@ -53,4 +63,5 @@ def run(args) -> int:
         from cartpole.results.outputs import write_text
 
         write_text(args.page, estimation.page(text, command, args.page, args.hil), "--page")
+        print(f"estimation: wrote {args.page}", file=sys.stderr)
     return ExitStatus.OK

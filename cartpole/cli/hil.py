@@ -64,7 +64,7 @@ def add_parser(sub, **fmt) -> None:
     p.add_argument("--log", metavar="FILE",
                    help="streamed per-period log (CSV), replaced if it exists; the PNGs go "
                    "beside it, <log>_angle.png etc. (default: a new name each run, "
-                   f"{RESULTS_DIR}/hil-YYYYmmdd-HHMMSS.csv, local time)")
+                   f"{RESULTS_DIR}/hil-YYYYmmdd-HHMMSS-PID.csv, local time and process id)")
     p.add_argument("--summary", help="summary JSON file (default: beside the log, "
                    "<log>_summary.json)")
     p.add_argument("--clock", choices=("real", "virtual"), default="real",
@@ -91,8 +91,10 @@ def add_parser(sub, **fmt) -> None:
     p.add_argument("--estimator", choices=MASTER_ESTIMATORS, default=None,
                    help="the pole rate and cart speed from the encoder counts: difference "
                    "(filtered differences, 40 Hz), kalman (steady-state kinematic Kalman "
-                   "filters); README 'LQR baseline and estimation' (default: the preset's, "
-                   "kalman, the one its gains were tuned with)")
+                   "filters), model (a Kalman filter of the linearized cart pole driven by the "
+                   "force applied, within 30 deg of upright, kalman outside); docs: "
+                   "explanation/lqr-estimation.md (default: the preset's, model, the one its "
+                   "gains were tuned with)")
     p.add_argument("--fault", type=_fault, action="append", default=[], metavar="NAME=SECONDS",
                    help="sim rig fault injection, repeatable: "
                    + ", ".join(f"{k} ({v})" for k, v in FAULTS.items()) + " (default: none)")

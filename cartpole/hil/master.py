@@ -232,11 +232,13 @@ def attack_note(packets: dict | None) -> str:
     return note
 
 
-def new_log_path(folder=RESULTS_DIR, now=None) -> Path:
-    """A log name no earlier run took: ``folder/hil-YYYYmmdd-HHMMSS.csv`` in local time, with
-    ``-2``, ``-3`` ... added when that name, its summary or its metadata exists already, so
-    that a second run never replaces the first one's log (``--log FILE`` does, as named)."""
-    stem = "hil-" + time.strftime("%Y%m%d-%H%M%S", time.localtime(now))
+def new_log_path(folder=RESULTS_DIR, now=None, pid=None) -> Path:
+    """A log name no earlier run took: ``folder/hil-YYYYmmdd-HHMMSS-PID.csv`` (local time, the
+    process id), with ``-2``, ``-3`` ... added when that name, its summary or its metadata
+    exists already, so that no run replaces another's log: two processes never share a name,
+    and one process's runs see each other's files (``--log FILE`` replaces, as named)."""
+    stem = (f"hil-{time.strftime('%Y%m%d-%H%M%S', time.localtime(now))}-"
+            f"{os.getpid() if pid is None else pid}")
     folder = Path(folder)
     for n in range(1, 10_000):
         log = folder / (stem + ("" if n == 1 else f"-{n}") + ".csv")
@@ -279,7 +281,7 @@ def progress_line(p: dict) -> str:
 def force_line(force: dict) -> str:
     """The summary's ``force`` figures in words, for ``cartpole hil``'s closing line."""
     if force["u_rms_above_2hz_n"] is None:
-        return (f"force not judged: balanced under {SETTLE_S + MIN_STRETCH_S:g} s "
+        return (f"force not judged: balanced for less than {SETTLE_S + MIN_STRETCH_S:g} s "
                 f"({SETTLE_S:g} s to settle, {MIN_STRETCH_S:g} s to measure)")
     peak = force["u_dominant_hz"]
     return (f"force above {FORCE_CUTOFF_HZ:g} Hz {force['u_rms_above_2hz_n']:.2f} N RMS "
@@ -503,6 +505,11 @@ def _finish(cfg: HilConfig, stats: Stats, rig, ran, log_path: Path,
         summary["files"]["plots"] = [str(png) for png in plot_log(
             log_path, stats.hist, log_path.with_name(log_path.stem), cfg=cfg,
             stop_reason=summary["stop_reason"])]
+    else:           # an earlier run's figures of this log name would belie this log
+        for name in PLOTS:
+            stale = log_path.with_name(f"{log_path.stem}_{name}.png")
+            if stale.is_file() and not stale.is_symlink():
+                stale.unlink()
     if live is not None:
         summary["live"] = live.summary()
         live.finish(summary)

@@ -379,6 +379,15 @@ class RigNode:
             self.sock.close()
             print(f"rig-emulator: stopped ({why}) after {self.datagrams} datagrams received",
                   file=log, flush=True)
-            print(f"rig-emulator: {self.sessions} sessions; the last one rejected "
-                  f"{self.counters.as_dict()}; all of them and before: "
-                  f"{self.all_rejected()}", file=log, flush=True)
+            print(f"rig-emulator: {_count(self.sessions, 'session')} served; datagrams "
+                  f"rejected in the last: {_rejected(self.counters.as_dict())}; in all, and "
+                  f"before any: {_rejected(self.all_rejected())}", file=log, flush=True)
+
+
+def _count(n: int, what: str) -> str:
+    return f"{n} {what}" + ("" if n == 1 else "s")
+
+
+def _rejected(counts: dict) -> str:
+    """``{"malformed": 2, "stale": 0}`` in words: ``2 malformed``; ``none``."""
+    return ", ".join(f"{n} {why}" for why, n in counts.items() if n) or "none"

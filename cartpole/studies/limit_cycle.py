@@ -16,7 +16,8 @@ doubled, ASTDTSMC's implicit super-twisting, and the paper's law on the rig gain
 linearized sampled loop predicts (:func:`predict`). Each run is the rig study's
 (:func:`cartpole.studies.rig_study.run_case`) on Dask. Outputs: ``DIR/results.csv`` (a row
 per run; ``docs/data.md``), ``DIR/limit_cycle.md`` (the table per method),
-``DIR/force_psd.png`` and its data ``DIR/force_psd.csv`` (each baseline's force PSD). The
+``DIR/force_psd.png`` and its data ``DIR/force_psd.csv`` (each method's force PSD, of its
+baseline and with the presets' model filter). The
 default run's page is docs/results/limit_cycle.md.
 
 The prediction: the discrete controller (the master's :class:`cartpole.hil.loop.Estimator`,
@@ -98,6 +99,9 @@ FACTORS = {
     "design": (("paper's law", {"design": "paper"}),),
 }
 BASELINE_ROW = ("baseline", "preset")       # (factor, level) of the baseline's row
+MODEL_ROW = ("estimator", "model filter")   # the presets' own estimator: the cure's row
+# The rows whose force spectra the study keeps: name suffix of the file and of its PSD column.
+PSD_ROWS = {BASELINE_ROW: "", MODEL_ROW: "_model"}
 # What the linearized loop predicts and how far it applies.
 PREDICTION_FIELDS = ("predicted_hz", "predicted_rms_n", "mode_hz", "mode_abs_z", "prediction")
 RESULT_FIELDS = ("run", "method", "factor", "level", *KNOBS, "balanced", "balance_start_s",
@@ -150,14 +154,17 @@ LIMIT_CYCLE = Table(
     "catch, as in the rig study. The predicted columns are the linearized sampled "
     "loop's (cartpole.studies.limit_cycle.predict), not the run's.")
 FORCE_PSD = Table(
-    "force_psd", "Force PSD of each method's baseline (the limit-cycle study's figure)",
+    "force_psd", "Force PSD of each method's baseline and with the presets' model filter (the "
+    "limit-cycle study's figure)",
     "`cartpole limit-cycle --out DIR`: `DIR/force_psd.csv`, the data "
     "`DIR/force_psd.png` draws",
     (Column("freq_hz", "Hz", "frequency of the bin"),
-     *(Column(f"psd_{m}", "N^2/Hz", f"one-sided Welch PSD ({PSD_SEGMENT_S:g} s Hann "
-              f"segments) of {m}'s applied force over its balanced stretch; nan when "
-              "the study did not run it or it never balanced")
-       for m in controller.METHODS)),
+     *(Column(f"psd_{m}{suffix}", "N^2/Hz", f"one-sided Welch PSD ({PSD_SEGMENT_S:g} s "
+              f"Hann segments) of {m}'s applied force over its balanced stretch, {what}; nan "
+              "when the study did not run it or it never balanced")
+       for m in controller.METHODS
+       for suffix, what in (("", "baseline (the kinematic Kalman filter)"),
+                            ("_model", "with the presets' model filter")))),
     f"Bins from 0 to {PSD_MAX_HZ:g} Hz.")
 NUMBERS = tuple(k for k in KNOBS if k not in IDENTITY)
 # The sliding-mode laws' settings that the design factor zeroes (LQR reads neither).
@@ -532,7 +539,7 @@ def predict(method: str, knobs: dict) -> dict:
 # ---- the study on Dask, its table and its figure ---------------------------------------
 
 TASK = ("cartpole.studies.limit_cycle", "run_case")
-SPECTRA = "spectra"                      # DIR/spectra/METHOD.csv: each baseline's force PSD
+SPECTRA = "spectra"       # DIR/spectra/METHOD.csv, METHOD_model.csv: the force PSDs kept
 
 
 def _failed(run: dict, reason: str) -> dict:
@@ -560,8 +567,9 @@ def run_limit_cycle(study: LimitCycleStudy, out, workers: int | None = None,
     sweep.check_workers(workers)
     runs = study.runs()
     for r in runs:
-        if (r["factor"], r["level"]) == BASELINE_ROW:
-            r["spectrum"] = str((out / SPECTRA / f"{r['method']}.csv").resolve())
+        suffix = PSD_ROWS.get((r["factor"], r["level"]))
+        if suffix is not None:
+            r["spectrum"] = str((out / SPECTRA / f"{r['method']}{suffix}.csv").resolve())
     check_folder(out, "out")
     with folder_lock(out, "out"):        # the runs and the pages: one study at a time
         sweep.run_on_cluster(runs, asdict(study), out, RESULT_FIELDS,
@@ -629,24 +637,28 @@ def markdown(rows: list[dict], study: LimitCycleStudy) -> str:
 
 
 def write_force_psd(out, methods) -> Path:
-    """``out/force_psd.csv`` from the baselines' spectra (``out/spectra/METHOD.csv``), 0 to
-    :data:`PSD_MAX_HZ`: ``freq_hz`` and a column ``psd_METHOD`` [N^2/Hz] per method of
-    ``controller.METHODS`` (nan for one the study did not run or that never balanced)."""
+    """``out/force_psd.csv`` from the spectra the study kept (``out/spectra/METHOD.csv``, each
+    baseline's; ``METHOD_model.csv``, each method with the presets' model filter), 0 to
+    :data:`PSD_MAX_HZ`: ``freq_hz``, then per method of ``controller.METHODS`` a column
+    ``psd_METHOD`` and ``psd_METHOD_model`` [N^2/Hz] (nan for one the study did not run or
+    that never balanced)."""
     out = Path(out)
     spectra = {}
     for m in methods:
-        path = out / SPECTRA / f"{m}.csv"
-        if path.exists() and path.stat().st_size:
-            data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
-            if len(data):
-                spectra[m] = data
+        for suffix in PSD_ROWS.values():
+            path = out / SPECTRA / f"{m}{suffix}.csv"
+            if path.exists() and path.stat().st_size:
+                data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+                if len(data):
+                    spectra[m + suffix] = data
     freqs = next(iter(spectra.values()))[:, 0] if spectra else np.empty(0)
     freqs = freqs[freqs <= PSD_MAX_HZ]
-    lines = [",".join(("freq_hz", *(f"psd_{m}" for m in controller.METHODS)))]
+    names = [m + suffix for m in controller.METHODS for suffix in PSD_ROWS.values()]
+    lines = [",".join(("freq_hz", *(f"psd_{n}" for n in names)))]
     for i, f in enumerate(freqs):
         cells = [repr(float(f))]
-        for m in controller.METHODS:
-            data = spectra.get(m)
+        for n in names:
+            data = spectra.get(n)
             ok = data is not None and i < len(data) and data[i, 0] == f
             cells.append(repr(float(data[i, 1])) if ok else "nan")
         lines.append(",".join(cells))
@@ -656,38 +668,44 @@ def write_force_psd(out, methods) -> Path:
 
 
 def plot_force_psd(csv_path, png_path) -> dict:
-    """``png_path``: the force PSD of each method's baseline, all on one log axis, 0 to
-    :data:`PSD_MAX_HZ`, drawn from ``csv_path`` (:func:`write_force_psd`) and nothing else.
-    Returns ``{method: (freqs, psd)}`` as the figure's lines hold them."""
+    """``png_path``: the force PSD of each method, all methods on one log axis, 0 to
+    :data:`PSD_MAX_HZ`: the baselines (the kinematic Kalman filter: the limit cycle) above,
+    the presets' model filter (the cure) below, on the same scale; drawn from ``csv_path``
+    (:func:`write_force_psd`) and nothing else. Returns ``{column suffix: (freqs, psd)}``
+    (``"lqr"``, ``"lqr_model"``, ...) as the figure's lines hold them."""
     from cartpole.results.csvio import read_columns
     from cartpole.results.plotting import figure
 
     cols = read_columns(csv_path)
     freqs = np.asarray(cols["freq_hz"], float)
     drawn = {}
-    with figure(png_path, 110, figsize=(8, 4.5)) as (fig, ax):
-        for m in controller.METHODS:
-            y = np.asarray(cols[f"psd_{m}"], float)
-            if not len(y) or not np.isfinite(y).any():
-                continue
-            line, = ax.semilogy(freqs, y, label=m, lw=1)
-            drawn[m] = (np.asarray(line.get_xdata(), float), np.asarray(line.get_ydata(), float))
-        ax.set_xlim(0, PSD_MAX_HZ)
-        ax.set_xlabel("frequency [Hz]")
-        ax.set_ylabel("force PSD [N^2/Hz]")
-        ax.set_title(f"Applied force on the calibrated sim rig at 1 kHz, catch preset "
-                     f"(Welch, {PSD_SEGMENT_S:g} s segments, from {SETTLE_S:g} s after the catch)",
-                     fontsize=9)
-        ax.grid(True, which="both", alpha=0.3)
-        if drawn:
-            ax.legend()
+    panels = ((BASELINE_ROW, "", "baseline: the kinematic Kalman filter"),
+              (MODEL_ROW, "_model", "the presets: the force-model filter"))
+    with figure(png_path, 110, 2, 1, figsize=(8, 7), sharex=True, sharey=True) as (fig, axes):
+        for ax, (_, suffix, label) in zip(axes, panels):
+            for m in controller.METHODS:
+                y = np.asarray(cols[f"psd_{m}{suffix}"], float)
+                if not len(y) or not np.isfinite(y).any():
+                    continue
+                line, = ax.semilogy(freqs, y, label=m, lw=1)
+                drawn[m + suffix] = (np.asarray(line.get_xdata(), float),
+                                     np.asarray(line.get_ydata(), float))
+            ax.set_xlim(0, PSD_MAX_HZ)
+            ax.set_ylabel("force PSD [N^2/Hz]")
+            ax.set_title(f"{label}: applied force on the calibrated sim rig at 1 kHz, catch "
+                         f"preset (Welch, {PSD_SEGMENT_S:g} s segments, from {SETTLE_S:g} s "
+                         "after the catch)", fontsize=8)
+            ax.grid(True, which="both", alpha=0.3)
+            if ax.get_lines():
+                ax.legend(fontsize=8)
+        axes[-1].set_xlabel("frequency [Hz]")
         fig.tight_layout()
     return drawn
 
 
 def summarize(out, study: LimitCycleStudy) -> dict:
     """Writes ``limit_cycle.md``, ``force_psd.csv``, ``force_psd.png`` and the columns' CSVW
-    metadata from ``results.csv`` and the baselines' spectra; returns ``{"rows": rows,
+    metadata from ``results.csv`` and the spectra kept (:data:`PSD_ROWS`); returns ``{"rows": rows,
     "psd": what the figure drew}``."""
     out = Path(out)
     rows = read_results(out / "results.csv")
@@ -711,5 +729,6 @@ def summarize(out, study: LimitCycleStudy) -> dict:
         "(cartpole.studies.limit_cycle.predict); the least damped mode is the closed loop's "
         "oscillatory pole of largest abs(z) above 2 Hz (abs(z) > 1: the linear loop "
         "oscillates by itself).\n\n" + markdown(rows, study)
-        + "\n![The force PSD of each method's baseline](force_psd.png)\n")
+        + "\n![The force PSD of each method: the baseline (kinematic Kalman filter) above, the "
+        "presets' model filter below](force_psd.png)\n")
     return {"rows": rows, "psd": drawn}

@@ -568,7 +568,7 @@ def describe_rigs(study: RigStudy) -> str:
     parts = ["variant 0 the calibrated rig at 1 kHz"]
     if study.variants:
         rate = ("each at " + f"{study.rate:g} Hz" if study.rate is not None else
-                "the loop at " + ", ".join(f"{r:g}" for r in RATES_HZ) + " Hz")
+                "each loop's rate drawn from " + ", ".join(f"{r:g}" for r in RATES_HZ) + " Hz")
         parts.append(f"{_count(study.variants, 'variant')} drawn (seed {study.seed}; {rate})")
     if study.edge_rigs:
         parts.append("then the calibrated rig with twice the friction, with half, and at "
@@ -602,14 +602,15 @@ def summarize(out, study: RigStudy, command: str | None = None) -> dict:
     if study.candidates:                 # a tuning study: the winners, no verdict
         best = best_candidates(entries)
         write_text(out / "tuning.md",
-            page_header(command, "DIR/tuning.md") + "\n# Tuning: the best candidate of each "
-            f"method\n\n{_count(len(rows), 'run')}: {', '.join(study.methods)} on "
+            page_header(command, "DIR/tuning.md") + f"\n# Tuning the {' and '.join(study.presets)}: "
+            f"the best candidate of each method\n\n{_count(len(rows), 'run')}: {', '.join(study.methods)} on "
             f"{', '.join(study.presets)}, each candidate over "
             f"{_count(len(study.variant_points()), 'rig')}: " + describe_rigs(study)
             + ". The best (`cartpole.studies.rig_study.best_candidates`): the most "
             "targets met on the calibrated rig, then the most rigs balanced, then the most "
             "meeting every target, then the smallest median IAE of theta; the figures are "
-            "medians over the rigs.\n\n"
+            "medians over the rigs, the columns those of the rig study's table "
+            "(docs/data.md, `rig_study`), the targets `cartpole.studies.rig_study.TARGETS`.\n\n"
             + markdown([e for group in best.values() for e in group])
             + "\n## Every candidate\n\n" + markdown(entries))
     plot(rows, study, out / "rig_study.png")

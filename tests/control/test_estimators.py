@@ -173,6 +173,13 @@ def test_the_study_refuses_a_bad_stop_time(capsys, stop):
             "be > 1.03 s") in err
 
 
+@pytest.mark.parametrize("extra", [["--stop-time", "5"], ["--seed", "3"]])
+def test_the_closed_loop_study_refuses_the_open_loop_options(capsys, extra):
+    assert cli.main(["estimation", "--hil", *extra]) == 2
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert f"{extra[0]} is not allowed with --hil: its runs are the presets'" in err
+
+
 def test_the_closed_loop_study_refuses_a_missing_fmu_before_it_runs(capsys, tmp_path):
     missing = tmp_path / "none.fmu"
     assert cli.main(["estimation", "--hil", "--controller-fmu", str(missing)]) == 2

@@ -236,7 +236,7 @@ def test_default_outputs_under_results_hil_and_progress_lines(fmus, capsys, tmp_
     folder = tmp_path / "results" / "hil"
     (log,) = folder.glob("*.csv")
     stem = log.stem
-    assert re.fullmatch(r"hil-\d{8}-\d{6}", stem), stem
+    assert re.fullmatch(rf"hil-\d{{8}}-\d{{6}}-{os.getpid()}", stem), stem
     names = {f"{stem}.csv", f"{stem}.csv-metadata.json", f"{stem}_summary.json",
              f"{stem}_angle.png", f"{stem}_position.png", f"{stem}_control.png",
              f"{stem}_lateness.png"}
@@ -252,7 +252,7 @@ def test_default_outputs_under_results_hil_and_progress_lines(fmus, capsys, tmp_
     # 2.5 s of balancing: under SETTLE_S + 1 s, so no force figures, and the line says why
     assert summary["force"] == dict.fromkeys(FORCE_METRICS)
     assert err.splitlines()[-1].startswith("hil: stop: duration reached; force not judged: "
-                                           "balanced under 3 s (2 s to settle, 1 s to measure); "
+                                           "balanced for less than 3 s (2 s to settle, 1 s to measure); "
                                            f"wrote results/hil/{stem}.csv, ")
 
 
@@ -273,6 +273,11 @@ def test_a_second_run_without_log_keeps_the_first_runs_files(fmus, capsys, tmp_p
     assert cli(capsys, *argv, "--log", str(logs[0]))[0] == 0
     assert len(list(folder.glob("*.csv"))) == 3            # replaced, as named
     assert logs[0].stat().st_mtime_ns > max(p.stat().st_mtime_ns for p in logs[1:])
+    # An earlier run's figures of that name go with it when the new run draws none.
+    stale = folder / f"{logs[0].stem}_angle.png"
+    stale.write_bytes(b"an earlier run's figure")
+    assert cli(capsys, *argv, "--log", str(logs[0]))[0] == 0
+    assert not stale.exists()
 
 
 def test_a_new_log_name_steps_past_every_file_a_run_left(tmp_path):
@@ -280,6 +285,7 @@ def test_a_new_log_name_steps_past_every_file_a_run_left(tmp_path):
 
     now = 1_800_000_000.0
     first = new_log_path(tmp_path, now)
+    assert new_log_path(tmp_path, now, pid=os.getpid() + 1) != first    # another process
     assert first.parent == tmp_path and first.suffix == ".csv"
     (tmp_path / (first.stem + "_summary.json")).write_text("{}")     # only its summary left
     second = new_log_path(tmp_path, now)
@@ -450,6 +456,8 @@ def test_the_emulator_stopped_by_a_signal_says_so_on_stderr(tmp_path, signame):
         node.kill()
     assert node.returncode == 0, err
     assert f"rig-emulator: stopped (by {signame}) after 0 datagrams received" in err, err
+    assert ("rig-emulator: 0 sessions served; datagrams rejected in the last: none; in all, "
+            "and before any: none") in err, err
     assert "Traceback" not in err, err
 
 def test_the_swing_up_angle_plot_breaks_at_the_wrap_instead_of_a_vertical_line(tmp_path):

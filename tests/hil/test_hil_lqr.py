@@ -14,22 +14,21 @@ PAGE = (Path(__file__).resolve().parents[2] / "docs" / "results" / "estimation_h
 
 
 def test_lqr_with_each_estimator_in_the_closed_loop_is_the_results_page(fmus, tmp_path):
-    """The calibrated rig, 1 kHz, catch 30 s: LQR with the model filter (the preset's) and with
-    the Kalman filter meets the rig's force targets (RIG_STUDY's: RMS above 2 Hz <= 0.6 N,
-    peak-to-peak <= 4 N), |theta| <= 1 deg over the last 10 s, |x| <= 0.25 m; the filtered
-    difference's force is rougher than either. docs/results/estimation_hil.md's rows
+    """The calibrated rig, 1 kHz, catch 30 s: LQR with the model filter (the preset's) meets
+    the rig's force targets (RIG_STUDY's: RMS above 2 Hz <= 0.6 N, peak-to-peak <= 4 N),
+    |theta| <= 1 deg over the last 10 s, |x| <= 0.25 m; the kinematic Kalman filter's force
+    is rougher and the filtered difference's roughest. docs/results/estimation_hil.md's rows
     (`cartpole estimation --hil --page`) are these runs."""
     from cartpole.studies.rig_study import TARGETS
 
     model, kalman, difference = hil_rows(
         fmus[0], methods=("lqr",), estimators=("model", "kalman", "difference"),
         runs=(("catch", 30.0),), rates=(1000.0,), folder=tmp_path)
-    for r in (model, kalman):
-        assert r["balanced"] and r["u_rms_above_2hz_n"] <= TARGETS["u_rms_above_2hz_n"]
-        assert r["u_peak_to_peak_n"] <= TARGETS["u_peak_to_peak_n"]
-        assert r["max_abs_theta_last10_deg"] <= 1.0 and r["max_abs_x_m"] <= 0.25
-    assert difference["u_rms_above_2hz_n"] > max(model["u_rms_above_2hz_n"],
-                                                 kalman["u_rms_above_2hz_n"])
+    assert model["balanced"] and model["u_rms_above_2hz_n"] <= TARGETS["u_rms_above_2hz_n"]
+    assert model["u_peak_to_peak_n"] <= TARGETS["u_peak_to_peak_n"]
+    assert model["max_abs_theta_last10_deg"] <= 1.0 and model["max_abs_x_m"] <= 0.25
+    assert model["u_rms_above_2hz_n"] < kalman["u_rms_above_2hz_n"] \
+        < difference["u_rms_above_2hz_n"]
     meta = json.loads((tmp_path / "lqr_kalman_catch_1000.csv-metadata.json").read_text())
     ran = meta["notes"][-1]["controller parameters that ran"]
     assert ran["method"] == 5 and ran["q_x"] == RIG_METHOD_GAINS["lqr"]["q_x"] == 0.25

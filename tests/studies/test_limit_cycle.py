@@ -148,24 +148,30 @@ def test_the_baseline_spectrum_is_the_balanced_stretchs_welch_psd():
 
 
 def test_force_psd_csv_is_what_the_figure_draws(tmp_path):
+    """The baselines' and the model filter's spectra, one column each; a method without one
+    is a column of nan and no line; each line drawn is its column."""
     spectra = tmp_path / L.SPECTRA
     spectra.mkdir()
     freqs = np.arange(0, 100.25, 0.25)
-    for i, m in enumerate(("lqr", "astdtsmc")):
-        L._write_spectrum(spectra / f"{m}.csv", freqs, 1e-3 * (i + 1) / (1 + (freqs - 8.5) ** 2))
+    for i, name in enumerate(("lqr", "astdtsmc", "astdtsmc_model")):
+        L._write_spectrum(spectra / f"{name}.csv", freqs,
+                          1e-3 * (i + 1) / (1 + (freqs - 8.5) ** 2))
     path = L.write_force_psd(tmp_path, ["lqr", "astdtsmc", "dsmc"])
     from cartpole.results.csvio import read_columns
 
     cols = read_columns(path)
-    assert list(cols) == ["freq_hz", *(f"psd_{m}" for m in controller.METHODS)]
+    assert list(cols) == ["freq_hz", *(f"psd_{m}{s}" for m in controller.METHODS
+                                       for s in ("", "_model"))]
     assert max(map(float, cols["freq_hz"])) == L.PSD_MAX_HZ
     assert all(math.isnan(c) for c in cols["psd_dsmc"])      # no spectrum: a column of nan
+    assert all(math.isnan(c) for c in cols["psd_lqr_model"])
     drawn = L.plot_force_psd(path, tmp_path / "force_psd.png")
-    assert set(drawn) == {"lqr", "astdtsmc"}
-    for m, (x, y) in drawn.items():
+    assert set(drawn) == {"lqr", "astdtsmc", "astdtsmc_model"}
+    for name, (x, y) in drawn.items():
         np.testing.assert_array_equal(x, np.array(cols["freq_hz"], float))
-        np.testing.assert_array_equal(y, np.array(cols[f"psd_{m}"], float))
+        np.testing.assert_array_equal(y, np.array(cols[f"psd_{name}"], float))
     assert (tmp_path / "force_psd.png").stat().st_size > 0
+    assert [c.name for c in L.FORCE_PSD.columns] == list(cols)       # its units, defined once
 
 
 @pytest.mark.parametrize("argv, message", [
