@@ -25,7 +25,7 @@ from cartpole.signals import deferred_signals
 __all__ = ["RESULTS", "ExitStatus", "USAGE_STATUS", "INCOMPLETE_STATUS", "STARTUP_STATUS",
            "INTERRUPTED_STATUS",
            "UsageError", "Parser", "HelpFormatter", "one_line", "finite", "whole", "positive", "non_negative",
-           "count", "non_negative_count", "method_argument", "scenario_argument",
+           "count", "non_negative_count", "port_number", "method_argument", "scenario_argument",
            "discretization_argument", "methods_argument", "check_output_file", "run_rig_runs",
            "check_output_folder", "check_fmu", "check_fmus", "make_parents",
            "deferred_signals", "published", "add_method_option",
@@ -104,17 +104,20 @@ class HelpFormatter(argparse.HelpFormatter):
 
 # ---- argument types: each refuses a bad value with a message naming it ----------------
 
-def _number(low: float | None = None, strict: bool = False, integer: bool = False):
+def _number(low: float | None = None, strict: bool = False, integer: bool = False,
+            high: float | None = None):
     kind = "a whole number" if integer else "a finite number"
     bound = "" if low is None else f" {'>' if strict else '>='} {low:g}"
+    bound += "" if high is None else f"{' and' if bound else ''} <= {high:g}"
 
     def parse(text: str):
         try:
             value = int(text) if integer else float(text)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"{text!r} is not {kind}") from None
+            raise argparse.ArgumentTypeError(f"{text!r} is not {kind}{bound}") from None
         if not math.isfinite(value) or (low is not None and (value < low or strict
-                                                             and value == low)):
+                                                             and value == low)) or (
+                high is not None and value > high):
             raise argparse.ArgumentTypeError(f"{text!r} is not allowed: give {kind}{bound}")
         return value
     return parse
@@ -126,6 +129,7 @@ positive = _number(0, strict=True)
 non_negative = _number(0)
 count = _number(1, integer=True)
 non_negative_count = _number(0, integer=True)
+port_number = _number(0, integer=True, high=65535)
 
 
 def _code_argument(fmu: str, kind: str, codes: dict):

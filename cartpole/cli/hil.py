@@ -7,7 +7,7 @@ import sys
 from plant import interface
 
 from cartpole.cli.view import add_live_options, start_live
-from cartpole.cli.common import (finite, whole, INCOMPLETE_STATUS, UsageError,
+from cartpole.cli.common import (count, positive, whole, INCOMPLETE_STATUS, UsageError,
                                  add_key_file_option, add_method_option, add_super_twisting_options, check_fmu,
                                  check_output_file, ExitStatus)
 from cartpole.cosim import paths
@@ -56,9 +56,9 @@ def add_parser(sub, **fmt) -> None:
                    help="; ".join(f"{k}: {v.description}" for k, v in sorted(PRESETS.items()))
                    + " (default %(default)s)")
     add_method_option(p, None, "the preset's, astdtsmc")
-    p.add_argument("--rate", type=finite, default=1000.0, help="loop rate [Hz] "
+    p.add_argument("--rate", type=positive, default=1000.0, help="loop rate [Hz] "
                    "(default %(default)s)")
-    p.add_argument("--stop-time", type=finite, default=10.0, dest="duration", metavar="S",
+    p.add_argument("--stop-time", type=positive, default=10.0, dest="duration", metavar="S",
                    help="run time [s] (default %(default)s)")
     p.add_argument("--duration", dest="old_duration", help=argparse.SUPPRESS)
     p.add_argument("--log", metavar="FILE",
@@ -71,15 +71,15 @@ def add_parser(sub, **fmt) -> None:
                    help="virtual: as fast as it computes (sim rig only) (default %(default)s)")
     bounds = HilConfig().timing()        # the defaults, derived from the pole's time constant
     tau_ms = bounds.tau_s * 1e3
-    p.add_argument("--max-silence", type=finite, metavar="S",
+    p.add_argument("--max-silence", type=positive, metavar="S",
                    help="sensor silence [s]: no fresh sample for this long stops the run "
                    f"(default {bounds.max_silence_s:.4f}, {SILENCE_SHARE:g} of the pole's "
                    f"time constant of {tau_ms:.0f} ms)")
-    p.add_argument("--max-lateness", type=finite, metavar="S",
+    p.add_argument("--max-lateness", type=positive, metavar="S",
                    help="accumulated lateness [s]: this much time lost beyond the schedule "
                    "(stalls, skipped deadlines) over the last time constant stops the run (default "
                    f"{bounds.max_lateness_s:.4f}, {LATENESS_SHARE:g} of {tau_ms:.0f} ms)")
-    p.add_argument("--max-late-periods", type=whole, metavar="N",
+    p.add_argument("--max-late-periods", type=count, metavar="N",
                    help="consecutive late periods (overruns) that stop the run (default: as "
                    f"many as fill {LATE_RUN_SHARE:g} of the time constant, "
                    f"{bounds.max_late_periods} at 1000 Hz)")

@@ -29,9 +29,9 @@ def add_parser(sub, **fmt) -> None:
                    "FILE (e.g. docs/results/realtime.md): for each --hogs count, the bare loop, "
                    "a catch and a swing-up over UDP and a swing-up on the sim rig, each "
                    "--stop-time s on the real clock (default: none)")
-    p.add_argument("--hogs", type=_hog_counts, default=(0, 2), metavar="N[,N...]",
+    p.add_argument("--hogs", type=_hog_counts, default="0,2", metavar="N[,N...]",
                    help="with --page: the counts of CPU-bound processes to run it beside "
-                   "(default 0,2)")
+                   "(default %(default)s)")
     add_fmu_options(p, plant=False)
     p.add_argument("--json", metavar="FILE", help="also write the figures to this JSON file "
                    "(default: none)")

@@ -4,7 +4,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from cartpole.cli.common import finite, INCOMPLETE_STATUS, ExitStatus, add_key_file_option, one_line
+from cartpole.cli.common import positive, INCOMPLETE_STATUS, ExitStatus, add_key_file_option, one_line
 from cartpole.cli.view import add_live_options, start_live
 
 __all__ = ["add_parser", "run"]
@@ -20,12 +20,12 @@ def add_parser(sub, **fmt) -> None:
                        **fmt)
     p.add_argument("--rig", default=d.rig, help="sim, sim:RIGFILE, nidaqmx:RIGFILE, "
                    "comedi:RIGFILE or udp://HOST:PORT (a DAQ node) (default %(default)s)")
-    p.add_argument("--distance", type=finite, default=d.distance, metavar="M",
+    p.add_argument("--distance", type=positive, default=d.distance, metavar="M",
                    help="how far you move the cart by hand, measured [m] (default %(default)s)")
-    p.add_argument("--volts", type=finite, default=d.volts, metavar="V",
+    p.add_argument("--volts", type=positive, default=d.volts, metavar="V",
                    help="the pulse's output [V, before the amplifier], at most "
                    f"{MAX_VOLTS_SHARE:g} of the output's full scale (default %(default)s)")
-    p.add_argument("--pulse", type=finite, default=d.pulse_s, metavar="S",
+    p.add_argument("--pulse", type=positive, default=d.pulse_s, metavar="S",
                    help="the pulse's length [s] (default %(default)s)")
     write = p.add_mutually_exclusive_group()
     write.add_argument("--write", action="store_true", default=None,

@@ -3,7 +3,8 @@ from __future__ import annotations
 
 import sys
 
-from cartpole.cli.common import finite, whole, ExitStatus, UsageError
+from cartpole.cli.common import (finite, count, non_negative, port_number, positive,
+                                 ExitStatus, UsageError)
 
 __all__ = ["add_parser", "run"]
 
@@ -15,7 +16,7 @@ def add_parser(sub, **fmt) -> None:
 
     p = sub.add_parser("rig-emulator", help="the rig physics behind a UDP DAQ node, real time; "
                        "serves one master after another", **fmt)
-    p.add_argument("--port", type=whole, default=9000,
+    p.add_argument("--port", type=port_number, default=9000,
                    help="UDP port, 0: any free one (default %(default)s)")
     p.add_argument("--host", default="127.0.0.1", help="address to bind (default %(default)s)")
     p.add_argument("--rig-file", metavar="RIGFILE",
@@ -25,7 +26,7 @@ def add_parser(sub, **fmt) -> None:
     p.add_argument("--place-deg", type=finite, metavar="DEG",
                    help="the operator holds the pole this far from upright after homing and "
                         "lets go at arming, a catch (default: it stays hanging)")
-    p.add_argument("--duration", type=finite, metavar="S",
+    p.add_argument("--duration", type=positive, metavar="S",
                    help="stop after this many seconds (default: run until Ctrl-C)")
     for name, help_ in (("silent-after", "stop answering S s after a session's first read "
                          "(default: never)"),
@@ -35,7 +36,8 @@ def add_parser(sub, **fmt) -> None:
                         ("duplicate-every", "send every N-th reply twice (default: never)"),
                         ("glitch-at", "make the pole counter jump at S s (default: never)"),
                         ("estop-at", "press the emergency stop at S s (default: never)")):
-        p.add_argument(f"--{name}", type=finite, help=help_, metavar={
+        p.add_argument(f"--{name}", type=count if name == "duplicate-every" else non_negative,
+                       help=help_, metavar={
             "delay-ms": "MS", "duplicate-every": "N"}.get(name, "S"))
     p.add_argument("--priority", choices=PRIORITIES, default="realtime",
                    help="realtime: serve under SCHED_FIFO when the system permits it "

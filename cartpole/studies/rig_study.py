@@ -602,8 +602,9 @@ def summarize(out, study: RigStudy, command: str | None = None) -> dict:
     if study.candidates:                 # a tuning study: the winners, no verdict
         best = best_candidates(entries)
         write_text(out / "tuning.md",
-            page_header(command, "DIR/tuning.md") + f"\n# Tuning the {' and '.join(study.presets)}: "
-            f"the best candidate of each method\n\n{_count(len(rows), 'run')}: {', '.join(study.methods)} on "
+            page_header(command, "DIR/tuning.md") + f"\n# Tuning {_tuned(study)} for the "
+            f"{' and '.join(study.presets)}: the best candidate of each method\n\n"
+            f"{_count(len(rows), 'run')}: {', '.join(study.methods)} on "
             f"{', '.join(study.presets)}, each candidate over "
             f"{_count(len(study.variant_points()), 'rig')}: " + describe_rigs(study)
             + ". The best (`cartpole.studies.rig_study.best_candidates`): the most "
@@ -615,6 +616,12 @@ def summarize(out, study: RigStudy, command: str | None = None) -> dict:
             + "\n## Every candidate\n\n" + markdown(entries))
     plot(rows, study, out / "rig_study.png")
     return {"table": entries, "verdict": lines}
+
+
+def _tuned(study: RigStudy) -> str:
+    """What a tuning study's candidates set: the gains, or the swing-up's settings."""
+    keys = {k for group in study.candidates.values() for c in group for k in c}
+    return "the swing-up's pump settings" if keys == {"swingup"} else "the gains"
 
 
 def plot(rows: list[dict], study: RigStudy, path: Path) -> Path:

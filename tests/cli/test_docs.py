@@ -182,7 +182,8 @@ def test_data_document_is_the_code_column_lists():
     assert [c.name for c in t["limit_cycle"].columns] == list(limit_cycle.RESULT_FIELDS)
     import controller
     assert [c.name for c in t["force_psd"].columns] == ["freq_hz", *(
-        f"psd_{m}" for m in controller.METHODS)]
+        f"psd_{m}{suffix}" for m in controller.METHODS
+        for suffix in limit_cycle.PSD_ROWS.values())]
     import docs_hooks
 
     doc = docs_hooks.expand((ROOT / "docs" / "data.md").read_text())

@@ -32,9 +32,9 @@ def cli(capsys, *argv):
     (["--fault", "push_at=0.5"], "fault push_at=0.5 needs push too"),
     (["--fault", "estop_at"], "argument --fault: 'estop_at' is not allowed: write NAME=SECONDS"),
     (["--fault", "estop_at=soon"], "argument --fault: 'estop_at=soon' is not allowed: the value"),
-    (["--rate", "0"], "rate=0.0 is not allowed: it must be a finite number > 0"),
+    (["--rate", "0"], "argument --rate: '0' is not allowed: give a finite number > 0"),
     (["--rate", "fast"], "argument --rate: 'fast' is not a finite number"),
-    (["--stop-time", "-1"], "duration=-1.0 is not allowed"),
+    (["--stop-time", "-1"], "argument --stop-time: '-1' is not allowed: give a finite number > 0"),
     (["--duration", "3"], "--duration is now --stop-time"),
     (["--rate", "1e-3", "--stop-time", "3"], "duration=3.0 at rate=0.001 is not allowed: the run"),
     (["--rate", "1e9"], "rate=1000000000.0 is not allowed: at most 10000 Hz"),
@@ -56,9 +56,9 @@ def test_bad_hil_options_are_one_line_exit_2_and_create_nothing(capsys, tmp_path
 
 
 @pytest.mark.parametrize("argv, message", [
-    (["--port", "70000"], "port=70000 is not allowed: an integer 0-65535"),
+    (["--port", "70000"], "argument --port: '70000' is not allowed: give a whole number >= 0 and <= 65535"),
     (["--place-deg", "400"], "place_deg=400.0 is not allowed"),
-    (["--duplicate-every", "0"], "duplicate_every=0.0 is not allowed: it must be an integer"),
+    (["--duplicate-every", "0"], "argument --duplicate-every: '0' is not allowed: give a whole number >= 1"),
     (["--port", "x"], "argument --port: 'x' is not a whole number"),
 ])
 def test_bad_emulator_options_are_one_line_exit_2(capsys, tmp_path, monkeypatch, argv, message):

@@ -477,30 +477,36 @@ def test_the_swingup_gains_that_run_are_the_winners_of_the_tuning_page():
         assert gains == runs, method
 
 
-def test_the_docs_quote_the_pump_that_runs_and_the_stage_tried_it():
-    """docs/explanation/rig-presets.md "Presets" has stage pump's table: one row per candidate of its grid, the
-    swing-up's settings among them and within one rig of the best balanced (cartpole
-    rig-tune --stage pump; the page says why not the best), chosen on other variants than
-    the rig study's."""
-    from pathlib import Path
+def test_the_pump_that_runs_is_within_one_rig_of_the_tuning_pages_best():
+    """docs/results/rig_tune_pump.md (`cartpole rig-tune --stage pump`): every candidate of
+    the stage's grid, chosen on other variants than the rig study's; the swing-up's settings
+    among them and within one rig of the best balanced (docs/explanation/rig-presets.md says
+    why not the best)."""
+    import json
 
     from cartpole.hil.presets import SWINGUP
     from cartpole.studies import tune
 
-    readme = (Path(__file__).resolve().parents[2] / "docs" / "explanation" / "rig-presets.md").read_text()
-    section = readme.split("**Presets.**", 1)[1].split("**Rig gains.**", 1)[0]
-    rows = [[c.strip() for c in line.strip("|").split("|")] for line in section.splitlines()
-            if line.startswith("| 0.")]
-    quoted = {(float(r[0]), float(r[1]), float(r[2])): float(r[3].rstrip("%")) for r in rows}
+    page = (Path(__file__).resolve().parents[2] / "docs" / "results" /
+            "rig_tune_pump.md").read_text()
+    every = page.split("## Every candidate", 1)[1]
+    header = next(line for line in every.splitlines() if line.startswith("| preset |"))
+    share = [c.strip() for c in header.strip("|").split("|")].index("balanced_share")
+    quoted = {}
+    for line in every.splitlines():
+        if line.startswith("| swingup | astdtsmc |"):
+            cells = [c.strip() for c in line.strip("|").split("|")]
+            pump = json.loads(cells[2])["swingup"]
+            quoted[(pump["v_pump"], pump["k_vel"], pump["k_x"])] = float(cells[share])
     study = tune.pump_study()
     grid = {(c["swingup"]["v_pump"], c["swingup"]["k_vel"], c["swingup"]["k_x"])
             for c in study.candidates["astdtsmc"]}
-    assert set(quoted) == grid and len(rows) == len(grid)
+    assert set(quoted) == grid
     rigs = tune.PUMP_VARIANTS + 1
     chosen = quoted[(SWINGUP["v_pump"], SWINGUP["k_vel"], SWINGUP["k_x"])]
-    assert chosen >= max(quoted.values()) - 100.0 / rigs - 1.0     # one rig, the % rounded
+    assert chosen >= max(quoted.values()) - 1.0 / rigs - 1e-3      # one rig, the share rounded
     assert study.seed != R.RigStudy().seed and study.variants == tune.PUMP_VARIANTS
-    assert f"{tune.PUMP_VARIANTS} variants drawn" in section
+    assert f"{tune.PUMP_VARIANTS} variants drawn (seed {study.seed};" in page
 
 
 @pytest.mark.parametrize("name", ["rig_study.md", "rig_study_real.md"])
