@@ -82,5 +82,7 @@ nav:
       - Estimators on the encoders: results/estimation.md
       - Estimators in the closed loop: results/estimation_hil.md
       - Real-time figures: results/realtime.md
+      - The live view's cost: results/live_view_cost.md
+      - Sweep, robustness500: results/robustness500.md
       - Speed, the cost of a step: results/speed.md
       - Speed of the two plants: results/bench.md

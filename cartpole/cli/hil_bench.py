@@ -28,7 +28,8 @@ def add_parser(sub, **fmt) -> None:
     p.add_argument("--page", metavar="FILE", help="the real-time page instead, written to "
                    "FILE (e.g. docs/results/realtime.md): for each --hogs count, the bare loop, "
                    "a catch and a swing-up over UDP and a swing-up on the sim rig, each "
-                   "--stop-time s on the real clock (default: none)")
+                   "--stop-time s on the real clock; with --live, the live view's cost as a "
+                   "page (e.g. docs/results/live_view_cost.md) (default: none)")
     p.add_argument("--hogs", type=_hog_counts, default="0,2", metavar="N[,N...]",
                    help="with --page: the counts of CPU-bound processes to run it beside "
                    "(default %(default)s)")
@@ -60,10 +61,10 @@ def run(args) -> int:
     for option in ("json", "page"):
         if getattr(args, option):
             make_parents(check_output_file(getattr(args, option), f"--{option}"))
-    if args.page and (args.plots or args.live):
+    if args.page and args.plots:
         from cartpole.cli.common import UsageError
-        raise UsageError("--page is not allowed with --plots or --live: it is a measurement "
-                         "of its own")
+        raise UsageError("--page is not allowed with --plots: it writes the real-time page, "
+                         "or with --live the live view's")
     if not 1 <= args.tabs <= 10:
         from cartpole.cli.common import UsageError
         raise UsageError(f"--tabs {args.tabs} is not allowed: 1 to 10")
@@ -71,5 +72,6 @@ def run(args) -> int:
                   args.json, live=args.live, tabs=args.tabs, page=args.page,
                   hog_counts=args.hogs,
                   command=f"cartpole hil-bench --page FILE --stop-time {args.stop_time:g} "
-                  f"--rate {args.rate:g} --priority {args.priority} --hogs "
-                  + ",".join(map(str, args.hogs)))
+                  f"--rate {args.rate:g} --priority {args.priority} "
+                  + (f"--live --tabs {args.tabs}" if args.live else
+                     "--hogs " + ",".join(map(str, args.hogs))))

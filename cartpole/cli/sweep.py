@@ -157,7 +157,9 @@ def run(args) -> int:
     try:
         table = run_study(study, out, workers=args.workers, scheduler=args.scheduler,
                           resume=args.resume, controller_fmu=args.controller_fmu,
-                          plant_fmu=args.plant_fmu, map_axes=args.map_axes)
+                          plant_fmu=args.plant_fmu, map_axes=args.map_axes,
+                          command="cartpole sweep " + (f"--study {args.study}" if args.study
+                                                       else "(its options)"))
     except KeyboardInterrupt:
         if (out / "results.csv").is_file():
             print(f"interrupted: the finished runs are in {out}/results.csv; the same command "
@@ -167,7 +169,7 @@ def run(args) -> int:
                   "command runs the study", file=sys.stderr)
         return INTERRUPTED_STATUS
     print((out / "table.md").read_text())
-    print(f"wrote {out}/results.csv, csv-metadata.json, table.md, success_map.png, "
+    print(f"wrote {out}/results.csv, csv-metadata.json, table.md, sweep.md, success_map.png, "
           "iae_distribution.png")
     # Runs whose results were lost (run_study said so on stderr): the study is not complete.
     return INCOMPLETE_STATUS if sum(t["runs"] for t in table.values()) < len(study.runs()) else ExitStatus.OK

@@ -209,6 +209,30 @@ def realtime_page(rows: list[dict], command: str, written_to: str, duration: flo
     return "\n".join(lines) + "\n"
 
 
+def live_page(r: dict, command: str, written_to: str, duration: float, rate: float) -> str:
+    """:func:`live_cost`'s figures as a results page."""
+    from cartpole.results.outputs import machine, page_header
+
+    lines = [page_header(command, written_to), "# The live view's cost to the loop\n",
+             f"Two sim-rig catches on the real clock, {duration:g} s each at {rate:g} Hz, one "
+             "after the other: the live view's page closed (no `--live`), then open in "
+             f"{r['open']['pages']} headless Chromium tab(s) attached before the run started "
+             f"(scheduling: {r['open']['scheduling']}). Lateness: how late each period's read "
+             "came after its deadline.\n",
+             "| page | lateness p50 [us] | p99 [us] | p99.9 [us] | max [us] | overruns | "
+             "stop |", "|---|---:|---:|---:|---:|---|---|"]
+    for name, label in (("closed", "closed"), ("open", f"open, {r['open']['pages']} tab(s)")):
+        f = r[name]
+        lines.append(f"| {label} | {f['p50_us']:.0f} | {f['p99_us']:.0f} | "
+                     f"{f['p999_us']:.0f} | {f['max_us']:.0f} | {f['overruns']} of "
+                     f"{f['periods_run']} | {f['stop_reason']} |")
+    lines.append(f"\nRows the page's feed dropped: {r['open']['rows_dropped']} (the feed "
+                 "drops rows rather than wait; the log keeps every one). Machine: "
+                 f"{machine()}; load average " + ", ".join(f"{v:.1f}" for v in _load())
+                 + " when it ended.")
+    return "\n".join(lines) + "\n"
+
+
 def _load() -> tuple:
     try:
         import os
@@ -224,7 +248,7 @@ def report(duration: float = 60.0, rate: float = 1000.0, priority: str = "realti
     """Measure and print: the bare loop beside the HIL loop over UDP, or (``plots``) the
     cost of the log's figures, or (``page``) the real-time page; also into ``json_path``.
     ``cartpole hil-bench`` runs it."""
-    if page:
+    if page and not live:
         rows = realtime_runs(duration, rate, priority, controller_fmu, hog_counts)
         text = realtime_page(rows, command, page, duration, rate, priority)
         write_text(page, text, "--page")
@@ -254,7 +278,9 @@ def report(duration: float = 60.0, rate: float = 1000.0, priority: str = "realti
         print(f"p99 lateness open/closed: {opened / max(closed, 1.0):.2f} "
               f"(scheduling: {r['open']['scheduling']})")
         if json_path:
-            Path(json_path).write_text(json.dumps(r, indent=2))
+            write_text(json_path, json.dumps(r, indent=2), "--json")
+        if page:
+            write_text(page, live_page(r, command, page, duration, rate), "--page")
         return 0
     with scheduling(priority) as got:
         bare = bare_loop(duration, rate)
@@ -281,4 +307,4 @@ def report(duration: float = 60.0, rate: float = 1000.0, priority: str = "realti
 
 
 __all__ = ["bare_loop", "plot_time", "live_cost", "report", "emulator", "hogs",
-           "REALTIME_RUNS", "realtime_runs", "realtime_page"]
+           "REALTIME_RUNS", "realtime_runs", "realtime_page", "live_page"]

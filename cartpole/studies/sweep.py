@@ -757,8 +757,10 @@ def _say_left(left: dict, n_runs: int) -> None:
 
 def run_study(study: Study, out, workers: int | None = None, scheduler: str | None = None,
               resume: bool = False, controller_fmu=paths.CONTROLLER_FMU,
-              plant_fmu=paths.PLANT_FMU, progress=True, map_axes=None) -> dict:
-    """Run ``study`` into ``out``; returns the summary table.
+              plant_fmu=paths.PLANT_FMU, progress=True, map_axes=None,
+              command: str = "cartpole sweep") -> dict:
+    """Run ``study`` into ``out``; returns the summary table. ``command``: what its results
+    page ``out/sweep.md`` says made it.
 
     A run's own failure is a row with its reason: whatever :func:`run_one` records, or a
     run that killed every worker process that tried it (Dask's ``KilledWorker``). A run
@@ -776,7 +778,7 @@ def run_study(study: Study, out, workers: int | None = None, scheduler: str | No
                        dict(zip(FMU_FILES, (controller_fmu, plant_fmu))),
                        workers=workers, scheduler=scheduler, resume=resume,
                        progress=progress, desc="sweep")
-        return summarize(out, study, map_axes)
+        return summarize(out, study, map_axes, command)
 
 
 def run_on_cluster(runs: list[dict], study_dict: dict, out: Path, fields, fmu_files: dict,
@@ -854,8 +856,9 @@ def read_results(path) -> list[dict]:
     return sorted(read_rows(path, _RESULT_TYPES), key=lambda r: r["run"])
 
 
-def summarize(out, study: Study, map_axes=None) -> dict:
-    """The table per method as Markdown, and the plots.
+def summarize(out, study: Study, map_axes=None, command: str = "cartpole sweep") -> dict:
+    """The table per method as Markdown (``table.md``; with the command, the study and the
+    machine, the results page ``sweep.md``), and the plots.
 
     Per method: ``runs``; ``errors``, the runs that did not finish (invalid
     parameter, FMU error, non-finite result, dead worker); ``not_balanced``,
@@ -887,6 +890,17 @@ def summarize(out, study: Study, map_axes=None) -> dict:
                      f"{t['balanced']} | {t['balanced_rate']:.3f} | {t['iae_x1_p10']:.3f} | "
                      f"{t['iae_x1_p50']:.3f} | {t['iae_x1_p90']:.3f} |")
     write_text(out / "table.md", "\n".join(lines) + "\n")
+    from cartpole.results.outputs import page_header
+    write_text(out / "sweep.md", page_header(command, "DIR/sweep.md") + "\n# Sweep: "
+               f"{', '.join(study.methods)}\n\n{len(rows)} runs of {study.horizon:g} s through "
+               "the FMUs over "
+               + ", ".join([f"`{k}` {v}" for k, v in study.grid.items()]
+                           + [f"`{k}` drawn from {v[0]:g} to {v[1]:g}"
+                              for k, v in study.ranges.items()])
+               + (f" ({study.samples} points per method, seed {study.seed})"
+                  if study.samples else "") + ". "
+               + "\n".join(lines) + "\n\nThe outcome of each run over two axes: "
+               "`DIR/success_map.png`; the IAE's distribution: `DIR/iae_distribution.png`.\n")
     write_metadata(out, {"results.csv": SWEEP})    # the columns' units, CSVW
     plot_study(rows, study, out, map_axes)
     return table

@@ -344,7 +344,7 @@ def test_an_interrupted_sweep_says_what_it_left(fmus, tmp_path, capsys, monkeypa
     (["hil-bench", "--priority", "max"], "argument --priority: invalid choice: 'max'"),
     (["hil-bench", "--hogs", "0,x"], "argument --hogs: '0,x' is not allowed: give counts 0 to 8"),
     (["hil-bench", "--hogs", "9"], "argument --hogs: '9' is not allowed: give counts 0 to 8"),
-    (["hil-bench", "--page", "p.md", "--plots"], "--page is not allowed with --plots or --live"),
+    (["hil-bench", "--page", "p.md", "--plots"], "--page is not allowed with --plots"),
     (["rig-tune", "--workers", "0"], "argument --workers: '0' is not allowed"),
     (["rig-tune", "--workers", "1000"], "--workers 1000 is not allowed: give 1 to"),
     (["rig-tune", "--stage", "2"], "argument --stage: invalid choice: '2'"),
@@ -394,3 +394,25 @@ def test_hil_bench_writes_the_realtime_page_from_its_runs(fmus, tmp_path, capsys
             assert cells[11] == f"{s['max_abs_x_m']:.3f}"
         else:
             assert cells[4] == str(r["bare"]["periods"]) == "500"
+
+
+@pytest.mark.realtime
+def test_hil_bench_live_writes_the_live_views_cost_from_its_runs(fmus, tmp_path):
+    """``--live --page``: a catch with the page closed, then open in a headless Chromium; the
+    page's figures are the JSON's of the same two runs."""
+    page, out = tmp_path / "live.md", tmp_path / "live.json"
+    assert cli.main(["hil-bench", "--live", "--page", str(page), "--json", str(out),
+                     "--stop-time", "1", "--priority", "normal", "--controller-fmu",
+                     str(fmus[0])]) == 0
+    text = page.read_text()
+    assert text.startswith("<!-- written by: cartpole hil-bench --page FILE --stop-time 1 "
+                           "--rate 1000 --priority normal --live --tabs 1, on ")
+    r = json.loads(out.read_text())
+    assert r["open"]["pages"] >= 1                      # the browser's page did attach
+    rows = [line for line in text.splitlines() if line.startswith(("| closed", "| open"))]
+    assert len(rows) == 2
+    for line, name in zip(rows, ("closed", "open")):
+        cells = [c.strip() for c in line.strip("|").split("|")]
+        f = r[name]
+        assert cells[1:5] == [f"{f[k]:.0f}" for k in ("p50_us", "p99_us", "p999_us", "max_us")]
+        assert cells[5] == f"{f['overruns']} of {f['periods_run']}"

@@ -55,6 +55,9 @@ def test_study_is_deterministic_and_records_failures(fmus, tmp_path, monkeypatch
     tb, rb = table_and_rows(tmp_path / "b")
     assert a == b and ta == tb
     assert [r["run"] for r in ra] == list(range(10))
+    page = (tmp_path / "a" / "sweep.md").read_text()       # the results page: its table
+    assert page.startswith("<!-- written by: cartpole sweep, on ") and ta in page
+    assert "10 runs of 3 s through the FMUs over `theta0_deg` drawn from -50 to 30" in page
     assert repr(ra) == repr(rb)
     failed = [r for r in ra if not r["ok"]]
     assert failed and all("m_p=" in r["reason"] and "is not allowed" in r["reason"]
@@ -381,3 +384,23 @@ def test_ctrl_c_at_a_terminal_ends_the_sweep_with_one_message_not_the_workers_tr
              if ln.strip() and not ln.startswith("sweep:")]        # tqdm's bar
     assert lines == [f"interrupted: the finished runs are in {results}; the same command "
                      "with --resume runs the rest"], text
+
+
+def test_the_robustness500_page_is_that_studys():
+    """docs/results/robustness500.md is the sweep.md of `cartpole sweep --study
+    studies/robustness500.toml`: its header names the file, its table has each of the
+    study's methods with its count of runs, and the counts add up."""
+    from cartpole.studies.sweep import read_study_file
+
+    root = Path(__file__).resolve().parents[2]
+    page = (root / "docs" / "results" / "robustness500.md").read_text()
+    assert page.startswith("<!-- written by: cartpole sweep --study "
+                           "studies/robustness500.toml, on ")
+    study = Study(**read_study_file(root / "studies" / "robustness500.toml", "--study"))
+    rows = {cells[0]: [int(c) for c in cells[1:5]] for cells in
+            ([c.strip() for c in line.strip("|").split("|")] for line in page.splitlines()
+             if line.startswith("| ") and not line.startswith(("| method", "|---")))}
+    per_method = {m: sum(r["method"] == m for r in study.runs()) for m in study.methods}
+    assert {m: v[0] for m, v in rows.items()} == per_method
+    for runs, errors, not_balanced, balanced in rows.values():
+        assert errors + not_balanced + balanced == runs
