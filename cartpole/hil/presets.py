@@ -19,7 +19,7 @@ from dataclasses import dataclass
 from plant.rig import RigParams
 from cartpole.errors import InvalidValueError
 
-__all__ = ["Preset", "PRESETS", "RIG_MODEL", "RIG_LQR", "RIG_GAINS", "RIG_METHOD_GAINS",
+__all__ = ["HANDOVER_FIELDS", "Preset", "PRESETS", "RIG_MODEL", "RIG_LQR", "RIG_GAINS", "RIG_METHOD_GAINS",
            "SWINGUP_GAINS", "SWINGUP_METHOD_GAINS", "SWINGUP", "gains_for",
            "preset_of"]
 
@@ -179,6 +179,10 @@ SWINGUP_METHOD_GAINS = {     # `cartpole rig-tune --stage swingup` (docs/results
     "astdtsmc": {**RIG_GAINS, "phi_z": 1.5},
     "lqr": {**RIG_MODEL, "q_theta": 0.1, "q_x": 0.25, "r_u": 3.0},
 }
+
+# The Preset fields that set the swing-up's handover window (a tuning candidate's "swingup"
+# may set them beside the swing-up law's settings).
+HANDOVER_FIELDS = ("handover_deg", "handover_x", "handover_mode_deg", "handover_v")
 
 PRESETS = {
     "catch": Preset("catch", "balance from 6 degrees off upright, cart at the centre", 4,

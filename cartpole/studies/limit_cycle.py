@@ -692,13 +692,14 @@ def plot_force_psd(csv_path, png_path) -> dict:
                                      np.asarray(line.get_ydata(), float))
             ax.set_xlim(0, PSD_MAX_HZ)
             ax.set_ylabel("force PSD [N^2/Hz]")
-            ax.set_title(f"{label}: applied force on the calibrated sim rig at 1 kHz, catch "
-                         f"preset (Welch, {PSD_SEGMENT_S:g} s segments, from {SETTLE_S:g} s "
-                         "after the catch)", fontsize=8)
+            ax.set_title(label, fontsize=9)
             ax.grid(True, which="both", alpha=0.3)
             if ax.get_lines():
                 ax.legend(fontsize=8)
         axes[-1].set_xlabel("frequency [Hz]")
+        fig.suptitle(f"Applied force on the calibrated sim rig at 1 kHz, catch preset (Welch, "
+                     f"{PSD_SEGMENT_S:g} s segments, from {SETTLE_S:g} s after the catch)",
+                     fontsize=9)
         fig.tight_layout()
     return drawn
 

@@ -285,7 +285,9 @@ class RigStudy:
 
 
 def _check_swingup_candidate(swing, presets) -> None:
-    from cartpole.hil.presets import PRESETS
+    """A tuning candidate's ``"swingup"``: settings of the swing-up law and, of
+    :data:`cartpole.hil.presets.HANDOVER_FIELDS`, the handover window."""
+    from cartpole.hil.presets import HANDOVER_FIELDS, PRESETS
     from controller.swingup import check_settings
 
     if list(presets) != ["swingup"]:
@@ -294,8 +296,11 @@ def _check_swingup_candidate(swing, presets) -> None:
     if not isinstance(swing, dict) or not swing:
         raise InvalidValueError(f"swing-up settings {swing!r} are not allowed: give a "
                                 "non-empty dict over the swingup preset's")
+    law = {k: v for k, v in swing.items() if k not in HANDOVER_FIELDS}
+    window = {k: v for k, v in swing.items() if k in HANDOVER_FIELDS}
     try:
-        check_settings({**PRESETS["swingup"].swingup, **swing})
+        check_settings({**PRESETS["swingup"].swingup, **law})
+        dataclasses.replace(PRESETS["swingup"], **window)     # the Preset checks its window
     except ValueError as exc:
         raise InvalidValueError(f"candidate {{'swingup': {swing!r}}}: {exc}") from None
 
@@ -354,7 +359,7 @@ def run_case(run: dict, study_dict: dict, fmus, on_log=None) -> dict:
     (:func:`cartpole.hil.master.read_log`) before the log is deleted; what it raises fails
     the run as any error does."""
     from cartpole.hil.master import HilConfig, read_log, run_hil
-    from cartpole.hil.presets import PRESETS, RIG_MODEL, gains_for
+    from cartpole.hil.presets import HANDOVER_FIELDS, PRESETS, RIG_MODEL, gains_for
     from cartpole.hil.rig import RealClock, VirtualClock
     from cartpole.hil.rigs.sim import SimRig
 
@@ -369,7 +374,8 @@ def run_case(run: dict, study_dict: dict, fmus, on_log=None) -> dict:
         gains = {**RIG_MODEL, **candidate} if candidate else gains_for(preset, code)
         preset = dataclasses.replace(preset, method=code, gains=gains)
         if swing:                        # a tuning run's swing-up settings over the preset's
-            preset = dataclasses.replace(preset, swingup={**preset.swingup, **swing})
+            window = {k: swing.pop(k) for k in list(swing) if k in HANDOVER_FIELDS}
+            preset = dataclasses.replace(preset, swingup={**preset.swingup, **swing}, **window)
         with tempfile.TemporaryDirectory(prefix="cartpole_rig_study_") as folder:
             log = Path(folder) / "run.csv"
             cfg = HilConfig(rig="sim", controller=fmus.paths()[0], preset=preset,

@@ -199,17 +199,16 @@ def _grid(grid):
     return [dict(zip(grid, values)) for values in itertools.product(*grid.values())]
 
 
-HANDOVER_FIELDS = ("handover_deg", "handover_x", "handover_mode_deg", "handover_v")
 
 
 def variant(name: str, gains: dict, swing: dict | None) -> presets.Preset:
     """Preset ``name`` with ``gains`` over its gains and ``swing`` over its swing-up settings
-    (:data:`HANDOVER_FIELDS` among them set the handover window); the preset is left as is."""
+    (:data:`cartpole.hil.presets.HANDOVER_FIELDS` among them set the handover window); the preset is left as is."""
     base = presets.PRESETS[name]
     changes = {"gains": {**base.gains, **gains}}
     if swing:
         swing = dict(swing)
-        for window in HANDOVER_FIELDS:
+        for window in presets.HANDOVER_FIELDS:
             changes[window] = swing.pop(window, getattr(base, window))
         changes["swingup"] = {**base.swingup, **swing}
     return dataclasses.replace(base, **changes)

@@ -421,6 +421,25 @@ def test_swingup_candidates_are_checked_and_run(fmus):
     assert still["max_abs_x_m"] < 1e-4 < 0.05 < pumping["max_abs_x_m"]    # no kick: no swing
 
 
+def test_a_swingup_candidate_may_set_the_handover_window(fmus):
+    """Of a candidate's "swingup", the Preset's handover fields set the window (checked as the
+    Preset checks them) and the rest the law's settings: a window of 0.5 deg never opens in
+    the time the preset's own hands over."""
+    import types
+    from dataclasses import asdict
+
+    with pytest.raises(ValueError, match=r"handover_deg=-1.0 is not allowed: a number > 0"):
+        R.RigStudy(methods=["astdtsmc"], presets=["swingup"],
+                   candidates={"astdtsmc": [{"swingup": {"handover_deg": -1.0}}]})
+    study = R.RigStudy(methods=["astdtsmc"], presets=["swingup"], variants=0,
+                       duration_swingup=12.0,
+                       candidates={"astdtsmc": [{"swingup": {"handover_deg": 0.5, "handover_x": 0.001, "handover_v": 0.001}}, {}]})
+    worker = types.SimpleNamespace(paths=lambda: (str(fmus[0]),))
+    narrow, preset = [R.run_case(run, asdict(study), worker) for run in study.runs()]
+    assert math.isnan(narrow["balance_start_s"]) and not narrow["balanced"], narrow
+    assert preset["balance_start_s"] < 12.0 and preset["balanced"], preset
+
+
 def _key(candidate):
     import json
     return candidate[0], json.dumps(candidate[1], sort_keys=True)
