@@ -129,13 +129,15 @@ def test_a_wheel_install_writes_its_fmus_where_asked_and_they_validate(installed
     proc = subprocess.run([str(installed_cartpole / "bin" / "cartpole"), "fmus", "--out",
                            str(out)], cwd=tmp_path, capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
-    written = sorted(p.name for p in out.iterdir())
+    written = sorted(str(p.relative_to(out)) for p in out.rglob("*") if p.is_file())
     assert written == ["CartPole.ssp", "CartPoleController.fmu", "CartPolePlant.fmu",
-                       "CartPolePlantNative.fmu"]
+                       "CartPolePlantNative.fmu", "CartPolePlantNative3.fmu",
+                       "fmi3/CartPole.ssp", "fmi3/CartPoleController.fmu"]
     assert proc.stdout.split("\n")[:4] == [str(out / n) for n in (
         "CartPoleController.fmu", "CartPolePlant.fmu", "CartPole.ssp", "CartPolePlantNative.fmu")]
-    for name in ("CartPoleController.fmu", "CartPolePlant.fmu", "CartPolePlantNative.fmu"):
-        assert validate_fmu(str(out / name)) == []
+    for name in written:
+        if name.endswith(".fmu"):
+            assert validate_fmu(str(out / name)) == [], name
     # and the installed FMUs are the default: a run in a folder without dist/
     proc = subprocess.run([str(installed_cartpole / "bin" / "cartpole"), "simulate",
                            "--stop-time", "0.05", "--out", str(tmp_path / "run.csv")],
