@@ -312,7 +312,9 @@ def test_a_real_clock_study_runs_on_the_wall_clock_and_reports_the_hosts_latenes
     result = R.run_rig_study(study, out, workers=1, controller_fmu=fmus[0], progress=False)
     assert time.monotonic() - t0 >= 3.5                 # the wall clock paced it
     (row,) = R.read_results(out / "results.csv")
-    assert row["lateness_p99_us"] > 0 and row["overruns"] >= 0
+    # A quiet host may be on time to the microsecond (p99 0): recorded, finite, not negative.
+    assert math.isfinite(row["lateness_p99_us"]) and row["lateness_p99_us"] >= 0
+    assert row["overruns"] >= 0
     (entry,) = result["table"]
     assert entry["lateness_p99_us"] == row["lateness_p99_us"]
     report = (out / "rig_study.md").read_text()
