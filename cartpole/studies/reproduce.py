@@ -491,9 +491,8 @@ def summary_page(results, rows, stop_time, diagnostic, chatter_runs) -> str:
         page_header(f"cartpole reproduce --stop-time {stop_time:g}",
                     f"{PAGE} beside results/report.md"),
         "# The paper's study, re-run through the FMUs\n",
-        f"Measured by `cartpole reproduce` ({stop_time:g} s, {STUDY_TS * 1e3:g} ms, through "
-        f"the FMUs) on {machine()}; `results/report.md` has the full comparison, the robust "
-        "scenario and the figures. The paper's Table 2 in brackets.\n",
+        f"On {machine()}; `results/report.md` has the full comparison, the robust scenario "
+        "and the figures.\n",
         *summary, *chat_summary, ""])
 
 
