@@ -15,6 +15,7 @@ import time
 from plant.rig import Encoders, RigParams, RigPhysics, dac_volts, zero_code
 
 from cartpole.hil.faults import NODE_FAULTS, FaultInjector, check_faults
+from cartpole.results.outputs import count_text
 from cartpole.hil.protocol import (ACK, ALWAYS_OBEYED, ARM, ARMED, CONTROL, DISARM, END_STOP,
                                    ESTOP, HELLO, HELLOS_REMEMBERED, HOME, LIMIT_LEFT, LIMIT_RIGHT, MAX_OFFERS,
                                    NODE_WATCHDOG_S, NONCE_SIZE, READ, SAMPLE, WELCOME, WRITE,
@@ -379,13 +380,9 @@ class RigNode:
             self.sock.close()
             print(f"rig-emulator: stopped ({why}) after {self.datagrams} datagrams received",
                   file=log, flush=True)
-            print(f"rig-emulator: {_count(self.sessions, 'session')} served; datagrams "
+            print(f"rig-emulator: {count_text(self.sessions, 'session')} served; datagrams "
                   f"rejected in the last: {_rejected(self.counters.as_dict())}; in all, and "
                   f"before any: {_rejected(self.all_rejected())}", file=log, flush=True)
-
-
-def _count(n: int, what: str) -> str:
-    return f"{n} {what}" + ("" if n == 1 else "s")
 
 
 def _rejected(counts: dict) -> str:

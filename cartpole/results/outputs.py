@@ -34,7 +34,8 @@ from cartpole.errors import InvalidValueError
 
 __all__ = ["check_writable", "check_file", "check_folder", "open_file", "write_text",
            "replace", "published", "folder_lock", "FolderInUse", "LOCK_NAME",
-           "check_room", "available_memory", "size_text", "machine", "page_header"]
+           "check_room", "available_memory", "size_text", "count_text", "machine", "load_average",
+           "page_header"]
 
 _KINDS = ((stat.S_ISFIFO, "a FIFO"), (stat.S_ISCHR, "a character device"),
           (stat.S_ISBLK, "a block device"), (stat.S_ISSOCK, "a socket"),
@@ -63,6 +64,21 @@ def machine() -> str:
 
     return (f"{platform.system()} {platform.machine()}, {os.cpu_count()} CPUs, "
             f"Python {platform.python_version()}")
+
+
+def count_text(n: int, noun: str) -> str:
+    """``3 runs``, ``1 run``: a count and its noun, for the lines and pages people read."""
+    return f"{n} {noun}{'' if n == 1 else 's'}"
+
+
+def load_average() -> str:
+    """This machine's load average over 1, 5 and 15 min, ``"0.5, 0.4, 2.0"`` (a results
+    page says it, as other processes' load inflates every figure); ``"unknown"`` where the
+    system does not tell."""
+    try:
+        return ", ".join(f"{v:.1f}" for v in os.getloadavg())
+    except OSError:
+        return "unknown"
 
 
 def page_header(command: str, page: str) -> str:

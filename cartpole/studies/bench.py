@@ -666,14 +666,12 @@ def main(args) -> int:
 def page(fig: dict, command: str, written_to: str) -> str:
     """The figures of :func:`measure` as a results page: the command, the machine and its load
     while it ran, the table of rows and the ratios."""
-    import os
+    from cartpole.results.outputs import load_average, page_header
 
-    from cartpole.results.outputs import page_header
-
-    r, rc, load = fig["ratios"], fig["cpu_ratios"], os.getloadavg()
+    r, rc = fig["ratios"], fig["cpu_ratios"]
     lines = [page_header(command, written_to), "# Speed: the cost of a step\n",
              f"Measured by `{command}` on {fig['machine']} (load average at the end "
-             f"{load[0]:.1f}, {load[1]:.1f}, {load[2]:.1f}: other processes inflate every "
+             f"{load_average()}: other processes inflate every "
              f"row); case: {fig['case']}, median of {fig['repeat']} interleaved runs. What the "
              "rows measure is in [Speed](../explanation/speed.md).\n",
              "| row | us per step |", "|---|---:|"]

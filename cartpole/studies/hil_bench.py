@@ -202,16 +202,15 @@ def realtime_page(rows: list[dict], command: str, written_to: str, duration: flo
                      f"{s['lateness_us']['max'] / 1e3:.1f} | {t['silence_max_s'] * 1e3:.1f} | "
                      f"{t['lateness_max_s'] * 1e3:.1f} | {t['late_periods_max']} | "
                      f"{s['max_abs_x_m']:.3f} |")
-    from cartpole.results.outputs import machine
-    lines.append(f"\nMachine: {machine()}; load average "
-                 + ", ".join(f"{v:.1f}" for v in _load()) + " when it ended (other "
-                 "processes' load counts, as on a shared bench PC).")
+    from cartpole.results.outputs import load_average, machine
+    lines.append(f"\nMachine: {machine()}; load average {load_average()} when it ended "
+                 "(other processes' load counts, as on a shared bench PC).")
     return "\n".join(lines) + "\n"
 
 
 def live_page(r: dict, command: str, written_to: str, duration: float, rate: float) -> str:
     """:func:`live_cost`'s figures as a results page."""
-    from cartpole.results.outputs import machine, page_header
+    from cartpole.results.outputs import load_average, machine, page_header
 
     lines = [page_header(command, written_to), "# The live view's cost to the loop\n",
              f"Two sim-rig catches on the real clock, {duration:g} s each at {rate:g} Hz, one "
@@ -228,17 +227,8 @@ def live_page(r: dict, command: str, written_to: str, duration: float, rate: flo
                      f"{f['periods_run']} | {f['stop_reason']} |")
     lines.append(f"\nRows the page's feed dropped: {r['open']['rows_dropped']} (the feed "
                  "drops rows rather than wait; the log keeps every one). Machine: "
-                 f"{machine()}; load average " + ", ".join(f"{v:.1f}" for v in _load())
-                 + " when it ended.")
+                 f"{machine()}; load average {load_average()} when it ended.")
     return "\n".join(lines) + "\n"
-
-
-def _load() -> tuple:
-    try:
-        import os
-        return os.getloadavg()
-    except OSError:
-        return (float("nan"),) * 3
 
 
 def report(duration: float = 60.0, rate: float = 1000.0, priority: str = "realtime",

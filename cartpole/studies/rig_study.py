@@ -41,7 +41,7 @@ from cartpole.cosim import paths
 from cartpole.errors import InvalidValueError
 from cartpole.results.columns import Column, Table, write_metadata
 from cartpole.results.csvio import read_rows
-from cartpole.results.outputs import check_folder, folder_lock, page_header, write_text
+from cartpole.results.outputs import check_folder, count_text, folder_lock, page_header, write_text
 from cartpole.results.records import PSD_SEGMENT_S
 from cartpole.results.plotting import figure
 from cartpole.results.balance import (FORCE_CUTOFF_HZ, MA_WINDOW_S, METRICS, MIN_STRETCH_S,
@@ -546,10 +546,6 @@ def _force(entry: dict) -> str:
     return (f"{_fmt(entry['u_rms_above_2hz_n'])} N RMS at {_fmt(entry['u_dominant_hz'])} Hz")
 
 
-def _count(n: int, noun: str) -> str:
-    return f"{n} {noun}{'' if n == 1 else 's'}"
-
-
 def _fmt(v) -> str:
     if isinstance(v, float):
         return f"{v:.4g}" if math.isfinite(v) else "n/a"
@@ -575,7 +571,7 @@ def describe_rigs(study: RigStudy) -> str:
     if study.variants:
         rate = ("each at " + f"{study.rate:g} Hz" if study.rate is not None else
                 "each loop's rate drawn from " + ", ".join(f"{r:g}" for r in RATES_HZ) + " Hz")
-        parts.append(f"{_count(study.variants, 'variant')} drawn (seed {study.seed}; {rate})")
+        parts.append(f"{count_text(study.variants, 'variant')} drawn (seed {study.seed}; {rate})")
     if study.edge_rigs:
         parts.append("then the calibrated rig with twice the friction, with half, and at "
                      "500 Hz")
@@ -602,17 +598,17 @@ def summarize(out, study: RigStudy, command: str | None = None) -> dict:
                + (" --clock real" if study.clock == "real" else ""))
     write_text(out / "rig_study.md",
         page_header(command, "DIR/rig_study.md") + "\n# Rig study\n\n"
-        + f"{_count(len(rows), 'run')}: {', '.join(study.methods)} on "
-        f"{', '.join(study.presets)}, over {_count(len(study.variant_points()), 'rig')}: "
+        + f"{count_text(len(rows), 'run')}: {', '.join(study.methods)} on "
+        f"{', '.join(study.presets)}, over {count_text(len(study.variant_points()), 'rig')}: "
         + describe_rigs(study) + ".\n\n" + markdown(entries) + "\n" + "\n".join(lines) + "\n")
     if study.candidates:                 # a tuning study: the winners, no verdict
         best = best_candidates(entries)
         write_text(out / "tuning.md",
             page_header(command, "DIR/tuning.md") + f"\n# Tuning {_tuned(study)} for the "
             f"{' and '.join(study.presets)}: the best candidate of each method\n\n"
-            f"{_count(len(rows), 'run')}: {', '.join(study.methods)} on "
+            f"{count_text(len(rows), 'run')}: {', '.join(study.methods)} on "
             f"{', '.join(study.presets)}, each candidate over "
-            f"{_count(len(study.variant_points()), 'rig')}: " + describe_rigs(study)
+            f"{count_text(len(study.variant_points()), 'rig')}: " + describe_rigs(study)
             + ". The best (`cartpole.studies.rig_study.best_candidates`): the most "
             "targets met on the calibrated rig, then the most rigs balanced, then the most "
             "meeting every target, then the smallest median IAE of theta; the figures are "
