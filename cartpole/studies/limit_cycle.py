@@ -118,11 +118,8 @@ def _limit_cycle_columns() -> dict:
         "level": ("", "its level (preset on the baseline row)"),
         "encoder_scale": ("1", "the encoders' resolution over the calibrated one's: 10 is 10x "
                                "finer (the sim rig and the master both)"),
-        "estimator": ("", "where the laws' states came from: kalman, difference "
-                          "(40 Hz) or model (controller.estimators)"),
         "kalman_noise_counts": ("1", "the encoder noise the Kalman filter was designed for "
                                      "(the rig's own noise is 0)"),
-        "rate_hz": ("Hz", "loop rate"),
         "extra_delay_samples": ("1", "actuator delay beyond the DAQ's one sample, in samples"),
         "coulomb_scale": ("1", "the cart's Coulomb friction over the calibrated 0.4 N (the "
                                "physics only; the master knows the calibrated rig)"),
