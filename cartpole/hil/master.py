@@ -186,8 +186,7 @@ class HilConfig:
         if self.summary is not None:
             out["summary"] = Path(self.summary)
         if self.plots:
-            out.update({f"{name} plot": Path(f"{log.with_name(log.stem)}_{name}.png")
-                        for name in PLOTS})
+            out.update({f"{name} plot": plot_path(log, name) for name in PLOTS})
         return out
 
     @property
@@ -245,6 +244,12 @@ def new_log_path(folder=RESULTS_DIR, now=None, pid=None) -> Path:
         if not any(p.exists() for p in (log, Path(summary_beside(log)), metadata_path(log))):
             return log
     raise ValueError(f"no free log name {stem}-N.csv left in folder {str(folder)!r}: give --log")
+
+
+def plot_path(log, name: str) -> Path:
+    """The figure ``name`` (of :data:`PLOTS`) beside a log: ``<log>_<name>.png``."""
+    log = Path(log)
+    return log.with_name(f"{log.stem}_{name}.png")
 
 
 def summary_beside(log) -> str:
@@ -507,7 +512,7 @@ def _finish(cfg: HilConfig, stats: Stats, rig, ran, log_path: Path,
             stop_reason=summary["stop_reason"])]
     else:           # an earlier run's figures of this log name would belie this log
         for name in PLOTS:
-            stale = log_path.with_name(f"{log_path.stem}_{name}.png")
+            stale = plot_path(log_path, name)
             if stale.is_file() and not stale.is_symlink():
                 stale.unlink()
     if live is not None:
@@ -743,4 +748,4 @@ def log_figures(path, hist: LatenessHistogram, cfg: HilConfig | None = None,
 __all__ = ["HilConfig", "run_hil", "controller_params", "SafeStop", "attack_note", "read_log",
            "plot_log", "break_wraps", "balanced_force", "force_line",
            "log_figures", "envelope", "progress_line", "handover_time", "LatenessHistogram",
-           "RESULTS_DIR", "LOG_FIELDS", "summary_beside", "new_log_path", "MAX_RATE_HZ", "GIL_SWITCH_S"]
+           "RESULTS_DIR", "LOG_FIELDS", "summary_beside", "plot_path", "new_log_path", "MAX_RATE_HZ", "GIL_SWITCH_S"]
