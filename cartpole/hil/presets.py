@@ -3,12 +3,12 @@
 The paper's Table 1 gains move the cart metres (docs/reading.md); these keep it
 within the +-0.30 m soft limits. How they were found (``cartpole rig-tune``;
 docs/explanation/rig-presets.md quotes both): every method's catch gains by ``--stage gains``, candidates
-on the sim rig over rig variants with the Kalman filter's velocities
+on the sim rig over rig variants with the presets' model filter
 (:data:`RIG_METHOD_GAINS`, :data:`RIG_GAINS`); every method's swing-up gains by
-``--stage swingup``, on the 60 s swing-up with the Kalman filter's velocities
+``--stage swingup``, on the 60 s swing-up over rig variants
 (:data:`SWINGUP_METHOD_GAINS`); the swing-up's pump by ``--stage pump``, over rig
-variants (:data:`SWINGUP`), its handover window by hand from virtual-clock runs (the
-``swingup`` preset; docs/explanation/rig-presets.md, "Presets").
+variants (:data:`SWINGUP`); its handover window by hand (the ``swingup`` preset;
+docs/explanation/rig-presets.md, "The handover window").
 """
 from __future__ import annotations
 
@@ -158,17 +158,16 @@ def gains_for(preset: "Preset", method: int) -> dict:
 # pole is not the calibrated one. The centring's damping k_v = 3 1/s outweighs the negative
 # damping the master's friction compensation gives a cart with half the calibrated friction
 # (0.5 x 5.4 N s/m over 1.17 kg: 2.3 1/s). v_pump, k_vel and k_x: cartpole rig-tune --stage
-# pump, over 33 rigs of seed 1 (docs/explanation/rig-presets.md): within one rig of the stage's best there
-# (0.40 m/s, rerun with the energy target's fix), and on the rig study's variants 0.45 m/s
-# balances ASTDTSMC and LQR on all 17 where 0.40 m/s balanced 82 and 94 %.
+# pump, over 33 rigs of seed 1 (docs/results/rig_tune_pump.md): within one rig of the stage's
+# best there (tests/studies/test_rig_study.py holds it; docs/explanation/rig-presets.md says
+# why not the best).
 SWINGUP = {"v_pump": 0.45, "q_band": 0.1, "k_vel": 30.0, "a_max": 5.0, "k_x": 8.0, "k_v": 3.0,
            "a_kick": 2.0, "omega_kick": 0.2, "band": 0.1, "overshoot": 0.15, "adapt": 1.0,
            "coast": 0.8, "a_coast": 1.0}
-# Every method's swing-up gains over its paper preset, for the Kalman filter's velocities
-# (cartpole rig-tune --stage swingup; docs/explanation/rig-presets.md). After the handover the pole sits
-# still but the cart swings slowly against its Coulomb friction: a softer cart loop (phi_z
-# above 1: z_U / phi_z is the pole tilt asked per m/s of S2) chatters less, a stiffer pole
-# surface (lambda1) holds the angle closer.
+# Every method's swing-up gains over its paper preset, with the presets' model filter and the
+# swing-up preset's handover window (cartpole rig-tune --stage swingup over 33 rigs of seed 1;
+# docs/explanation/rig-presets.md). z_U / phi_z is the pole tilt the cart loop asks per m/s
+# of S2: after the handover it stops the cart the catch set moving.
 SWINGUP_METHOD_GAINS = {     # `cartpole rig-tune --stage swingup` (docs/results/rig_tune_swingup.md)
     "dsmc": {**RIG_MODEL, "lambda1": 8.0, "lambda2": 1.0, "z_U": 0.15, "phi_z": 1.0,
              "K": 150.0, "phi1": 10.0, **CURE},
@@ -176,8 +175,8 @@ SWINGUP_METHOD_GAINS = {     # `cartpole rig-tune --stage swingup` (docs/results
               "K": 150.0, "phi1": 10.0, **CURE},
     "adtsmc": {**RIG_MODEL, "lambda1": 7.0, "lambda2": 1.0, "z_U": 0.15, "phi_z": 1.5,
                "K": 100.0, "phi1": 10.0, "kappa1": 0.05, **CURE},
-    "astdtsmc": {**RIG_GAINS, "phi_z": 1.5},
-    "lqr": {**RIG_MODEL, "q_theta": 0.1, "q_x": 0.25, "r_u": 3.0},
+    "astdtsmc": RIG_GAINS,
+    "lqr": {**RIG_MODEL, "q_theta": 0.1, "q_x": 0.25, "r_u": 5.0},
 }
 
 # The Preset fields that set the swing-up's handover window (a tuning candidate's "swingup"
@@ -190,8 +189,8 @@ PRESETS = {
                     method_gains=RIG_METHOD_GAINS),
     "swingup": Preset("swingup", "from hanging (-pi) to upright: energy swing-up, then the "
                                  "FMU near upright", 4, SWINGUP_METHOD_GAINS["astdtsmc"],
-                      placed=None, swingup=SWINGUP, handover_deg=15.0, handover_x=0.15,
-                      handover_mode_deg=6.0, handover_v=0.25,
+                      placed=None, swingup=SWINGUP, handover_deg=12.0, handover_x=0.15,
+                      handover_mode_deg=3.0, handover_v=0.25,
                       method_gains=SWINGUP_METHOD_GAINS),
 }
 

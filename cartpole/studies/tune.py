@@ -109,22 +109,22 @@ def tune_gains(out, workers=None, controller_fmu=paths.CONTROLLER_FMU, methods=N
 
 
 # Stage "swingup": every method's swing-up gains (cartpole.hil.presets.SWINGUP_METHOD_GAINS),
-# each candidate on the 60 s swing-up of the swing-up preset (its settings and handover
-# window, the Kalman filter's velocities) over the calibrated rig and SWINGUP_VARIANTS more
-# (seed GAIN_SEED). The grids are around the catch's rig gains: after the handover the law
-# holds the pole while the cart swings slowly against its Coulomb friction, where a softer
-# cart loop (phi_z) chatters less and a stiffer pole surface (lambda1) holds the angle closer.
+# each candidate on the 60 s swing-up of the swing-up preset (its settings, handover window
+# and estimator) over the calibrated rig and SWINGUP_VARIANTS more (seed GAIN_SEED, the
+# pump's rigs). The grids are around the catch's rig gains: after the handover the law
+# catches a pole that comes up with energy to spare, and the cart loop (phi_z) stops the cart
+# that catch set moving; a stiffer pole surface (lambda1) holds the angle closer.
 _SWING_SMC = {"lambda2": [1.0], "z_U": [0.15], "K": [150.0], "phi1": [10.0], **_CURE}
 SWINGUP_GAIN_GRIDS = {
     "dsmc": {**_SWING_SMC, "lambda1": [6.0, 8.0], "phi_z": [1.0, 1.5]},
     "dtsmc": {**_SWING_SMC, "lambda1": [5.5, 6.0], "phi_z": [1.5, 1.75]},
     "adtsmc": {**_SWING_SMC, "K": [100.0], "kappa1": [0.05], "lambda1": [5.0, 7.0],
                "phi_z": [1.5, 2.0]},
-    "astdtsmc": {"lambda1": [4.0], "lambda2": [0.3], "z_U": [0.15], "phi_z": [1.0, 1.5],
+    "astdtsmc": {"lambda1": [4.0, 5.0], "lambda2": [0.3], "z_U": [0.15], "phi_z": [1.0, 1.5],
                  "L1": [8.0], "L2": [20.0], "phi_st": [0.15], **_CURE},
     "lqr": {"q_x": [0.25], "q_theta": [0.1, 0.2], "r_u": [3.0, 5.0]},
 }
-SWINGUP_VARIANTS, SWINGUP_DURATION = 2, 60.0
+SWINGUP_VARIANTS, SWINGUP_DURATION = 32, 60.0
 
 
 def swingup_gain_study(methods=None, variants: int = SWINGUP_VARIANTS, seed: int = GAIN_SEED,
@@ -149,7 +149,7 @@ def swingup_gain_study(methods=None, variants: int = SWINGUP_VARIANTS, seed: int
 # excursion then reaches the soft limits) and tied 0.40 and 0.45 m/s (k_vel 30, k_x 8) at 16 of
 # 17 rigs; 32 variants tell them apart.
 PUMP_GRID = {"v_pump": [0.4, 0.45], "k_vel": [20.0, 30.0], "k_x": [5.0, 8.0]}
-PUMP_VARIANTS = 32
+PUMP_VARIANTS = SWINGUP_VARIANTS      # the same rigs as the swing-up gains'
 
 
 def pump_study(variants: int = PUMP_VARIANTS, seed: int = GAIN_SEED,

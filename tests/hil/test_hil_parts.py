@@ -267,6 +267,21 @@ def test_the_kalman_filter_is_designed_for_the_configs_encoder_noise():
             HilConfig(kalman_noise_counts=bad)
 
 
+def test_the_rig_presets_page_states_the_handover_window_that_runs():
+    """docs/explanation/rig-presets.md quotes the swing-up preset's window and the pole's time
+    constant as the code has them."""
+    spec = PRESETS["swingup"]
+    tau = loop.pole_time_constant(RigParams().cart_pole)
+    page = " ".join((Path(__file__).resolve().parents[2] / "docs" / "explanation" /
+                     "rig-presets.md").read_text().split())
+    assert (f"within {spec.handover_deg:g} degrees of upright, its unstable mode `theta + tau "
+            f"omega` (`tau` = {tau:.3f} s, the pole's time constant) within "
+            f"{spec.handover_mode_deg:g} degrees and the cart within {spec.handover_x:g} m of "
+            f"the centre and slower than {spec.handover_v:g} m/s") in page
+    assert f"window's angle of {spec.handover_deg:g} degrees" in page
+    assert f"its mode bound of {spec.handover_mode_deg:g} degrees" in page
+
+
 def test_angle_limit_applies_while_balancing():
     safety = loop.Safety(CFG, RigParams(), 1e-3)
     safety.check_balancing(math.radians(29.9), 1.0)
