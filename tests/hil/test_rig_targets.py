@@ -6,7 +6,7 @@ controller FMU and with the presets' estimator (``model``). Over the balanced st
 2 s after the FMU took over), of the force that reached the rig:
 
 - every method, LQR included (:data:`EVERY_METHOD`): every one of
-  ``cartpole.studies.rig_study.TARGETS``: RMS above 2 Hz at most 0.6 N (the 8-10 Hz limit
+  ``cartpole.studies.rig_study.TARGETS``: RMS above 2 Hz at most 0.6 N (the 7.5-8.5 Hz limit
   cycle of the paper's equivalent control on quantized encoders was 0.9 to 4 N),
   peak-to-peak at most 4 N, no sample at the force limit, sign changes at no more than 5 %
   of the samples, RMS above its 20 ms moving average at most 0.5 N; |theta| at most 1 deg

@@ -502,7 +502,7 @@ def test_the_pump_that_runs_is_within_one_rig_of_the_tuning_pages_best():
     """docs/results/rig_tune_pump.md (`cartpole rig-tune --stage pump`): every candidate of
     the stage's grid, chosen on other variants than the rig study's; the swing-up's settings
     among them and within one rig of the best balanced (docs/explanation/rig-presets.md says
-    why not the best)."""
+    why it keeps its settings)."""
     import json
 
     from cartpole.hil.presets import SWINGUP
