@@ -283,9 +283,12 @@ def progress_line(p: dict) -> str:
             f"overruns {p['overruns']}")
 
 
-def force_line(force: dict) -> str:
-    """The summary's ``force`` figures in words, for ``cartpole hil``'s closing line."""
+def force_line(force: dict, balance_start_s: float | None = 0.0) -> str:
+    """The summary's ``force`` figures in words, for ``cartpole hil``'s closing line;
+    ``balance_start_s`` the summary's (None: the FMU never took over)."""
     if force["u_rms_above_2hz_n"] is None:
+        if balance_start_s is None:
+            return "force not judged: the swing-up never handed over to the FMU"
         return (f"force not judged: balanced for less than {SETTLE_S + MIN_STRETCH_S:g} s "
                 f"({SETTLE_S:g} s to settle, {MIN_STRETCH_S:g} s to measure)")
     peak = force["u_dominant_hz"]

@@ -237,7 +237,8 @@ def page(table_text: str, command: str, written_to: str, hil: bool) -> str:
     if hil:
         title = "# Velocity estimators in the closed loop"
         what = ("HIL runs on the sim rig (calibrated IP02, virtual clock, the controller "
-                "FMU): LQR and ASTDTSMC with their rig gains and each estimator of "
+                "FMU): LQR and ASTDTSMC with their rig gains (the swing-up rows: their "
+                "swing-up gains) and each estimator of "
                 "`cartpole hil --estimator`, the catch (30 s) and the swing-up (60 s), at "
                 "1 kHz and 200 Hz. Each log is scored as the rig study scores it, over the "
                 "balanced stretch from 2 s after the catch or the handover: the force's RMS "

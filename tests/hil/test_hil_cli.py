@@ -256,6 +256,20 @@ def test_default_outputs_under_results_hil_and_progress_lines(fmus, capsys, tmp_
                                            f"wrote results/hil/{stem}.csv, ")
 
 
+def test_a_swingup_that_never_hands_over_says_so(fmus, capsys, tmp_path):
+    """A swing-up stopped before the handover: no force figures, and the closing line says the
+    FMU never took over rather than that it balanced too briefly."""
+    log = tmp_path / "h.csv"
+    code, out, err = cli(capsys, "hil", "--clock", "virtual", "--preset", "swingup",
+                         "--stop-time", "2", "--no-plots", "--controller-fmu", str(fmus[0]),
+                         "--log", str(log))
+    assert code == 0, err
+    summary = json.loads(out)
+    assert summary["balance_start_s"] is None and summary["force"] == dict.fromkeys(FORCE_METRICS)
+    assert err.splitlines()[-1].startswith("hil: stop: duration reached; force not judged: the "
+                                           "swing-up never handed over to the FMU; wrote "), err
+
+
 def test_a_second_run_without_log_keeps_the_first_runs_files(fmus, capsys, tmp_path,
                                                              monkeypatch):
     """Two runs in the same second, no --log: two logs and two summaries, none replaced;
