@@ -79,6 +79,7 @@ nav:
       - Rig gains, tuned: results/rig_tune_gains.md
       - Swing-up gains, tuned: results/rig_tune_swingup.md
       - Swing-up pump, tuned: results/rig_tune_pump.md
+      - Coulomb compensation, tuned: results/rig_tune_coulomb.md
       - Estimators on the encoders: results/estimation.md
       - Estimators in the closed loop: results/estimation_hil.md
       - Real-time figures: results/realtime.md

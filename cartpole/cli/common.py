@@ -130,6 +130,7 @@ non_negative = _number(0)
 count = _number(1, integer=True)
 non_negative_count = _number(0, integer=True)
 port_number = _number(0, integer=True, high=65535)
+share = _number(0, high=1)
 
 
 def _code_argument(fmu: str, kind: str, codes: dict):

@@ -7,7 +7,7 @@ import sys
 from plant import interface
 
 from cartpole.cli.view import add_live_options, start_live
-from cartpole.cli.common import (count, positive, whole, INCOMPLETE_STATUS, UsageError,
+from cartpole.cli.common import (count, positive, share, whole, INCOMPLETE_STATUS, UsageError,
                                  add_key_file_option, add_method_option, add_super_twisting_options, check_fmu,
                                  check_output_file, ExitStatus)
 from cartpole.cosim import paths
@@ -90,11 +90,14 @@ def add_parser(sub, **fmt) -> None:
     add_super_twisting_options(p)
     p.add_argument("--estimator", choices=MASTER_ESTIMATORS, default=None,
                    help="the pole rate and cart speed from the encoder counts: difference "
-                   "(filtered differences, 40 Hz), kalman (steady-state kinematic Kalman "
-                   "filters), model (a Kalman filter of the linearized cart pole driven by the "
-                   "force applied, within 30 deg of upright, kalman outside); docs: "
-                   "explanation/lqr-estimation.md (default: the preset's, model, the one its "
-                   "gains were tuned with)")
+                   "(filtered differences, 40 Hz), kalman (steady-state kinematic Kalman filters), "
+                   "model (a Kalman filter of the linearized cart pole driven by the force "
+                   "applied, within 30 deg of upright, kalman outside); docs: explanation/"
+                   "lqr-estimation.md (default: the preset's, model, its gains' own)")
+    p.add_argument("--coulomb-compensation", type=share, default=None, metavar="SHARE",
+                   help="the share (0 to 1) of the rig file's F_coulomb the master adds while the "
+                   "FMU balances; docs: explanation/rig-presets.md (default: the preset's, "
+                   f"{PRESETS['catch'].coulomb_compensation:g})")
     p.add_argument("--fault", type=_fault, action="append", default=[], metavar="NAME=SECONDS",
                    help="sim rig fault injection, repeatable: "
                    + ", ".join(f"{k} ({v})" for k, v in FAULTS.items()) + " (default: none)")
@@ -142,6 +145,7 @@ def run(args) -> int:
                     seed=args.seed, faults=dict(args.fault),
                     discretization=interface.code("controller", "discretization", args.discretization), u_max=args.u_max,
                     priority=args.priority, key_file=args.key_file, estimator=args.estimator,
+                    coulomb_compensation=args.coulomb_compensation,
                     rig_file=args.rig_file)
     check_fmu(args.controller_fmu, "controller")    # the same check as every subcommand's
     try:

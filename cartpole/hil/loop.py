@@ -3,9 +3,9 @@
 Every period: wait for the deadline (:class:`Pacer`); read the rig; check safety
 (:class:`Safety`); estimate the velocities from the encoder counts
 (:class:`Estimator`); the force from the swing-up law or the controller FMU
-(:class:`Control`); write it (plus the motor's back-EMF compensation) to the
-rig; stream one log line (:class:`LogWriter`, whose file is written by a thread
-of its own); keep the statistics (:class:`Stats`). :func:`run_loop` puts them
+(:class:`Control`); write it (plus the master's :class:`Compensation` of the motor's
+back-EMF and the cart's friction) to the rig; stream one log line (:class:`LogWriter`,
+whose file is written by a thread of its own); keep the statistics (:class:`Stats`). :func:`run_loop` puts them
 together. None of them allocates reference cycles per period: with the
 collector off, memory stays flat.
 
@@ -36,7 +36,8 @@ from cartpole.errors import CartpoleError
 from cartpole.results.columns import Column, Table, meaning, unit
 
 __all__ = ["SafeStop", "LOG_FIELDS", "HIL_LOG", "HIST_BINS_US", "LatenessHistogram", "Safety",
-           "Estimator", "Control", "LogWriter", "Progress", "Stats", "Pacer", "run_loop",
+           "Estimator", "COULOMB_BAND", "Compensation", "Control", "LogWriter", "Progress",
+           "Stats", "Pacer", "run_loop",
            "resident_mb", "pole_time_constant", "TimingBounds", "timing_bounds",
            "SILENCE_SHARE", "LATENESS_SHARE", "LATE_RUN_SHARE", "HAND_OVER_S"]
 
@@ -281,7 +282,7 @@ class Estimator:
     designed for the loop's period, the rig's encoder resolutions and
     ``cfg.kalman_noise_counts`` of encoder noise, the angle and position filtered too);
     ``model``: :class:`controller.estimators.ForceModelKalman` on the rig's calibrated
-    cart pole, fed the force written (:meth:`applied`) as late as the rig's DAC takes it,
+    cart pole, fed the force on the cart (:meth:`applied`) as late as the rig's DAC takes it,
     and the ``kalman`` pair outside its window. Safety and the log keep the samples."""
 
     def __init__(self, cfg, params, delay_samples: int = 0):
@@ -296,9 +297,6 @@ class Estimator:
             self.model = ForceModelKalman(1.0 / cfg.rate, params.cart_pole, self.res_pole,
                                           self.res_cart, cfg.kalman_noise_counts,
                                           delay_samples)
-            # what the master adds to the law's force: back-EMF and viscous compensation
-            self.kb = params.motor.back_emf_damping + params.B_eq
-        self.v = 0.0
 
     def update(self, sample) -> tuple[float, float, float, float]:
         """``(theta, omega, x, v)`` [rad, rad/s, m, m/s] the laws get after this sample."""
@@ -310,13 +308,46 @@ class Estimator:
                sample.x + (cart.position - q_cart), v)
         if self.model is not None:
             out = self.model.update(sample.theta, sample.x, out) or out
-        self.v = out[3]
         return out
 
-    def applied(self, force: float) -> None:
-        """The force written this period [N] (the model filter takes the part on the cart)."""
+    def applied(self, on_cart: float) -> None:
+        """The force written this period less the master's :class:`Compensation` [N]: what
+        the model filter's frictionless cart pole takes."""
         if self.model is not None:
-            self.model.applied(force - self.kb * self.v)
+            self.model.applied(on_cart)
+
+
+# The cart speed [m/s] over which the Coulomb compensation builds up (its tanh): twice the
+# largest speed the model filter estimated with the cart stuck on the sim rig (4.8 mm/s at twice
+# the friction), so that the estimate's noise at standstill does not flip it.
+COULOMB_BAND = 0.01
+
+
+class Compensation:
+    """What the master adds to the law's force: the rig's calibrated back-EMF and viscous
+    friction, ``kb v``, and while the FMU balances a share of its Coulomb friction,
+    ``coulomb F_coulomb tanh(v / COULOMB_BAND)``. The FMU's model has neither; the swing-up
+    law's speed loop takes the rig's Coulomb friction as it is.
+
+    Parameters
+    ----------
+    params : plant.rig.RigParams
+        The rig's calibration (its rig file's).
+    coulomb : float
+        The share of ``params.F_coulomb`` cancelled, 0 to 1
+        (:attr:`cartpole.hil.presets.Preset.coulomb_compensation`).
+    """
+
+    def __init__(self, params, coulomb: float = 0.0):
+        self.kb = params.motor.back_emf_damping + params.B_eq
+        self.f_coulomb = coulomb * params.F_coulomb
+
+    def force(self, v: float, balancing: bool) -> float:
+        """The force added [N] at the estimated cart speed ``v`` [m/s]."""
+        f = self.kb * v
+        if balancing:
+            f += self.f_coulomb * math.tanh(v / COULOMB_BAND)
+        return f
 
 
 class Control:
@@ -646,6 +677,7 @@ class Stats:
             "clock": cfg.clock, "rate_hz": cfg.rate,
             # The master's velocity estimator (the FMU's own `estimator` parameter is 0 then).
             "estimator": cfg.estimator,
+            "coulomb_compensation": cfg.coulomb_compensation,
         }
         counters = getattr(rig, "counters", None)
         if counters is not None:
@@ -763,13 +795,11 @@ class Pacer:
 
 
 def _loop_parts(rig, ctrl, clock, cfg, stats: Stats):
-    """What :func:`run_loop` runs with: ``(kb, u_max, safety, estimator, control, pacer)``,
-    the safety's clock started."""
+    """What :func:`run_loop` runs with: ``(compensation, u_max, safety, estimator, control,
+    pacer)``, the safety's clock started."""
     period = stats.period
     p = rig.params
-    # The FMU's model has no motor and no friction: the master adds the rig's
-    # calibrated back-EMF and viscous friction to the force it asks for.
-    kb = p.motor.back_emf_damping + p.B_eq
+    compensation = Compensation(p, cfg.coulomb_compensation)
     bounds = stats.bounds = timing_bounds(cfg, p, period)
     safety = Safety(cfg, p, period, bounds)
     estimator = Estimator(cfg, p, rig.write_delay_samples)
@@ -777,7 +807,7 @@ def _loop_parts(rig, ctrl, clock, cfg, stats: Stats):
     stats.balance_start = control.balance_start
     pacer = Pacer(clock, period, bounds.max_late_periods, stats, bounds)
     safety.start(pacer.t0)
-    return kb, p.max_force, safety, estimator, control, pacer
+    return compensation, p.max_force, safety, estimator, control, pacer
 
 
 def run_loop(rig, ctrl, clock, cfg, stats: Stats, log: LogWriter, stop, progress=None,
@@ -804,7 +834,8 @@ def run_loop(rig, ctrl, clock, cfg, stats: Stats, log: LogWriter, stop, progress
         and every n-th period is copied to it; neither ever waits.
     """
     period = stats.period
-    kb, u_max, safety, estimator, control, pacer = _loop_parts(rig, ctrl, clock, cfg, stats)
+    compensation, u_max, safety, estimator, control, pacer = _loop_parts(rig, ctrl, clock, cfg,
+                                                                         stats)
     k = 0
     n_periods = int(round(cfg.duration / period))
     k_1min = int(round(60.0 / period))
@@ -841,9 +872,10 @@ def run_loop(rig, ctrl, clock, cfg, stats: Stats, log: LogWriter, stop, progress
         else:
             u = control.swing_up_force(theta, omega, x, v)
         t_computed = clock.now()
-        applied = rig.write(u + kb * v)
+        added = compensation.force(v, control.mode == "balance")
+        applied = rig.write(u + added)
         t_written = clock.now()
-        estimator.applied(applied)
+        estimator.applied(applied - added)
         stats.period_done(sample.t, x, theta, control.mode == "balance", applied, u_max)
         log.row(k, deadline, sample, lateness, t_read, t_got, t_computed, t_written,
                 control.mode, omega, v, u, applied)

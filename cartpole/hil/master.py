@@ -34,7 +34,7 @@ from cartpole.cosim.master import CONTROLLER_INPUTS, CONTROLLER_OUTPUTS, CoSimul
 from cartpole.hil.faults import check_faults
 from cartpole.hil.loop import (HIL_LOG, HIST_BINS_US, LOG_FIELDS, LatenessHistogram, LogWriter,
                                Progress, SafeStop, Stats, TimingBounds, run_loop, timing_bounds)
-from cartpole.hil.presets import Preset, gains_for, preset_of
+from cartpole.hil.presets import Preset, check_coulomb_compensation, gains_for, preset_of
 from cartpole.hil.protocol import DEFAULT_KEY_FILE, MISSING_KEY, load_key
 from cartpole.hil.rig import (PRIORITIES, RealClock, Rig, VirtualClock, check_rig, started,
                               rig_file_path, scheduling)
@@ -80,6 +80,9 @@ class HilConfig:
     cutoff_pole_hz: float = 40.0
     cutoff_cart_hz: float = 40.0
     estimator: str | None = None       # controller.estimators.MASTER_ESTIMATORS; None: the preset's
+    # The share of the rig's Coulomb friction the master cancels while the FMU balances
+    # (cartpole.hil.loop.Compensation); None: the preset's.
+    coulomb_compensation: float | None = None
     # The encoder noise the Kalman filter is designed for [counts] (no effect on `difference`).
     kalman_noise_counts: int = NOISE_COUNTS
     seed: int = 0
@@ -153,11 +156,7 @@ class HilConfig:
                                                    self.discretization)})
         except ValueError as exc:
             raise InvalidValueError(str(exc)) from None
-        if self.estimator is None:
-            self.estimator = preset_of(self.preset).estimator
-        if self.estimator not in MASTER_ESTIMATORS:
-            raise InvalidValueError(f"estimator={self.estimator!r} is not allowed: choose one of "
-                                    f"{', '.join(MASTER_ESTIMATORS)}")
+        self._check_master()
         if self.priority not in PRIORITIES:
             raise InvalidValueError(f"priority={self.priority!r} is not allowed: choose "
                              f"{' or '.join(PRIORITIES)}")
@@ -170,6 +169,18 @@ class HilConfig:
                                  "(not a folder)")
         if _is_udp(self.rig):
             load_key(self.key_file, missing=MISSING_KEY)
+
+    def _check_master(self) -> None:
+        """The master's estimator and Coulomb compensation: the given ones, checked, or the
+        preset's."""
+        if self.estimator is None:
+            self.estimator = preset_of(self.preset).estimator
+        if self.estimator not in MASTER_ESTIMATORS:
+            raise InvalidValueError(f"estimator={self.estimator!r} is not allowed: choose one of "
+                                    f"{', '.join(MASTER_ESTIMATORS)}")
+        if self.coulomb_compensation is None:
+            self.coulomb_compensation = preset_of(self.preset).coulomb_compensation
+        self.coulomb_compensation = check_coulomb_compensation(self.coulomb_compensation)
 
     def check_outputs(self) -> None:
         """Refuse an output that breaks the output policy (:mod:`cartpole.results.outputs`:

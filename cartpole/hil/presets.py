@@ -20,7 +20,8 @@ from plant.rig import RigParams
 from cartpole.errors import InvalidValueError
 
 __all__ = ["HANDOVER_FIELDS", "Preset", "PRESETS", "RIG_MODEL", "RIG_LQR", "RIG_GAINS", "RIG_METHOD_GAINS",
-           "SWINGUP_GAINS", "SWINGUP_METHOD_GAINS", "SWINGUP", "gains_for",
+           "SWINGUP_GAINS", "SWINGUP_METHOD_GAINS", "SWINGUP", "COULOMB_COMPENSATION",
+           "check_coulomb_compensation", "gains_for",
            "preset_of"]
 
 
@@ -57,6 +58,11 @@ class Preset:
         Where the laws' states come from (``controller.estimators.MASTER_ESTIMATORS``):
         ``model``, the filter that predicts the motion from the force applied, which keeps
         the encoders' quantization and noise out of the force (docs/chattering.md).
+    coulomb_compensation : float
+        The share (0 to 1) of the rig file's Coulomb friction that the master adds to the
+        FMU's force in the direction of the cart's estimated speed
+        (:class:`cartpole.hil.loop.Compensation`); 0: none, the laws' integral terms take
+        it up.
     method_gains : dict or None
         ``{method name: gains}`` this preset runs a method other than its own with (None:
         its own ``gains`` over that method's paper preset).
@@ -74,6 +80,7 @@ class Preset:
     handover_v: float = math.inf
     estimator: str = "model"
     method_gains: dict | None = None
+    coulomb_compensation: float = 0.0
 
     def __post_init__(self):
         from controller.swingup import check_settings
@@ -92,6 +99,16 @@ class Preset:
                     continue                     # no swing-up: no handover
                 raise InvalidValueError(f"{name}={v!r} is not allowed: a number > 0 (inf: "
                                         "not checked)")
+        check_coulomb_compensation(self.coulomb_compensation)
+
+
+def check_coulomb_compensation(share) -> float:
+    """``share`` if it is a share of the Coulomb friction the master may cancel (a number from
+    0 to 1); raises InvalidValueError naming the bad value."""
+    if isinstance(share, bool) or not isinstance(share, (int, float)) or not 0 <= share <= 1:
+        raise InvalidValueError(f"coulomb_compensation={share!r} is not allowed: a number from "
+                                "0 to 1 (the share of the rig file's F_coulomb)")
+    return float(share)
 
 
 # The controller's nominal model is the rig's pole and cart, as plant.rig.RigParams has them.
@@ -114,10 +131,10 @@ CURE = {"zdot_cutoff": 1.0}
 # integral gain L2 = 20 takes up the friction the master does not compensate (with the
 # paper's L2 = 1 the cart ran into its soft limit on the rig variants with friction x1.5 to
 # x1.8). With the cure, a gentler cart surface (lambda2 = 0.3) damps the slow cycle the cart's
-# Coulomb friction drives; L1 = 8 and phi_st = 0.15 rad/s (L1/phi_st^(1/2) = 21 in the layer)
+# Coulomb friction drives; L1 = 12 and phi_st = 0.15 rad/s (L1/phi_st^(1/2) = 31 in the layer)
 # hold the pole closest within the force's bounds (cartpole rig-tune --stage gains;
 # docs/explanation/rig-presets.md, "Rig gains").
-RIG_GAINS = {**RIG_MODEL, "lambda1": 4.0, "lambda2": 0.3, "z_U": 0.15, "phi_z": 1.0, "L1": 8.0,
+RIG_GAINS = {**RIG_MODEL, "lambda1": 4.0, "lambda2": 0.3, "z_U": 0.15, "phi_z": 1.0, "L1": 12.0,
              "L2": 20.0, "phi_st": 0.15, **CURE}
 # Every method's rig gains over its paper preset (cartpole rig-tune --stage gains picks
 # them; docs/explanation/rig-presets.md quotes the study). A preset runs its own method with its own gains; asked
@@ -127,11 +144,11 @@ RIG_METHOD_GAINS = {
     # (docs/results/rig_tune_gains.md): its smooth force left room for stiffer surfaces and
     # switching gains than the Kalman filter's lag allowed. A soft cart surface (lambda2 0.3
     # to 0.5) still damps the slow cycle the cart's Coulomb friction drives.
-    "dsmc": {**RIG_MODEL, "lambda1": 8.0, "lambda2": 0.5, "z_U": 0.15, "phi_z": 1.0,
+    "dsmc": {**RIG_MODEL, "lambda1": 6.0, "lambda2": 0.5, "z_U": 0.15, "phi_z": 1.0,
              "K": 250.0, "phi1": 10.0, **CURE},
     "dtsmc": {**RIG_MODEL, "lambda1": 6.0, "lambda2": 0.5, "z_U": 0.15, "phi_z": 1.0,
               "K": 150.0, "phi1": 10.0, **CURE},
-    "adtsmc": {**RIG_MODEL, "lambda1": 7.0, "lambda2": 0.3, "z_U": 0.15, "phi_z": 1.0,
+    "adtsmc": {**RIG_MODEL, "lambda1": 5.0, "lambda2": 0.3, "z_U": 0.15, "phi_z": 1.0,
                "K": 100.0, "phi1": 10.0, "kappa1": 0.05, **CURE},
     "astdtsmc": RIG_GAINS,
     "lqr": {**RIG_MODEL, "q_theta": 0.1, "q_x": 0.25, "r_u": 3.0},
@@ -158,9 +175,8 @@ def gains_for(preset: "Preset", method: int) -> dict:
 # pole is not the calibrated one. The centring's damping k_v = 3 1/s outweighs the negative
 # damping the master's friction compensation gives a cart with half the calibrated friction
 # (0.5 x 5.4 N s/m over 1.17 kg: 2.3 1/s). v_pump, k_vel and k_x: cartpole rig-tune --stage
-# pump, over 33 rigs of seed 1 (docs/results/rig_tune_pump.md): within one rig of the stage's
-# best there (tests/studies/test_rig_study.py holds it; docs/explanation/rig-presets.md says
-# why not the best).
+# pump, over 33 rigs of seed 1 (docs/results/rig_tune_pump.md): the stage's pick
+# (tests/studies/test_rig_study.py holds it within one rig of the best).
 SWINGUP = {"v_pump": 0.45, "q_band": 0.1, "k_vel": 30.0, "a_max": 5.0, "k_x": 8.0, "k_v": 3.0,
            "a_kick": 2.0, "omega_kick": 0.2, "band": 0.1, "overshoot": 0.15, "adapt": 1.0,
            "coast": 0.8, "a_coast": 1.0}
@@ -175,9 +191,16 @@ SWINGUP_METHOD_GAINS = {     # `cartpole rig-tune --stage swingup` (docs/results
               "K": 150.0, "phi1": 10.0, **CURE},
     "adtsmc": {**RIG_MODEL, "lambda1": 7.0, "lambda2": 1.0, "z_U": 0.15, "phi_z": 1.5,
                "K": 100.0, "phi1": 10.0, "kappa1": 0.05, **CURE},
-    "astdtsmc": RIG_GAINS,
+    # a steeper pole surface than the catch's, a softer super-twisting term (L1 12 met every
+    # target on fewer rigs here)
+    "astdtsmc": {**RIG_GAINS, "lambda1": 5.0, "L1": 8.0},
     "lqr": {**RIG_MODEL, "q_theta": 0.1, "q_x": 0.25, "r_u": 5.0},
 }
+
+# The share of the rig's Coulomb friction the master cancels while the FMU balances, the same
+# for both presets and every method: the winner of cartpole rig-tune --stage coulomb
+# (docs/results/rig_tune_coulomb.md; docs/explanation/rig-presets.md, "Coulomb compensation").
+COULOMB_COMPENSATION = 0.5
 
 # The Preset fields that set the swing-up's handover window (a tuning candidate's "swingup"
 # may set them beside the swing-up law's settings).
@@ -186,12 +209,13 @@ HANDOVER_FIELDS = ("handover_deg", "handover_x", "handover_mode_deg", "handover_
 PRESETS = {
     "catch": Preset("catch", "balance from 6 degrees off upright, cart at the centre", 4,
                     RIG_GAINS, placed=(math.radians(6.0), 0.0, 0.0, 0.0),
-                    method_gains=RIG_METHOD_GAINS),
+                    method_gains=RIG_METHOD_GAINS, coulomb_compensation=COULOMB_COMPENSATION),
     "swingup": Preset("swingup", "from hanging (-pi) to upright: energy swing-up, then the "
                                  "FMU near upright", 4, SWINGUP_METHOD_GAINS["astdtsmc"],
                       placed=None, swingup=SWINGUP, handover_deg=12.0, handover_x=0.15,
                       handover_mode_deg=3.0, handover_v=0.25,
-                      method_gains=SWINGUP_METHOD_GAINS),
+                      method_gains=SWINGUP_METHOD_GAINS,
+                      coulomb_compensation=COULOMB_COMPENSATION),
 }
 
 

@@ -8,8 +8,9 @@ control held the pole with a force oscillating at 8-10 Hz (docs/chattering.md). 
 switches one factor at a time from the baseline, each method's catch preset as it is
 (:data:`FACTORS`: the encoders 10x and 100x finer, the filtered difference instead of the
 Kalman filter or the filter designed for 0 or 5 counts of noise instead of 2, a 500 or
-250 Hz loop, one or two samples of extra actuator delay, the cart's Coulomb friction off or
-doubled, ASTDTSMC's implicit super-twisting, and the paper's law on the rig gains,
+250 Hz loop, one or two samples of extra actuator delay, the cart's Coulomb friction off
+(and none compensated) or doubled, the master's Coulomb compensation off, ASTDTSMC's
+implicit super-twisting, and the paper's law on the rig gains,
 ``zdot_cutoff = phi_st = 0``), and tabulates per method and level the cycle's frequency
 (``u_dominant_hz``) and amplitude (``u_rms_above_2hz_n``, ``u_peak_to_peak_n``) and
 ``theta_std_deg`` (:func:`cartpole.results.balance.balance_quality`), beside what the
@@ -37,7 +38,8 @@ white noise of variance ``q^2/12``. Where it cannot apply, the table says so:
   through a linear loop, and is not predicted; with a rig preset's ``phi_st > 0`` the term is
   linear within the layer and is linearized like the others;
 - Coulomb friction is left out of the linear model (its ``tanh`` at 1 mm/s would linearize to
-  a 400 N s/m damper): those rows carry the baseline's prediction;
+  a 400 N s/m damper), and so is the master's compensation of it: those rows carry the
+  baseline's prediction;
 - the white-noise model of the quantizer underestimates the amplitude where the pole moves
   only a count or two (for LQR on the old rig gains 0.19 N predicted against 0.58 N
   simulated; the same linearized loop fed the real quantizer gave about 0.8 N), while the
@@ -59,6 +61,7 @@ import controller
 
 from cartpole.cosim import paths
 from cartpole.errors import InvalidValueError
+from cartpole.hil.presets import COULOMB_COMPENSATION
 from cartpole.results.balance import FORCE_CUTOFF_HZ, METRICS, MIN_STRETCH_S, SETTLE_S
 from cartpole.results.columns import Column, Table, write_metadata
 from cartpole.results.csvio import read_rows
@@ -79,11 +82,13 @@ PSD_MAX_HZ = 50.0                # [Hz]: force_psd.csv and its figure end here
 # A run's settings, each a column of results.csv, and their values on the baseline: the
 # calibrated rig at 1 kHz with the preset as it is.
 KNOBS = ("encoder_scale", "estimator", "kalman_noise_counts", "rate_hz",
-         "extra_delay_samples", "coulomb_scale", "discretization", "design")
+         "extra_delay_samples", "coulomb_scale", "coulomb_compensation", "discretization",
+         "design")
 BASELINE = {"encoder_scale": 1, "estimator": "kalman",
             "kalman_noise_counts": rig_study.RUN_OPTIONS["kalman_noise_counts"],
             "rate_hz": 1000.0, "extra_delay_samples": 0, "coulomb_scale": 1.0,
-            "discretization": 1, "design": "preset"}
+            "coulomb_compensation": COULOMB_COMPENSATION, "discretization": 1,
+            "design": "preset"}
 # Each factor's levels, switched one at a time from the baseline: (level, its settings).
 FACTORS = {
     "encoders": (("10x finer", {"encoder_scale": 10}), ("100x finer", {"encoder_scale": 100})),
@@ -94,7 +99,10 @@ FACTORS = {
     "loop rate": (("500 Hz", {"rate_hz": 500.0}), ("250 Hz", {"rate_hz": 250.0})),
     "actuator delay": (("+1 sample", {"extra_delay_samples": 1}),
                        ("+2 samples", {"extra_delay_samples": 2})),
-    "coulomb friction": (("0", {"coulomb_scale": 0.0}), ("2x", {"coulomb_scale": 2.0})),
+    # with none compensated: no friction, none added
+    "coulomb friction": (("0", {"coulomb_scale": 0.0, "coulomb_compensation": 0.0}),
+                         ("2x", {"coulomb_scale": 2.0})),
+    "coulomb compensation": (("none", {"coulomb_compensation": 0.0}),),
     "discretization": (("implicit", {"discretization": 2}),),
     "design": (("paper's law", {"design": "paper"}),),
 }
@@ -123,6 +131,9 @@ def _limit_cycle_columns() -> dict:
         "extra_delay_samples": ("1", "actuator delay beyond the DAQ's one sample, in samples"),
         "coulomb_scale": ("1", "the cart's Coulomb friction over the calibrated 0.4 N (the "
                                "physics only; the master knows the calibrated rig)"),
+        "coulomb_compensation": ("1", "the share of the calibrated Coulomb friction the master "
+                                      "adds while the FMU balances (cartpole.hil.loop."
+                                      "Compensation)"),
         "discretization": ("1", "the FMU's discretization code: 1 explicit, 2 implicit "
                                 "super-twisting (ASTDTSMC)"),
         "design": ("", "preset: the catch preset's gains as they are; paper: the same with "
@@ -360,7 +371,7 @@ class _MasterLaw:
     def __init__(self, method: str, knobs: dict, params):
         import dataclasses as dc
 
-        from cartpole.hil.loop import Estimator
+        from cartpole.hil.loop import Compensation, Estimator
         from cartpole.hil.master import HilConfig, controller_params
         from cartpole.hil.presets import PRESETS
         from cartpole.hil.rigs.sim import SimRig
@@ -376,7 +387,8 @@ class _MasterLaw:
         self.estimator = Estimator(cfg, params, SimRig.write_delay_samples)
         self.law = controller.make_controller(controller_params(cfg, code, self.period,
                                                                 params.cart_pole))
-        self.kb = params.motor.back_emf_damping + params.B_eq
+        # Coulomb friction is not in the linear model, nor is its compensation.
+        self.compensation = Compensation(params)
         model = (self.estimator.model,) if self.estimator.model is not None else ()
         self.parts = (self.estimator.pole, self.estimator.cart, *model, self.law)
 
@@ -397,8 +409,9 @@ class _MasterLaw:
                                        pole_counts=(theta + math.pi) / e.res_pole,
                                        cart_counts=x / e.res_cart)
         th, omega, xh, v = e.update(sample)
-        force = self.law.step(th, omega, xh, v) + self.kb * v
-        e.applied(force)
+        added = self.compensation.force(v, balancing=True)
+        force = self.law.step(th, omega, xh, v) + added
+        e.applied(force - added)
         return force
 
 
@@ -524,8 +537,10 @@ def predict(method: str, knobs: dict) -> dict:
         density = 2 * Ts * (np.abs(resp) ** 2 * variance[:, None]).sum(0)
         out.update(predicted_hz=float(freqs[np.argmax(density)]),
                    predicted_rms_n=float(math.sqrt(np.trapezoid(density, freqs))))
-    if knobs["coulomb_scale"] != BASELINE["coulomb_scale"]:
-        notes.append("Coulomb friction is not in the linear model: the baseline's prediction")
+    if (knobs["coulomb_scale"], knobs["coulomb_compensation"]) != (
+            BASELINE["coulomb_scale"], BASELINE["coulomb_compensation"]):
+        notes.append("Coulomb friction and its compensation are not in the linear model: the "
+                     "baseline's prediction")
     law = controller.preset(method, **design_gains(method, knobs["design"]))
     if method != "lqr" and min(law.gamma1, law.gamma2) < 1:
         notes.append("terminal surfaces linearized as secants over one count")

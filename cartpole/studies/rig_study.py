@@ -87,7 +87,9 @@ RESULT_COLUMNS = {
     "gains": ("", "the gains it ran over the method's paper preset and the rig's model, as JSON; "
                   "{} for the method's rig gains (cartpole.hil.presets.RIG_METHOD_GAINS), a "
                   "candidate's in a tuning study; its key swingup: the swing-up settings it ran "
-                  "over the preset's (cartpole rig-tune --stage pump)"),
+                  "over the preset's (cartpole rig-tune --stage pump); its key "
+                  "coulomb_compensation: the master's share of the rig's Coulomb friction "
+                  "(cartpole rig-tune --stage coulomb)"),
     "estimator": ("", "where the laws' states came from (controller.estimators: difference, "
                       "kalman or model)"),
     "variant": ("1", "rig variant; 0 is the calibrated rig at 1 kHz, the same variants for "
@@ -137,14 +139,19 @@ RIG_STUDY = Table(
 # A run's identity on --resume: these as text, VARIANT_AXES as numbers.
 IDENTITY = ("preset", "method", "gains", "estimator")
 PRESET_NAMES = ("catch", "swingup")
+# A tuning candidate's keys that set the master, not the law: the swing-up's settings and
+# handover window, the master's share of the rig's Coulomb friction.
+MASTER_KEYS = ("swingup", "coulomb_compensation")
 # What else a run may set (the limit-cycle study's factors, cartpole.studies.limit_cycle), each
 # absent from the rig study's runs and then at this default: the encoders' resolution over the
 # calibrated one's, finer by this factor (the master knows it too); the cart's Coulomb friction
 # over the calibrated one (the physics alone); the sim rig's actuator delay beyond the DAQ's
 # one sample; the encoder noise the Kalman filter is designed for [counts]; the FMU's
-# discretization code (2: ASTDTSMC's implicit super-twisting).
+# discretization code (2: ASTDTSMC's implicit super-twisting); the master's share of the rig's
+# Coulomb friction (None: the preset's).
 RUN_OPTIONS = {"encoder_scale": 1, "coulomb_scale": 1.0, "extra_delay_samples": 0,
-               "kalman_noise_counts": NOISE_COUNTS, "discretization": 1}
+               "kalman_noise_counts": NOISE_COUNTS, "discretization": 1,
+               "coulomb_compensation": None}
 
 
 @dataclass
@@ -178,7 +185,9 @@ class RigStudy:
         gains (over its paper preset and the rig's model) on every variant instead of its rig
         gains (:data:`cartpole.hil.presets.RIG_METHOD_GAINS`). A candidate's key
         ``"swingup"`` holds swing-up settings over the preset's (a study of the swing-up
-        preset alone); with no other key the method keeps its rig gains.
+        preset alone), its key ``"coulomb_compensation"`` the master's share of the rig's
+        Coulomb friction instead of the preset's; with no other key the method keeps its
+        rig gains.
     """
 
     methods: list = field(default_factory=lambda: list(controller.METHODS))
@@ -196,6 +205,8 @@ class RigStudy:
     def __post_init__(self):
         from controller.estimators import MASTER_ESTIMATORS as ESTIMATORS
 
+        from cartpole.hil.presets import check_coulomb_compensation
+
         if self.estimator is not None and self.estimator not in ESTIMATORS:
             raise InvalidValueError(f"estimator={self.estimator!r} is not allowed: choose one "
                                     f"of {', '.join(ESTIMATORS)}")
@@ -209,9 +220,11 @@ class RigStudy:
                                         "non-empty list of gain dicts for a method of the study")
             for g in grid:
                 try:
-                    gains = {k: v for k, v in g.items() if k != "swingup"}
+                    gains = {k: v for k, v in g.items() if k not in MASTER_KEYS}
                     controller.preset(m, **gains)
                     controller.check_used(m, gains, strict=True)    # one the law ignores
+                    if "coulomb_compensation" in g:
+                        check_coulomb_compensation(g["coulomb_compensation"])
                 except (TypeError, ValueError) as exc:
                     raise InvalidValueError(f"candidate {g!r} of {m}: {exc}") from None
                 if "swingup" in g:
@@ -370,9 +383,12 @@ def run_case(run: dict, study_dict: dict, fmus, on_log=None) -> dict:
         preset = PRESETS[run["preset"]]
         candidate = json.loads(run["gains"])
         swing = candidate.pop("swingup", None)
+        coulomb = candidate.pop("coulomb_compensation", None)
         # A tuning run's gains over the rig's model, else the method's rig gains.
         gains = {**RIG_MODEL, **candidate} if candidate else gains_for(preset, code)
         preset = dataclasses.replace(preset, method=code, gains=gains)
+        if coulomb is not None:          # a tuning run's share of the Coulomb friction
+            preset = dataclasses.replace(preset, coulomb_compensation=coulomb)
         if swing:                        # a tuning run's swing-up settings over the preset's
             window = {k: swing.pop(k) for k in list(swing) if k in HANDOVER_FIELDS}
             preset = dataclasses.replace(preset, swingup={**preset.swingup, **swing}, **window)
@@ -384,7 +400,8 @@ def run_case(run: dict, study_dict: dict, fmus, on_log=None) -> dict:
                             clock=study.clock, plots=False, seed=run["variant"],
                             estimator=run["estimator"],
                             kalman_noise_counts=int(option["kalman_noise_counts"]),
-                            discretization=int(option["discretization"]))
+                            discretization=int(option["discretization"]),
+                            coulomb_compensation=option["coulomb_compensation"])
             params = calibrated_rig(run)
             clock = RealClock() if study.clock == "real" else VirtualClock()
             rig = SimRig(clock, params, placed=preset.placed, seed=run["variant"],
@@ -623,6 +640,8 @@ def summarize(out, study: RigStudy, command: str | None = None) -> dict:
 def _tuned(study: RigStudy) -> str:
     """What a tuning study's candidates set: the gains, or the swing-up's settings."""
     keys = {k for group in study.candidates.values() for c in group for k in c}
+    if keys == {"coulomb_compensation"}:
+        return "the master's share of the rig's Coulomb friction"
     return "the swing-up's pump settings" if keys == {"swingup"} else "the gains"
 
 

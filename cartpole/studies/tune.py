@@ -15,7 +15,8 @@ broken by the cart excursion of the runs that balance. Prints every point and th
 winners. Stages "gains" and "swingup" (``--stage gains|swingup --out DIR``): every
 method's catch or swing-up gains, candidates over rig variants on Dask
 (:func:`tune_gains`, :func:`tune_swingup_gains`); stage "pump" the swing-up's pump the
-same way (:func:`tune_pump`). Their objective is
+same way (:func:`tune_pump`), stage "coulomb" the master's share of the rig's Coulomb
+friction (:func:`tune_coulomb`). Their objective is
 :func:`cartpole.studies.rig_study.best_candidates`: every target met on the calibrated rig
 (the force's bounds among them: its RMS above 2 Hz, its peak-to-peak), then the most
 variants balanced, then the most meeting every target, then the smallest median IAE of
@@ -34,7 +35,8 @@ from cartpole.hil import presets
 
 __all__ = ["BALANCE_GRID", "SWING_GRID", "HANDOVER_GRID", "RATES", "GAIN_GRIDS", "variant",
            "run_point", "stage3", "tune", "gain_study", "tune_gains", "SWINGUP_GAIN_GRIDS",
-           "swingup_gain_study", "tune_swingup_gains", "PUMP_GRID", "pump_study", "tune_pump"]
+           "swingup_gain_study", "tune_swingup_gains", "PUMP_GRID", "pump_study", "tune_pump",
+           "COULOMB_GRID", "coulomb_study", "tune_coulomb"]
 
 BALANCE_GRID = {"lambda1": [4.0, 8.0], "lambda2": [1.0, 2.0], "z_U": [0.15, 0.3],
                 "phi_z": [0.5, 1.0], "L1": [10.0, 30.0]}
@@ -76,8 +78,7 @@ GAIN_GRIDS = {
     "lqr": {"q_x": [0.25], "q_theta": [0.1, 0.2, 0.5], "r_u": [1.0, 3.0]},
 }
 # The catch as long as the targets' (their |theta| bound is over the last 10 s of 30 s). The
-# swing-up is not in the study: with the Kalman filter's velocities every candidate of the
-# SMC laws lost the pole within 0.5 s of the handover (docs/explanation/rig-presets.md, "Rig gains").
+# swing-up has a stage of its own (SWINGUP_GAIN_GRIDS).
 GAIN_VARIANTS, GAIN_SEED, GAIN_DURATION = 4, 1, 30.0
 
 
@@ -121,7 +122,7 @@ SWINGUP_GAIN_GRIDS = {
     "adtsmc": {**_SWING_SMC, "K": [100.0], "kappa1": [0.05], "lambda1": [5.0, 7.0],
                "phi_z": [1.5, 2.0]},
     "astdtsmc": {"lambda1": [4.0, 5.0], "lambda2": [0.3], "z_U": [0.15], "phi_z": [1.0, 1.5],
-                 "L1": [8.0], "L2": [20.0], "phi_st": [0.15], **_CURE},
+                 "L1": [8.0, 12.0], "L2": [20.0], "phi_st": [0.15], **_CURE},
     "lqr": {"q_x": [0.25], "q_theta": [0.1, 0.2], "r_u": [3.0, 5.0]},
 }
 SWINGUP_VARIANTS, SWINGUP_DURATION = 32, 60.0
@@ -169,6 +170,39 @@ def tune_pump(out, workers=None, controller_fmu=paths.CONTROLLER_FMU) -> dict:
 
     result = rig_study.run_rig_study(pump_study(), out, workers=workers,
                                      controller_fmu=controller_fmu, command=_command("pump"))
+    print(rig_study.markdown(result["table"]))
+    best = rig_study.best_candidates(result["table"])
+    print(rig_study.markdown([e for group in best.values() for e in group]))
+    return best
+
+
+# Stage "coulomb": the master's share of the rig's Coulomb friction
+# (cartpole.hil.presets.COULOMB_COMPENSATION), each share with ASTDTSMC and its presets' gains
+# on the catch and the swing-up over the calibrated rig and PUMP_VARIANTS more (seed
+# GAIN_SEED). One share for every method: it is the master's, not a law's. Too little leaves
+# the stick-slip cycle of the cart's friction that the laws' integral terms hunt; more than a
+# rig has is a negative friction, which drives a cycle of its own: the grid stops at 0.5, the
+# least friction of the rigs the presets are for (the rig study's 0.5 to 2 times).
+COULOMB_GRID = (0.0, 0.25, 0.5)
+
+
+def coulomb_study(variants: int = PUMP_VARIANTS, seed: int = GAIN_SEED) -> "RigStudy":
+    """The tuning study of stage "coulomb": :data:`COULOMB_GRID` on both presets."""
+    from cartpole.studies.rig_study import RigStudy
+
+    return RigStudy(methods=["astdtsmc"], presets=["catch", "swingup"], variants=variants,
+                    seed=seed, duration_swingup=SWINGUP_DURATION,
+                    candidates={"astdtsmc": [{"coulomb_compensation": c}
+                                             for c in COULOMB_GRID]})
+
+
+def tune_coulomb(out, workers=None, controller_fmu=paths.CONTROLLER_FMU) -> dict:
+    """Run :func:`coulomb_study` into ``out``; prints and returns the best share's entries
+    (:func:`cartpole.studies.rig_study.best_candidates`)."""
+    from cartpole.studies import rig_study
+
+    result = rig_study.run_rig_study(coulomb_study(), out, workers=workers,
+                                     controller_fmu=controller_fmu, command=_command("coulomb"))
     print(rig_study.markdown(result["table"]))
     best = rig_study.best_candidates(result["table"])
     print(rig_study.markdown([e for group in best.values() for e in group]))

@@ -92,7 +92,7 @@ def test_swing_up_pumps_to_the_target_on_a_cart_with_a_top_speed(friction):
     """From a small swing the pump raises the pole's energy at every turning point until it
     is within its band of the target, the cart inside the soft limits, and holds it there:
     on the calibrated rig and on one with 1.8 times its friction, where the motor tops out
-    at 0.72 m/s (the acceleration pump of before stalled there, 120 deg short of upright)."""
+    at 0.69 m/s."""
     rig = RigParams()
     rig = dataclasses.replace(rig, B_eq=rig.B_eq * friction,
                               F_coulomb=rig.F_coulomb * friction, B_p=rig.B_p * friction)

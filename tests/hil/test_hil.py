@@ -91,6 +91,28 @@ def test_the_summary_reports_the_force_of_the_balanced_stretch(fmus, tmp_path):
     assert hanging["force"] == dict.fromkeys(FORCE_METRICS)
 
 
+@pytest.mark.parametrize("share", [0.0, 0.75])
+def test_the_master_writes_the_laws_force_plus_the_compensation_it_names(fmus, tmp_path, share):
+    import numpy as np
+
+    from cartpole.hil.loop import COULOMB_BAND
+
+    p = RigParams()
+    kb = p.motor.back_emf_damping + p.B_eq
+    for preset, balancing in (("catch", True), ("swingup", False)):
+        s = run_hil(config(fmus, tmp_path, preset=preset, duration=3.0,
+                           coulomb_compensation=share))
+        assert s["coulomb_compensation"] == share
+        cols = log_is_complete(tmp_path, s)
+        assert set(cols["mode"]) == {"balance" if balancing else "swingup"}
+        u, applied, v = (np.asarray(cols[n], float) for n in ("u", "u_applied", "v"))
+        coulomb = share * p.F_coulomb * np.tanh(v / COULOMB_BAND) if balancing else 0.0
+        # within the DAC's quantum (5 mN) and the log's 4 decimals
+        assert np.abs(applied - (u + kb * v + coulomb)).max() < 0.01
+        if balancing and share:
+            assert np.abs(coulomb).max() > 0.2         # the cart moved: the share was added
+
+
 @pytest.mark.parametrize("rate", [1000.0, 100.0])
 def test_implicit_super_twisting_with_the_rig_force_limit_balances(fmus, tmp_path, rate):
     from cartpole.studies.chattering import rig_force_limit

@@ -43,6 +43,9 @@ def cli(capsys, *argv):
      "--controller-fmu: controller FMU"),
     (["--u-max", "-2"], "argument --u-max: '-2' is not allowed: give a finite number >= 0"),
     (["--preset", "hop"], "argument --preset: invalid choice: 'hop'"),
+    (["--coulomb-compensation", "1.5"], "argument --coulomb-compensation: '1.5' is not allowed: "
+     "give a finite number >= 0 and <= 1"),
+    (["--coulomb-compensation", "all"], "argument --coulomb-compensation: 'all' is not a finite"),
     (["--rig", "udp://127.0.0.1:9", "--clock", "virtual"], "clock='virtual' is allowed with"),
 ])
 def test_bad_hil_options_are_one_line_exit_2_and_create_nothing(capsys, tmp_path, argv, message):
@@ -254,6 +257,15 @@ def test_default_outputs_under_results_hil_and_progress_lines(fmus, capsys, tmp_
     assert err.splitlines()[-1].startswith("hil: stop: duration reached; force not judged: "
                                            "balanced for less than 3 s (2 s to settle, 1 s to measure); "
                                            f"wrote results/hil/{stem}.csv, ")
+
+
+def test_the_coulomb_compensation_flag_reaches_the_run(fmus, capsys, tmp_path):
+    log = tmp_path / "h.csv"
+    code, out, err = cli(capsys, "hil", "--clock", "virtual", "--stop-time", "1", "--no-plots",
+                         "--coulomb-compensation", "0.5", "--controller-fmu", str(fmus[0]),
+                         "--log", str(log))
+    assert code == 0, err
+    assert json.loads(out)["coulomb_compensation"] == 0.5
 
 
 def test_a_swingup_that_never_hands_over_says_so(fmus, capsys, tmp_path):

@@ -239,11 +239,9 @@ def test_the_model_filter_takes_the_force_as_late_as_the_rigs_dac_does():
     for delay in (0, 1):
         est = loop.Estimator(HilConfig(estimator="model"), p, delay)
         assert est.model.delay == delay
-        # the part on the cart: the back-EMF and viscous compensation taken off
-        est.v = 0.5
+        # the part on the cart, the master's compensation taken off by the loop
         est.applied(3.0)
-        assert est.model.forces[-1] == pytest.approx(
-            3.0 - 0.5 * (p.motor.back_emf_damping + p.B_eq))
+        assert est.model.forces[-1] == 3.0
     assert loop.Estimator(HilConfig(estimator="kalman"), p, 1).model is None
 
 
@@ -265,6 +263,33 @@ def test_the_kalman_filter_is_designed_for_the_configs_encoder_noise():
     for bad in (-1, 2.0, True):
         with pytest.raises(ValueError, match=f"kalman_noise_counts={bad!r} is not allowed"):
             HilConfig(kalman_noise_counts=bad)
+
+
+def test_the_compensation_cancels_a_share_of_the_coulomb_friction_while_balancing_only():
+    p = RigParams()
+    kb = p.motor.back_emf_damping + p.B_eq
+    none, some = loop.Compensation(p), loop.Compensation(p, 0.75)
+    for v in (-0.2, -0.004, 0.0, 0.003, 0.05):
+        assert none.force(v, True) == pytest.approx(kb * v)
+        assert some.force(v, False) == pytest.approx(kb * v)       # the swing-up's own loop
+        assert some.force(v, True) == pytest.approx(
+            kb * v + 0.75 * p.F_coulomb * math.tanh(v / loop.COULOMB_BAND))
+    # a moving cart gets the share of the rig's Coulomb friction, a cart at rest none of it
+    assert some.force(0.1, True) - kb * 0.1 == pytest.approx(0.75 * p.F_coulomb, rel=1e-6)
+    assert some.force(0.0, True) == 0.0
+
+
+@pytest.mark.parametrize("bad", [-0.1, 1.5, math.nan, True, "0.5"])
+def test_a_coulomb_compensation_that_is_no_share_is_refused_naming_it(bad):
+    import dataclasses
+
+    for make in (lambda: HilConfig(coulomb_compensation=bad),
+                 lambda: dataclasses.replace(PRESETS["catch"], coulomb_compensation=bad)):
+        with pytest.raises(ValueError, match=rf"^coulomb_compensation={re.escape(repr(bad))} is "
+                                             r"not allowed: a number from 0 to 1"):
+            make()
+    assert HilConfig().coulomb_compensation == PRESETS["catch"].coulomb_compensation
+    assert HilConfig(coulomb_compensation=0).coulomb_compensation == 0.0
 
 
 def test_the_rig_presets_page_states_the_handover_window_that_runs():

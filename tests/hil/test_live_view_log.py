@@ -2,6 +2,7 @@
 live view's page, frozen on the whole run, its tunes and its stop reason shown."""
 from cartpole.hil.live import LiveView, view_log
 from cartpole.hil.live.feed import Tune
+from cartpole.hil.presets import RIG_GAINS
 from cartpole.hil.master import HilConfig, read_log, run_hil
 from live_run import NEEDS_CHROMIUM, browser, wait_for  # noqa: F401 (a fixture)
 
@@ -29,7 +30,7 @@ def test_a_finished_runs_log_opens_in_the_same_page(fmus, tmp_path, browser):
         assert browser.find_element("id", "view").text == "whole run (frozen)"
         assert browser.find_element("id", "stop_reason").text == s["stop_reason"]
         changes = browser.find_element("id", "changes").text.splitlines()
-        assert changes[0] == "t=0.000 s: L1 8 -> 20"
+        assert changes[0] == f"t=0.000 s: L1 {RIG_GAINS['L1']:g} -> 20"
         assert changes[1].startswith("t=0.001 s: L1 = -1 refused: ") and \
             "L1=-1.0 is not allowed" in changes[1]
         assert browser.execute_script("return document.title") == "cartpole live view"

@@ -10,6 +10,7 @@ import pytest
 
 import controller
 from cartpole import cli
+from cartpole.hil.presets import PRESETS
 from cartpole.studies import limit_cycle as L
 
 
@@ -18,7 +19,8 @@ def test_the_factor_table_holds_every_factor_and_level_once_per_method():
     per_method = 1 + sum(len(levels) for levels in L.FACTORS.values())
     assert len(rows) == per_method * len(controller.METHODS)
     assert set(L.FACTORS) == {"encoders", "estimator", "loop rate", "actuator delay",
-                              "coulomb friction", "discretization", "design"}
+                              "coulomb friction", "coulomb compensation", "discretization",
+                              "design"}
     for m in controller.METHODS:
         mine = [r for r in rows if r["method"] == m]
         assert (mine[0]["factor"], mine[0]["level"]) == ("baseline", "preset")
@@ -35,6 +37,9 @@ def test_the_factor_table_holds_every_factor_and_level_once_per_method():
     assert by["dsmc", "loop rate", "250 Hz"]["rate_hz"] == 250.0
     assert by["dsmc", "actuator delay", "+2 samples"]["extra_delay_samples"] == 2
     assert by["dsmc", "coulomb friction", "2x"]["coulomb_scale"] == 2.0
+    assert by["dsmc", "coulomb friction", "0"]["coulomb_compensation"] == 0.0
+    assert by["dsmc", "coulomb compensation", "none"]["coulomb_compensation"] == 0.0
+    assert L.BASELINE["coulomb_compensation"] == PRESETS["catch"].coulomb_compensation > 0
     assert by["dsmc", "design", "paper's law"]["design"] == "paper"
 
 

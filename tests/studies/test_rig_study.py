@@ -530,6 +530,22 @@ def test_the_pump_that_runs_is_within_one_rig_of_the_tuning_pages_best():
     assert f"{tune.PUMP_VARIANTS} variants drawn (seed {study.seed};" in page
 
 
+def test_the_coulomb_compensation_that_runs_is_the_tuning_pages_winner():
+    """docs/results/rig_tune_coulomb.md (`cartpole rig-tune --stage coulomb`) tried exactly
+    the stage's shares on both presets, on other variants than the rig study's; its winner is
+    the share both presets run."""
+    from cartpole.hil.presets import COULOMB_COMPENSATION, PRESETS
+    from cartpole.studies import tune
+
+    study = tune.coulomb_study()
+    assert study.presets == ["catch", "swingup"] and study.seed != R.RigStudy().seed
+    for preset in study.presets:
+        winners, every = _tuning_page("rig_tune_coulomb", preset)
+        assert winners == {"astdtsmc": {"coulomb_compensation": COULOMB_COMPENSATION}}
+        assert sorted(g["coulomb_compensation"] for _, g in every) == list(tune.COULOMB_GRID)
+        assert PRESETS[preset].coulomb_compensation == COULOMB_COMPENSATION
+
+
 @pytest.mark.parametrize("name", ["rig_study.md", "rig_study_real.md"])
 def test_the_results_page_says_what_its_table_gives(name):
     """docs/results/rig_study.md (and the real clock's) is a copy of what cartpole rig-study
