@@ -7,6 +7,7 @@ import time
 import pytest
 
 from cartpole.hil.master import read_log
+from cartpole.hil.presets import RIG_GAINS
 from live_run import NEEDS_CHROMIUM, Run, browser, wait_for  # noqa: F401 (a fixture)
 
 pytestmark = [pytest.mark.realtime, NEEDS_CHROMIUM]
@@ -77,18 +78,19 @@ def test_a_gain_tuned_from_the_page_shows_in_the_log_and_in_the_force(fmus, tmp_
     wait_for(browser, "return live.events.some(e => e.type === 'tune' && !e.ok)")
     message = browser.find_element("id", "tune_message").text
     assert "L1=-2.0 is not allowed: it must be > 0" in message
-    ask("40")
+    five = 5 * RIG_GAINS["L1"]                            # five times the catch preset's
+    ask(f"{five:g}")
     wait_for(browser, "return live.events.some(e => e.type === 'tune' && e.ok)")
-    assert row.find_element("css selector", ".runs").text == "40"
+    assert row.find_element("css selector", ".runs").text == f"{five:g}"
     s = run.join()
     (tune,) = s["live"]["tunes"]
     (refused,) = s["live"]["refused"]
     old = s["controller_parameters"]["L1"]
-    assert (tune["name"], tune["old"], tune["new"]) == ("L1", old, 40.0)
+    assert (tune["name"], tune["old"], tune["new"]) == ("L1", old, five)
     assert (refused["old"], refused["requested"]) == (old, -2.0)
     notes = [ln.strip() for ln in open(run.cfg.log) if ln.startswith("#,tune")]
     assert notes[0].startswith(f"#,tune refused,{refused['k']},")
-    assert notes[1] == f"#,tune,{tune['k']},{tune['t']:.6f},L1,{old!r},40.0"
+    assert notes[1] == f"#,tune,{tune['k']},{tune['t']:.6f},L1,{old!r},{five!r}"
     # The force that follows: L1 multiplies sqrt|S1| in the super-twisting term, five
     # times the catch preset's here: the force's sample-to-sample change grows with it.
     log = read_log(run.cfg.log)
