@@ -121,7 +121,7 @@ RIG_LQR = {"q_x": 0.25}
 # study and of the implicit law's test; the swing-up now runs SWINGUP_METHOD_GAINS.
 SWINGUP_GAINS = {**RIG_MODEL, "lambda1": 8.0, "lambda2": 1.0, "z_U": 0.15, "phi_z": 1.0,
                  "L1": 30.0}
-# The rig designs' cure of the 7.5-8.5 Hz limit cycle that quantized encoders drive through the
+# The rig designs' cure of the 8-8.5 Hz limit cycle that quantized encoders drive through the
 # Kalman filter's lag (docs/chattering.md): zdot, the finite difference of z (an acceleration
 # of the cart's velocity estimate), through a 1 Hz low pass; for ASTDTSMC also a boundary
 # layer of its super-twisting term at the S1 noise the filter leaves (phi_st = 0.15 rad/s).

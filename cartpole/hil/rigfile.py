@@ -229,7 +229,8 @@ class RigFile:
     limit_left, limit_right, estop : Line or None
     params : plant.rig.RigParams
         The calibration every backend uses: resolutions, output, motor, track, pole and
-        cart (the controller's nominal model), friction (the sim rig's physics).
+        cart (the controller's nominal model), friction (the sim rig's physics, and on every
+        backend what the master compensates: :class:`cartpole.hil.loop.Compensation`).
     device : str
         The backend's device (NI: ``"Dev1"``; Comedi: ``"/dev/comedi0"``), empty if none.
     """

@@ -98,12 +98,20 @@ def gain_study(methods=None, variants: int = GAIN_VARIANTS, seed: int = GAIN_SEE
 def tune_gains(out, workers=None, controller_fmu=paths.CONTROLLER_FMU, methods=None) -> dict:
     """Run :func:`gain_study` into ``out``; prints and returns each method's best entry
     (:func:`cartpole.studies.rig_study.best_candidates`)."""
+    return _run_stage(gain_study(methods), "gains", out, workers, controller_fmu, methods)
+
+
+def _run_stage(study, stage: str, out, workers, controller_fmu, methods=None,
+               every: bool = False) -> dict:
+    """Run a stage's tuning ``study`` into ``out``; prints each method's best entries (first
+    every candidate's, with ``every``) and returns them
+    (:func:`cartpole.studies.rig_study.best_candidates`)."""
     from cartpole.studies import rig_study
 
-    study = gain_study(methods)
-    result = rig_study.run_rig_study(study, out, workers=workers,
-                                     controller_fmu=controller_fmu,
-                                     command=_command("gains", methods))
+    result = rig_study.run_rig_study(study, out, workers=workers, controller_fmu=controller_fmu,
+                                     command=_command(stage, methods))
+    if every:
+        print(rig_study.markdown(result["table"]))
     best = rig_study.best_candidates(result["table"])
     print(rig_study.markdown([e for group in best.values() for e in group]))
     return best
@@ -166,14 +174,7 @@ def pump_study(variants: int = PUMP_VARIANTS, seed: int = GAIN_SEED,
 def tune_pump(out, workers=None, controller_fmu=paths.CONTROLLER_FMU) -> dict:
     """Run :func:`pump_study` into ``out``; prints and returns the best candidate's entry
     (:func:`cartpole.studies.rig_study.best_candidates`)."""
-    from cartpole.studies import rig_study
-
-    result = rig_study.run_rig_study(pump_study(), out, workers=workers,
-                                     controller_fmu=controller_fmu, command=_command("pump"))
-    print(rig_study.markdown(result["table"]))
-    best = rig_study.best_candidates(result["table"])
-    print(rig_study.markdown([e for group in best.values() for e in group]))
-    return best
+    return _run_stage(pump_study(), "pump", out, workers, controller_fmu, every=True)
 
 
 # Stage "coulomb": the master's share of the rig's Coulomb friction
@@ -199,28 +200,15 @@ def coulomb_study(variants: int = PUMP_VARIANTS, seed: int = GAIN_SEED) -> "RigS
 def tune_coulomb(out, workers=None, controller_fmu=paths.CONTROLLER_FMU) -> dict:
     """Run :func:`coulomb_study` into ``out``; prints and returns the best share's entries
     (:func:`cartpole.studies.rig_study.best_candidates`)."""
-    from cartpole.studies import rig_study
-
-    result = rig_study.run_rig_study(coulomb_study(), out, workers=workers,
-                                     controller_fmu=controller_fmu, command=_command("coulomb"))
-    print(rig_study.markdown(result["table"]))
-    best = rig_study.best_candidates(result["table"])
-    print(rig_study.markdown([e for group in best.values() for e in group]))
-    return best
+    return _run_stage(coulomb_study(), "coulomb", out, workers, controller_fmu, every=True)
 
 
 def tune_swingup_gains(out, workers=None, controller_fmu=paths.CONTROLLER_FMU,
                        methods=None) -> dict:
     """Run :func:`swingup_gain_study` into ``out``; prints and returns each method's best
     entry (:func:`cartpole.studies.rig_study.best_candidates`)."""
-    from cartpole.studies import rig_study
-
-    result = rig_study.run_rig_study(swingup_gain_study(methods), out, workers=workers,
-                                     controller_fmu=controller_fmu,
-                                     command=_command("swingup", methods))
-    best = rig_study.best_candidates(result["table"])
-    print(rig_study.markdown([e for group in best.values() for e in group]))
-    return best
+    return _run_stage(swingup_gain_study(methods), "swingup", out, workers, controller_fmu,
+                      methods)
 
 
 def _command(stage: str, methods=None) -> str:
