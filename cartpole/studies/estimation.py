@@ -39,6 +39,7 @@ from controller.estimators import (JERK_CART, JERK_POLE, MASTER_ESTIMATORS, NOIS
 from controller.surfaces import sliding_surfaces
 from plant.rig import Encoders, RigParams, RigPhysics, dac_code, dac_volts, jitter
 
+from cartpole.hil.loop import Compensation
 from cartpole.hil.presets import RIG_MODEL, SWINGUP_GAINS
 
 __all__ = ["RATES", "DRIVERS", "CANDIDATES", "hil_rows", "hil_table", "trajectory",
@@ -95,7 +96,7 @@ def trajectory(rate: float, stop_time: float = 10.0, seed: int = 0, rig: RigPara
     enc.home((-math.pi, 0.0, 0.0, 0.0))            # counters zero with the pole hanging
     ph.armed = True
     rng = random.Random(seed)
-    kb = rig.motor.back_emf_damping + rig.B_eq
+    compensation = Compensation(rig)                 # the master's back-EMF and viscous part
     pending = 0.0
     n = int(round(stop_time * rate))
     out = {k: np.empty(n) for k in ("t", "theta", "omega", "x", "v", "theta_q", "x_q")}
@@ -107,7 +108,7 @@ def trajectory(rate: float, stop_time: float = 10.0, seed: int = 0, rig: RigPara
         theta_q, x_q = enc.si(*enc.counts(ph.x))
         for key, val in zip(out, (t, x1, x2, x3, x4, theta_q, x_q)):
             out[key][k] = val
-        u = law.step(x1, x2, x3, x4) + kb * x4 + excite * sum(
+        u = law.step(x1, x2, x3, x4) + compensation.force(x4, balancing=False) + excite * sum(
             math.sin(2.0 * math.pi * f * t) for f in EXCITATION_HZ)
         pending = dac_volts(dac_code(u / rig.motor.force_per_volt, rig), rig)
     return out
