@@ -164,7 +164,8 @@ def run(args) -> int:
             live.close()
     print(json.dumps(summary, indent=2))
     files = summary["files"]
-    print(f"hil: stop: {summary['stop_reason']}; {force_line(summary['force'], summary['balance_start_s'])}; "
+    force = force_line(summary["force"], summary["balance_start_s"])
+    print(f"hil: stop: {summary['stop_reason']}; {force}; "
           f"wrote {files['log']}, {files['metadata']}, "
           f"{files['summary']}"
           + "".join(f", {png}" for png in files.get("plots", [])), file=sys.stderr)

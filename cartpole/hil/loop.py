@@ -5,8 +5,8 @@ Every period: wait for the deadline (:class:`Pacer`); read the rig; check safety
 (:class:`Estimator`); the force from the swing-up law or the controller FMU
 (:class:`Control`); write it (plus the master's :class:`Compensation` of the motor's
 back-EMF and the cart's friction) to the rig; stream one log line (:class:`LogWriter`,
-whose file is written by a thread of its own); keep the statistics (:class:`Stats`). :func:`run_loop` puts them
-together. None of them allocates reference cycles per period: with the
+whose file is written by a thread of its own); keep the statistics (:class:`Stats`).
+:func:`run_loop` puts them together. None of them allocates reference cycles per period: with the
 collector off, memory stays flat.
 
 The timing bounds (:class:`TimingBounds`) are stated in time and derived from the
